@@ -1,0 +1,65 @@
+"""``bench sim PROFILE``: run the plant and controller directly, with no transport, and judge the metrics."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+from profiles import model
+from sim_backend.engine import CONTROLLERS
+from sim_backend.params import SimParams, parse_assignments
+
+from ..simrun import SimOutcome, run_profile
+
+
+def _fmt(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.4g}"
+
+
+def print_table(outcome: SimOutcome) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    table = Table(title=f"{outcome.profile.name} · {outcome.controller} · {outcome.profile.duration_s:g} s simulated")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    table.add_column("limit")
+    table.add_column("result")
+    verdicts = {v.metric: v for v in outcome.verdicts}
+    for name, value in outcome.metrics.as_dict().items():
+        v = verdicts.get(name)
+        if value is None and v is None:
+            continue
+        result = "" if v is None else {True: "[green]PASS[/]", False: "[red]FAIL[/]", None: "n/a"}[v.passed]
+        table.add_row(name, _fmt(value), "" if v is None else v.limit.describe(), result)
+    console.print(table)
+    verdict = "[green]PASSED[/]" if outcome.passed else "[red]FAILED[/]"
+    console.print(f"{verdict}  (wall time {outcome.wall_time_s:.3f} s)")
+
+
+@click.command()
+@click.argument("profile")
+@click.option("--controller", type=click.Choice(CONTROLLERS), help="Override the profile's controller.")
+@click.option("--set", "assignments", multiple=True, metavar="NAME=VALUE", help="Override a parameter (repeatable).")
+@click.option("--duration", type=float, help="Simulated time in seconds (default: the profile's).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of the table.")
+@click.option("--save", type=click.Path(dir_okay=False, writable=True), help="Save the logged signals to FILE.npz.")
+def sim(profile: str, controller: str | None, assignments: tuple[str, ...], duration: float | None,
+        as_json: bool, save: str | None) -> None:
+    """Simulate PROFILE (a built-in name or a TOML file) and print its metrics with PASS/FAIL."""
+    prof = model.load(profile)
+    if duration is not None:
+        prof = prof.with_duration(duration)
+    params = SimParams().with_overrides(parse_assignments(assignments))
+    outcome = run_profile(prof, params, controller)
+    if save:
+        outcome.result.save_npz(save)
+    if as_json:
+        click.echo(json.dumps(outcome.as_json()))
+    else:
+        print_table(outcome)
+        if save:
+            click.echo(f"signals saved to {save}")
+    raise SystemExit(0 if outcome.passed else 1)

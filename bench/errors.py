@@ -1,0 +1,11 @@
+"""The errors the CLI reports as one line (no traceback unless --debug)."""
+
+from profiles.errors import ProfileError
+from sim_backend.errors import SimError
+
+
+class BenchError(Exception):
+    """Root of the application's own errors."""
+
+
+USER_ERRORS = (BenchError, ProfileError, SimError)

@@ -1,0 +1,76 @@
+"""``bench sim``'s job without the CLI: run a profile on the simulation core and judge its metrics."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from profiles.model import Limit, Profile
+from sim_backend.engine import Scenario, SimResult, Simulation
+from sim_backend.params import SimParams
+
+from .metrics import Metrics, compute
+
+
+@dataclass(frozen=True)
+class Verdict:
+    metric: str
+    value: float | None
+    limit: Limit
+    passed: bool | None  # None: the metric does not apply
+
+
+@dataclass(frozen=True)
+class SimOutcome:
+    profile: Profile
+    controller: str
+    result: SimResult
+    metrics: Metrics
+    verdicts: list[Verdict]
+    wall_time_s: float
+
+    @property
+    def passed(self) -> bool:
+        return all(v.passed is not False for v in self.verdicts)
+
+    def as_json(self) -> dict:
+        return {
+            "profile": self.profile.name,
+            "controller": self.controller,
+            "sim_time_s": self.profile.duration_s,
+            "wall_time_s": self.wall_time_s,
+            "metrics": self.metrics.as_dict(),
+            "limits": {
+                v.metric: {"min": v.limit.min, "max": v.limit.max, "abs": v.limit.abs, "value": v.value, "passed": v.passed}
+                for v in self.verdicts
+            },
+            "passed": self.passed,
+        }
+
+
+def judge(metrics: Metrics, limits: dict[str, Limit]) -> list[Verdict]:
+    values = metrics.as_dict()
+    return [Verdict(name, values[name], lim, lim.check(values[name])) for name, lim in limits.items()]
+
+
+def scenario_for(profile: Profile) -> Scenario:
+    rk, rp = profile.reference_code()
+    lk, lp = profile.load_code()
+    return Scenario(rk, rp, lk, lp)
+
+
+def metrics_for(profile: Profile, result: SimResult) -> Metrics:
+    p = result.params
+    return compute(
+        result.data, profile.reference.kind, profile.reference.params, p.gear_ratio, p.alpha_rad, result.sample_rate_hz
+    )
+
+
+def run_profile(profile: Profile, params: SimParams, controller: str | None = None) -> SimOutcome:
+    controller = controller or profile.controller
+    sim = Simulation(params, controller, scenario_for(profile))
+    start = time.perf_counter()
+    result = sim.run(profile.duration_s)
+    wall = time.perf_counter() - start
+    metrics = metrics_for(profile, result)
+    return SimOutcome(profile, controller, result, metrics, judge(metrics, profile.limits), wall)

@@ -1,0 +1,1 @@
+"""The host end of the wire (message catalogue, codec, transports, device clients): see issue 3."""

@@ -1,0 +1,213 @@
+"""The profile model: a TOML file's reference, duration, controller, load schedule and pass/fail limits.
+
+Loading validates everything up front: an unknown key, a wrong type or a missing field is an error
+naming the key and the file. Built-in profiles live in ``profiles/builtin/NAME.toml``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import waveforms
+from .errors import ProfileError
+
+BUILTIN_DIR = Path(__file__).resolve().parent / "builtin"
+CONTROLLERS = ("cnftsmc", "pid")
+
+# Metric names a profile may put limits on (bench/metrics.py computes them).
+METRIC_NAMES = (
+    "rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_rad", "limit_cycle_rad",
+    "rms_error_rad", "max_error_rad", "gain", "phase_lag_deg", "peak_iq_a", "peak_voltage_v",
+    "voltage_saturated_frac", "current_saturated_frac", "chattering_a_per_s", "hf_current_rms_a",
+    "gap_crossings_per_s",
+)
+
+
+@dataclass(frozen=True)
+class Limit:
+    """Pass/fail bounds on one metric; either may be None. ``abs`` judges |value|."""
+
+    min: float | None = None
+    max: float | None = None
+    abs: bool = False
+
+    def check(self, value: float | None) -> bool | None:
+        """True/False, or None when the metric does not apply (value is None)."""
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            return None
+        v = abs(value) if self.abs else value
+        if self.min is not None and v < self.min:
+            return False
+        if self.max is not None and v > self.max:
+            return False
+        return True
+
+    def describe(self) -> str:
+        name = "|x|" if self.abs else "x"
+        parts = []
+        if self.min is not None:
+            parts.append(f"{name} >= {self.min:g}")
+        if self.max is not None:
+            parts.append(f"{name} <= {self.max:g}")
+        return ", ".join(parts)
+
+
+@dataclass(frozen=True)
+class Waveform:
+    kind: str
+    params: dict[str, float]
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    description: str
+    duration_s: float
+    controller: str
+    reference: Waveform
+    load: Waveform
+    limits: dict[str, Limit] = field(default_factory=dict)
+    source: str = ""
+
+    def reference_code(self) -> tuple[int, np.ndarray]:
+        kind = self.reference.kind
+        return waveforms.REFERENCE_KINDS.index(kind), waveforms.pack(waveforms.REFERENCE_PARAMS[kind], self.reference.params)
+
+    def load_code(self) -> tuple[int, np.ndarray]:
+        kind = self.load.kind
+        return waveforms.LOAD_KINDS.index(kind), waveforms.pack(waveforms.LOAD_PARAMS[kind], self.load.params)
+
+    def with_duration(self, duration_s: float) -> "Profile":
+        if not (duration_s > 0 and math.isfinite(duration_s)):
+            raise ProfileError(f"expected a duration > 0 s, but got {duration_s!r}")
+        return _replace(self, duration_s=duration_s)
+
+
+def _replace(profile: Profile, **changes: Any) -> Profile:
+    import dataclasses
+
+    return dataclasses.replace(profile, **changes)
+
+
+# Optional parameters per kind and their defaults; every other listed parameter is required.
+_REFERENCE_DEFAULTS = {
+    "step": {"start_s": 0.0, "offset_rad": 0.0},
+    "sinusoid": {"offset_rad": 0.0, "phase_rad": 0.0},
+}
+_LOAD_DEFAULTS = {"sinusoid": {"offset_nm": 0.0}}
+
+
+def builtin_names() -> list[str]:
+    return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
+
+
+def resolve(name_or_path: str) -> Path:
+    """A built-in name (``step``) or a path to a TOML file."""
+    builtin = BUILTIN_DIR / f"{name_or_path}.toml"
+    if "/" not in name_or_path and not name_or_path.endswith(".toml") and builtin.is_file():
+        return builtin
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    raise ProfileError(
+        f"no profile '{name_or_path}': expected a built-in name ({', '.join(builtin_names())}) or a TOML file path"
+    )
+
+
+def load(name_or_path: str) -> Profile:
+    path = resolve(name_or_path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ProfileError(f"{path}: not valid TOML: {err}") from err
+    except OSError as err:
+        raise ProfileError(f"{path}: cannot read: {err.strerror}") from err
+    return from_dict(data, str(path))
+
+
+class _Reader:
+    """Typed access to one TOML table, with errors that name the file and the key."""
+
+    def __init__(self, table: dict, where: str, prefix: str = ""):
+        self.table, self.where, self.prefix, self.used = table, where, prefix, set()
+
+    def _key(self, key: str) -> str:
+        return f"{self.prefix}{key}"
+
+    def get(self, key: str, kind: type | tuple[type, ...], default: Any = ...) -> Any:
+        self.used.add(key)
+        if key not in self.table:
+            if default is ...:
+                raise ProfileError(f"{self.where}: missing required key '{self._key(key)}'")
+            return default
+        value = self.table[key]
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, kind) or (kind is float and isinstance(value, bool)):
+            names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
+            raise ProfileError(
+                f"{self.where}: key '{self._key(key)}' expects {_toml_type(names)}, but got {value!r}"
+            )
+        if kind is float and not math.isfinite(value):
+            raise ProfileError(f"{self.where}: key '{self._key(key)}' must be finite, but got {value!r}")
+        return value
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.table) - self.used)
+        if unknown:
+            raise ProfileError(
+                f"{self.where}: unknown key '{self._key(unknown[0])}'; valid keys here: {', '.join(sorted(self.used))}"
+            )
+
+
+def _toml_type(name: str) -> str:
+    return {"float": "a number", "str": "a string", "dict": "a table", "bool": "true or false"}.get(name, name)
+
+
+def _waveform(table: dict, where: str, section: str, params: dict, defaults: dict) -> Waveform:
+    r = _Reader(table, where, f"{section}.")
+    kind = r.get("kind", str)
+    if kind not in params:
+        raise ProfileError(f"{where}: key '{section}.kind' expects one of {', '.join(params)}, but got '{kind}'")
+    values = {}
+    for name in params[kind]:
+        values[name] = r.get(name, float, defaults.get(kind, {}).get(name, ...))
+    r.finish()
+    if "frequency_hz" in values and values["frequency_hz"] <= 0:
+        raise ProfileError(f"{where}: key '{section}.frequency_hz' must be > 0, but got {values['frequency_hz']!r}")
+    return Waveform(kind, values)
+
+
+def from_dict(data: dict, where: str = "<profile>") -> Profile:
+    r = _Reader(data, where)
+    name = r.get("name", str)
+    description = r.get("description", str, "")
+    duration = r.get("duration_s", float)
+    if duration <= 0:
+        raise ProfileError(f"{where}: key 'duration_s' must be > 0, but got {duration!r}")
+    controller = r.get("controller", str, "cnftsmc")
+    if controller not in CONTROLLERS:
+        raise ProfileError(f"{where}: key 'controller' expects one of {', '.join(CONTROLLERS)}, but got '{controller}'")
+    ref = _waveform(r.get("reference", dict), where, "reference", waveforms.REFERENCE_PARAMS, _REFERENCE_DEFAULTS)
+    load_table = r.get("load", dict, {"kind": "none"})
+    load = _waveform(load_table, where, "load", waveforms.LOAD_PARAMS, _LOAD_DEFAULTS)
+    limits = {}
+    for metric, spec in r.get("limits", dict, {}).items():
+        if metric not in METRIC_NAMES:
+            raise ProfileError(f"{where}: unknown key 'limits.{metric}'; valid metrics: {', '.join(METRIC_NAMES)}")
+        if not isinstance(spec, dict):
+            raise ProfileError(f"{where}: key 'limits.{metric}' expects a table like {{ max = 1.0 }}, but got {spec!r}")
+        lr = _Reader(spec, where, f"limits.{metric}.")
+        lim = Limit(lr.get("min", float, None), lr.get("max", float, None), lr.get("abs", bool, False))
+        lr.finish()
+        if lim.min is None and lim.max is None:
+            raise ProfileError(f"{where}: key 'limits.{metric}' needs 'min' or 'max'")
+        limits[metric] = lim
+    r.finish()
+    return Profile(name, description, duration, controller, ref, load, limits, where)

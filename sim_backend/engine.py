@@ -1,0 +1,187 @@
+"""The closed loop as the DSP runs it: plant, sensors, current loop and a position controller, in chunks.
+
+:class:`Simulation` owns every state array; :meth:`Simulation.advance` runs a whole number of
+current-loop periods in one compiled call and returns the logged samples. Advancing in one chunk or
+in many gives the same numbers (the virtual device of the wire protocol relies on that).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from profiles import waveforms
+
+from . import cnftsmc, dsp, pid, plant
+from .params import SimParams
+
+CONTROLLERS = ("cnftsmc", "pid")
+
+# Logged channels: one row per logged current-loop period, at the device's time t_s.
+LOG_CHANNELS = (
+    "t_s",
+    "theta_s_ref_rad",
+    "theta_s_rad",  # flap encoder
+    "omega_s_rad_s",  # flap speed estimate
+    "theta_rad",  # motor encoder
+    "omega_rad_s",  # motor speed estimate
+    "i_q_a",  # sampled currents
+    "i_q_ref_a",
+    "i_d_a",
+    "u_q_v",  # voltage applied over this period
+    "u_d_v",
+    "gear_torque_nm",  # plant truth: T_L at the motor side
+    "load_torque_nm",  # T_s applied by the load simulator
+    "ctrl_a",  # CNFTSMC: s1; PID: motor-speed demand, rad/s
+    "ctrl_b",  # CNFTSMC: s2; PID: speed-PI integrator, A
+    "voltage_saturated",
+    "current_saturated",
+    "theta_s_true_rad",
+    "theta_true_rad",
+    "omega_s_true_rad_s",
+    "theta_s_ref_rate_rad_s",
+)
+COL = {name: i for i, name in enumerate(LOG_CHANNELS)}
+N_LOG = len(LOG_CHANNELS)
+CONTROLLER_TERMS = {"cnftsmc": ("s1", "s2"), "pid": ("omega_ref_rad_s", "speed_integrator_a")}
+
+
+@njit(cache=True)
+def _run(p, x, d, c, rng, work, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k0, n_periods, log, log_every):
+    """Advance ``n_periods`` current-loop periods from period index ``k0``; returns rows logged."""
+    t_i = 1.0 / p.current_loop_hz
+    n_pos = int(round(p.current_loop_hz / p.position_loop_hz))
+    t_p = t_i * n_pos
+    n_sub = int(p.substeps)
+    h = t_i / n_sub
+    ref = np.zeros(4)
+    row = 0
+    for j in range(n_periods):
+        k = k0 + j
+        t = k * t_i
+        dsp.sample_sensors(p, x, d, rng)
+        waveforms.reference(ref_kind, ref_p, t, ref)
+        if k % n_pos == 0:
+            dsp.estimate_speeds(p, d, t_p)
+            if ctrl_kind == 0:
+                iq = cnftsmc.update(
+                    p, c, d[dsp.THETA_M], d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], d[dsp.I_Q], ref, t_p
+                )
+            else:
+                iq = pid.update(p, c, d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], ref, t_p)
+            dsp.set_current_reference(p, d, iq)
+        dsp.current_loop(p, d, t_i)
+        t_load = waveforms.load_torque(load_kind, load_p, t, x[plant.THETA_S])
+        if k % log_every == 0 and row < log.shape[0]:
+            r = log[row]
+            r[0] = t
+            r[1] = ref[0]
+            r[2] = d[dsp.THETA_S]
+            r[3] = d[dsp.OMEGA_S_HAT]
+            r[4] = d[dsp.THETA_M]
+            r[5] = d[dsp.OMEGA_HAT]
+            r[6] = d[dsp.I_Q]
+            r[7] = d[dsp.IQ_REF_ACTIVE]
+            r[8] = d[dsp.I_D]
+            r[9] = d[dsp.U_Q_APPLIED]
+            r[10] = d[dsp.U_D_APPLIED]
+            r[11] = plant.gear_torque(p, x)
+            r[12] = t_load
+            if ctrl_kind == 0:
+                r[13] = c[cnftsmc.S1]
+                r[14] = c[cnftsmc.S2]
+            else:
+                r[13] = c[pid.OMEGA_REF]
+                r[14] = c[pid.SPEED_INT]
+            r[15] = d[dsp.VOLT_SAT]
+            r[16] = d[dsp.CUR_SAT]
+            r[17] = x[plant.THETA_S]
+            r[18] = x[plant.THETA]
+            r[19] = x[plant.OMEGA_S]
+            r[20] = ref[1]
+            row += 1
+        u_d, u_q = plant.limit_voltage(d[dsp.U_D_APPLIED], d[dsp.U_Q_APPLIED], p.v_dc_v / math.sqrt(3.0))
+        for i in range(n_sub):
+            if load_kind == 2 and i > 0:  # the hinge spring follows the flap within the period
+                t_load = waveforms.load_torque(load_kind, load_p, t + i * h, x[plant.THETA_S])
+            plant.rk4_step(p, x, u_d, u_q, t_load, True, h, work)
+        dsp.end_period(d)
+    return row
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What to run: reference and load as kind codes plus parameter arrays (a profile's upload)."""
+
+    reference_kind: int
+    reference_params: np.ndarray
+    load_kind: int = 0
+    load_params: np.ndarray = field(default_factory=lambda: np.zeros(waveforms.MAX_PARAMS))
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Logged samples of a run; ``data[name]`` for any of LOG_CHANNELS."""
+
+    data: dict[str, np.ndarray]
+    params: SimParams
+    controller: str
+    sample_rate_hz: float
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.data[name]
+
+    def save_npz(self, path: str) -> None:
+        np.savez_compressed(path, controller=self.controller, sample_rate_hz=self.sample_rate_hz, **self.data)
+
+
+class Simulation:
+    """One closed-loop run, advanced period by period; deterministic for given params and scenario."""
+
+    def __init__(self, params: SimParams, controller: str, scenario: Scenario, log_every: int = 1):
+        if controller not in CONTROLLERS:
+            from .errors import ParameterError
+
+            raise ParameterError(f"expected controller one of {', '.join(CONTROLLERS)}, but got '{controller}'")
+        params.validate()
+        self.params = params
+        self.controller = controller
+        self.scenario = scenario
+        self.log_every = int(log_every)
+        self._p = params.kernel_tuple()
+        self._x = plant.new_state()
+        self._d = dsp.new_state()
+        self._c = cnftsmc.new_state() if controller == "cnftsmc" else pid.new_state()
+        self._rng = dsp.new_rng(params.noise_seed)
+        self._work = plant.new_work()
+        self._ctrl_kind = CONTROLLERS.index(controller)
+        self.period_index = 0
+
+    @property
+    def current_period_s(self) -> float:
+        return 1.0 / self.params.current_loop_hz
+
+    def periods_for(self, duration_s: float) -> int:
+        return int(round(duration_s * self.params.current_loop_hz))
+
+    def advance(self, n_periods: int) -> np.ndarray:
+        """Run ``n_periods`` current-loop periods; returns the logged rows, shape (rows, N_LOG)."""
+        first = self.period_index
+        n_rows = len(range(-first % self.log_every, n_periods, self.log_every))
+        log = np.empty((n_rows, N_LOG))
+        s = self.scenario
+        rows = _run(
+            self._p, self._x, self._d, self._c, self._rng, self._work, self._ctrl_kind,
+            s.reference_kind, s.reference_params, s.load_kind, s.load_params,
+            first, n_periods, log, self.log_every,
+        )
+        self.period_index += n_periods
+        return log[:rows]
+
+    def run(self, duration_s: float) -> SimResult:
+        log = self.advance(self.periods_for(duration_s))
+        data = {name: log[:, i].copy() for i, name in enumerate(LOG_CHANNELS)}
+        return SimResult(data, self.params, self.controller, self.params.current_loop_hz / self.log_every)

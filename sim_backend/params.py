@@ -1,0 +1,228 @@
+"""The one typed parameter set of the simulation: plant, inverter, sensors, loops and both controllers.
+
+Defaults are the paper's Table 1 and section 4 (with the unit corrections of docs/PAPER.md); every
+value is overridable by name (``--set k_t_nm_per_rad=150``). The numeric kernel receives the same
+values as a flat NamedTuple built by :func:`SimParams.kernel_tuple`, so there is one list of names.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+from .errors import ParameterError
+
+
+def _p(default, unit: str, doc: str, group: str, choices: tuple[str, ...] | None = None):
+    meta = {"unit": unit, "doc": doc, "group": group}
+    if choices is not None:
+        meta["choices"] = choices
+    return field(default=default, metadata=meta)
+
+
+# Option values of the string parameters, in the order of their integer code in the kernel.
+DERIVATIVE_SCHEMES = ("model", "command_filter", "difference")
+VIRTUAL_CONTROLS = ("paper", "inverse")
+
+
+@dataclass(frozen=True)
+class SimParams:
+    # --- PMSM, eq. (1), Table 1
+    pole_pairs: float = _p(5.0, "-", "number of pole pairs p", "plant")
+    flux_wb: float = _p(0.143, "Wb", "permanent-magnet flux linkage phi_f", "plant")
+    j_motor_kgm2: float = _p(2.8e-4, "kg·m²", "rotor inertia J", "plant")
+    b_motor_nms_per_rad: float = _p(1.0e-4, "N·m·s/rad", "rotor viscous friction B", "plant")
+    r_ohm: float = _p(1.73, "Ω", "stator resistance R", "plant")
+    l_h: float = _p(7.0e-3, "H", "stator inductance L (L_d = L_q)", "plant")
+    # --- flap and gear, eqs. (2)-(3)
+    j_flap_kgm2: float = _p(0.4, "kg·m²", "flap inertia J_s", "plant")
+    b_flap_nms_per_rad: float = _p(0.12, "N·m·s/rad", "flap viscous friction B_s", "plant")
+    gear_ratio: float = _p(30.0, "-", "gear reduction ratio eta", "plant")
+    k_t_nm_per_rad: float = _p(
+        160.0, "N·m/rad", "gear stiffness k_T at the motor side (Table 1 prints N·m/rad/s: a typo)", "plant"
+    )
+    alpha_rad: float = _p(0.02, "rad", "half backlash width alpha at the motor side (2·alpha = 0.04 rad)", "plant")
+    gear_damping_nms_per_rad: float = _p(
+        0.0, "N·m·s/rad", "contact damping of the gear mesh (not in the paper; 0 = the paper's eq. (3))", "plant"
+    )
+    # --- inverter and drive limits
+    v_dc_v: float = _p(270.0, "V", "DC-link voltage; the averaged inverter limits |u_dq| to V_dc/sqrt(3)", "inverter")
+    i_max_a: float = _p(
+        13.0, "A", "current limit on i_q*: 3x the rated current 4.38 A (4.7 N·m / 1.5·p·phi_f)", "inverter"
+    )
+    # --- sensors as the DSP sees them
+    enc_motor_counts: float = _p(16384.0, "counts/rev", "motor encoder: 4096 lines x4 on the DSP's eQEP", "sensors")
+    enc_flap_counts: float = _p(131072.0, "counts/rev", "flap encoder: 17-bit absolute", "sensors")
+    current_lsb_a: float = _p(0.01, "A", "current ADC resolution (12 bit over ±20 A)", "sensors")
+    current_noise_a: float = _p(0.0, "A", "standard deviation of white noise on the sampled currents", "sensors")
+    noise_seed: float = _p(1.0, "-", "seed of the sensor-noise generator (runs are deterministic)", "sensors")
+    speed_filter_hz: float = _p(
+        800.0, "Hz", "first-order filter on the encoder-difference speed estimates", "sensors"
+    )
+    # --- DSP timing
+    current_loop_hz: float = _p(10000.0, "Hz", "current-loop (PWM) rate", "timing")
+    position_loop_hz: float = _p(5000.0, "Hz", "position-loop rate; a divisor of current_loop_hz", "timing")
+    substeps: float = _p(5.0, "-", "plant RK4 steps per current-loop period (20 µs at 10 kHz)", "timing")
+    # --- current loops (PI with decoupling), tuned for 1 kHz bandwidth: kp = L·w_c, ki = R·w_c
+    cur_kp_v_per_a: float = _p(43.98, "V/A", "current PI proportional gain", "current_loop")
+    cur_ki_v_per_as: float = _p(10870.0, "V/(A·s)", "current PI integral gain", "current_loop")
+    # --- CNFTSMC, eqs. (8)-(14) corrected, paper section 4 values
+    smc_lambda1: float = _p(0.1, "s", "surface constant lambda_1 and time constant of the v1 filter", "cnftsmc")
+    smc_lambda2: float = _p(0.1, "s", "surface constant lambda_2 and time constant of the v2 filter", "cnftsmc")
+    smc_beta11: float = _p(10.0, "-", "beta_11", "cnftsmc")
+    smc_beta12: float = _p(0.4, "-", "beta_12", "cnftsmc")
+    smc_gamma11: float = _p(2.0, "-", "gamma_11", "cnftsmc")
+    smc_gamma12: float = _p(1.5, "-", "gamma_12 (1 < gamma_12 < 2)", "cnftsmc")
+    smc_beta21: float = _p(10.0, "-", "beta_21", "cnftsmc")
+    smc_beta22: float = _p(0.4, "-", "beta_22", "cnftsmc")
+    smc_gamma21: float = _p(2.0, "-", "gamma_21", "cnftsmc")
+    smc_gamma22: float = _p(1.5, "-", "gamma_22 (1 < gamma_22 < 2)", "cnftsmc")
+    smc_k1: float = _p(120.0, "1/s²", "k_1", "cnftsmc")
+    smc_k2: float = _p(400.0, "1/s²", "k_2", "cnftsmc")
+    smc_big_k1: float = _p(20.0, "rad/s²", "K_1 = k_d1 + k_l1 + k_n1", "cnftsmc")
+    smc_big_k2: float = _p(35.0, "rad/s²", "K_2 = k_d2 + k_l2 + k_n2", "cnftsmc")
+    smc_h: float = _p(200.0, "1/rad", "smooth degree h of the backlash model (4)", "cnftsmc")
+    smc_derivatives: str = _p(
+        "model",
+        "-",
+        "how sigma-dot and the derivatives of theta* are obtained: 'model' (accelerations from model (7),"
+        " theta*' by the chain rule), 'command_filter' (model accelerations, theta* through a second-order"
+        " filter) or 'difference' (filtered backward differences of the measurements)",
+        "cnftsmc",
+        DERIVATIVE_SCHEMES,
+    )
+    smc_virtual_control: str = _p(
+        "paper",
+        "-",
+        "theta* as eq. (9) ('paper', tau at the measured gap) or as eta·theta_s + T_f^-1(T*) ('inverse')",
+        "cnftsmc",
+        VIRTUAL_CONTROLS,
+    )
+    smc_sw1_limit_rad_s2: float = _p(
+        640.0, "rad/s²", "anti-windup: |theta_sw| limit, the flap acceleration the drive can reach at i_max"
+        " (eta·K_t·i_max/(J_s + eta²·J)); 0 = none, as printed in the paper", "cnftsmc"
+    )
+    smc_sw2_limit_rad_s2: float = _p(
+        50000.0, "rad/s²", "anti-windup: |i_qsw| limit, the motor acceleration K_t·i_max/J; 0 = none", "cnftsmc"
+    )
+    smc_motor_accel_measured: float = _p(
+        0.0, "-", "1: stage 2's motor acceleration from the sampled i_q through model (7); 0: from i_q* (the"
+        " design's i_q = i_q* assumption), which keeps the current loop's lag out of sigma2-dot", "cnftsmc"
+    )
+    smc_cmd_filter_hz: float = _p(150.0, "Hz", "natural frequency of the theta* command filter ('command_filter')", "cnftsmc")
+    smc_diff_filter_hz: float = _p(150.0, "Hz", "cut-off of the difference filters ('difference')", "cnftsmc")
+    # --- PID baseline: cascaded position (flap) -> speed (motor) -> current
+    pid_pos_kp_per_s: float = _p(40.0, "1/s", "position P gain: flap speed demand per rad of flap error", "pid")
+    pid_pos_ki_per_s2: float = _p(0.0, "1/s²", "position I gain (0: none; an I here drives a limit cycle)", "pid")
+    pid_pos_kd: float = _p(0.0, "-", "position D gain on the flap speed error", "pid")
+    pid_vel_ff: float = _p(1.0, "-", "velocity feed-forward of the reference rate (0..1)", "pid")
+    pid_speed_kp_as_per_rad: float = _p(0.15, "A·s/rad", "speed PI proportional gain (motor side)", "pid")
+    pid_speed_ki_a_per_rad: float = _p(6.0, "A/rad", "speed PI integral gain", "pid")
+    pid_speed_limit_rad_s: float = _p(200.0, "rad/s", "motor speed-demand limit (back-EMF reaches V_dc/sqrt(3) at 218 rad/s)", "pid")
+
+    # ---- derived quantities, in SI, used by several layers
+    @property
+    def torque_constant_nm_per_a(self) -> float:
+        return 1.5 * self.pole_pairs * self.flux_wb
+
+    @property
+    def v_max_v(self) -> float:
+        return self.v_dc_v / math.sqrt(3.0)
+
+    @property
+    def position_decimation(self) -> int:
+        return int(round(self.current_loop_hz / self.position_loop_hz))
+
+    def with_overrides(self, overrides: dict[str, object]) -> "SimParams":
+        """A copy with ``overrides`` (name -> value or string) applied and checked."""
+        known = {f.name: f for f in dataclasses.fields(self)}
+        changes: dict[str, object] = {}
+        for name, value in overrides.items():
+            if name not in known:
+                raise ParameterError(
+                    f"unknown parameter '{name}'; valid names: {', '.join(sorted(known))}"
+                )
+            changes[name] = _coerce(known[name], value)
+        new = dataclasses.replace(self, **changes)
+        new.validate()
+        return new
+
+    def validate(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, str):
+                continue
+            if not math.isfinite(value):
+                raise ParameterError(f"parameter '{f.name}' must be finite, but got {value!r}")
+        positive = [
+            "pole_pairs", "flux_wb", "j_motor_kgm2", "r_ohm", "l_h", "j_flap_kgm2", "gear_ratio",
+            "k_t_nm_per_rad", "v_dc_v", "i_max_a", "enc_motor_counts", "enc_flap_counts",
+            "current_loop_hz", "position_loop_hz", "substeps", "speed_filter_hz", "smc_lambda1",
+            "smc_lambda2", "smc_h", "smc_cmd_filter_hz", "smc_diff_filter_hz", "smc_beta12", "smc_beta22",
+        ]
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ParameterError(f"parameter '{name}' must be > 0, but got {getattr(self, name)!r}")
+        if self.alpha_rad < 0:
+            raise ParameterError(f"parameter 'alpha_rad' must be >= 0, but got {self.alpha_rad!r}")
+        ratio = self.current_loop_hz / self.position_loop_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ParameterError(
+                f"position_loop_hz must divide current_loop_hz, but got {self.position_loop_hz!r}"
+                f" for current_loop_hz {self.current_loop_hz!r}"
+            )
+        for g in ("smc_gamma12", "smc_gamma22"):
+            if not 1.0 < getattr(self, g) < 2.0:
+                raise ParameterError(f"parameter '{g}' must be in (1, 2), but got {getattr(self, g)!r}")
+
+    def kernel_tuple(self) -> "KernelParams":
+        """The flat numeric tuple the compiled kernel reads; string options become integer codes."""
+        values = []
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, str):
+                value = float(f.metadata["choices"].index(value))
+            values.append(float(value))
+        return KernelParams(*values)
+
+    @classmethod
+    def describe(cls) -> list[tuple[str, object, str, str, str]]:
+        """(name, default, unit, group, doc) for every parameter, for docs and ``--set`` help."""
+        return [
+            (f.name, f.default, f.metadata["unit"], f.metadata["group"], f.metadata["doc"])
+            for f in dataclasses.fields(cls)
+        ]
+
+
+def _coerce(f: dataclasses.Field, value: object) -> object:
+    choices = f.metadata.get("choices")
+    if choices is not None:
+        text = str(value)
+        if text not in choices:
+            raise ParameterError(
+                f"parameter '{f.name}' expects one of {', '.join(choices)}, but got '{text}'"
+            )
+        return text
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as err:
+        raise ParameterError(f"parameter '{f.name}' expects a number, but got '{value}'") from err
+
+
+# The kernel's view: one float per field, same names and order as SimParams.
+KernelParams = collections.namedtuple(
+    "KernelParams", [f.name for f in dataclasses.fields(SimParams)], module=__name__
+)
+
+
+def parse_assignments(items: list[str] | tuple[str, ...]) -> dict[str, str]:
+    """Parse ``NAME=VALUE`` strings as given to ``--set``."""
+    out: dict[str, str] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise ParameterError(f"expected NAME=VALUE, but got '{item}'")
+        out[name.strip()] = value.strip()
+    return out
