@@ -50,7 +50,7 @@ CONTROLLER_TERMS = {"cnftsmc": ("s1", "s2"), "pid": ("omega_ref_rad_s", "speed_i
 
 
 @njit(cache=True)
-def _run(p, x, d, c, rng, work, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k0, n_periods, log, log_every):
+def _run(p, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k0, n_periods, log, log_every):
     """Advance ``n_periods`` current-loop periods from period index ``k0``; returns rows logged."""
     t_i = 1.0 / p.current_loop_hz
     n_pos = int(round(p.current_loop_hz / p.position_loop_hz))
@@ -75,8 +75,8 @@ def _run(p, x, d, c, rng, work, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k
             dsp.set_current_reference(p, d, iq)
         dsp.current_loop(p, d, t_i)
         t_load = waveforms.load_torque(load_kind, load_p, t, x[plant.THETA_S])
-        if k % log_every == 0 and row < log.shape[0]:
-            r = log[row]
+        if k % log_every == 0 and row < log.shape[1]:
+            r = log[:, row]
             r[0] = t
             r[1] = ref[0]
             r[2] = d[dsp.THETA_S]
@@ -107,7 +107,7 @@ def _run(p, x, d, c, rng, work, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k
         for i in range(n_sub):
             if load_kind == 2 and i > 0:  # the hinge spring follows the flap within the period
                 t_load = waveforms.load_torque(load_kind, load_p, t + i * h, x[plant.THETA_S])
-            plant.rk4_step(p, x, u_d, u_q, t_load, True, h, work)
+            plant.rk4_step(p, x, u_d, u_q, t_load, True, h)
         dsp.end_period(d)
     return row
 
@@ -156,9 +156,9 @@ class Simulation:
         self._d = dsp.new_state()
         self._c = cnftsmc.new_state() if controller == "cnftsmc" else pid.new_state()
         self._rng = dsp.new_rng(params.noise_seed)
-        self._work = plant.new_work()
         self._ctrl_kind = CONTROLLERS.index(controller)
         self.period_index = 0
+        self.advance(0)  # load (or compile) the kernel now, so that start-up is not counted as run time
 
     @property
     def current_period_s(self) -> float:
@@ -168,20 +168,20 @@ class Simulation:
         return int(round(duration_s * self.params.current_loop_hz))
 
     def advance(self, n_periods: int) -> np.ndarray:
-        """Run ``n_periods`` current-loop periods; returns the logged rows, shape (rows, N_LOG)."""
+        """Run ``n_periods`` current-loop periods; returns the log, shape (N_LOG, rows), one row per channel."""
         first = self.period_index
         n_rows = len(range(-first % self.log_every, n_periods, self.log_every))
-        log = np.empty((n_rows, N_LOG))
+        log = np.empty((N_LOG, n_rows))
         s = self.scenario
         rows = _run(
-            self._p, self._x, self._d, self._c, self._rng, self._work, self._ctrl_kind,
+            self._p, self._x, self._d, self._c, self._rng, self._ctrl_kind,
             s.reference_kind, s.reference_params, s.load_kind, s.load_params,
             first, n_periods, log, self.log_every,
         )
         self.period_index += n_periods
-        return log[:rows]
+        return log[:, :rows]
 
     def run(self, duration_s: float) -> SimResult:
         log = self.advance(self.periods_for(duration_s))
-        data = {name: log[:, i].copy() for i, name in enumerate(LOG_CHANNELS)}
+        data = {name: log[i] for i, name in enumerate(LOG_CHANNELS)}
         return SimResult(data, self.params, self.controller, self.params.current_loop_hz / self.log_every)

@@ -26,21 +26,31 @@ def gear_torque(p, x):
     return t
 
 
+@njit(cache=True, inline="always")
+def _rhs(p, th, w, ths, ws, i_d, i_q, u_d, u_q, t_s_nm, inverter_on):
+    """dx/dt of eqs. (1)-(2) on scalars (kept in registers by the compiler)."""
+    delta = th - p.gear_ratio * ths
+    t_l = dead_zone_torque(delta, p.k_t_nm_per_rad, p.alpha_rad)
+    if t_l != 0.0 and p.gear_damping_nms_per_rad != 0.0:
+        t_l += p.gear_damping_nms_per_rad * (w - p.gear_ratio * ws)
+    we = p.pole_pairs * w
+    dw = (1.5 * p.pole_pairs * p.flux_wb * i_q - p.b_motor_nms_per_rad * w - t_l) / p.j_motor_kgm2
+    dws = (p.gear_ratio * t_l - p.b_flap_nms_per_rad * ws - t_s_nm) / p.j_flap_kgm2
+    if inverter_on:
+        did = (u_d - p.r_ohm * i_d + we * p.l_h * i_q) / p.l_h
+        diq = (u_q - p.r_ohm * i_q - we * p.l_h * i_d - we * p.flux_wb) / p.l_h
+    else:
+        did = 0.0
+        diq = 0.0
+    return w, dw, ws, dws, did, diq
+
+
 @njit(cache=True)
 def derivatives(p, x, u_d, u_q, t_s_nm, inverter_on, dx):
-    """dx/dt of eqs. (1)-(2). With the inverter off (switches open) the currents are held at zero."""
-    t_l = gear_torque(p, x)
-    we = p.pole_pairs * x[OMEGA]
-    dx[THETA] = x[OMEGA]
-    dx[OMEGA] = (1.5 * p.pole_pairs * p.flux_wb * x[I_Q] - p.b_motor_nms_per_rad * x[OMEGA] - t_l) / p.j_motor_kgm2
-    dx[THETA_S] = x[OMEGA_S]
-    dx[OMEGA_S] = (p.gear_ratio * t_l - p.b_flap_nms_per_rad * x[OMEGA_S] - t_s_nm) / p.j_flap_kgm2
-    if inverter_on:
-        dx[I_D] = (u_d - p.r_ohm * x[I_D] + we * p.l_h * x[I_Q]) / p.l_h
-        dx[I_Q] = (u_q - p.r_ohm * x[I_Q] - we * p.l_h * x[I_D] - we * p.flux_wb) / p.l_h
-    else:
-        dx[I_D] = 0.0
-        dx[I_Q] = 0.0
+    """dx/dt of eqs. (1)-(2) into ``dx``. With the inverter off (switches open) the currents stay zero."""
+    r = _rhs(p, x[0], x[1], x[2], x[3], x[4], x[5], u_d, u_q, t_s_nm, inverter_on)
+    for i in range(N_STATE):
+        dx[i] = r[i]
 
 
 @njit(cache=True)
@@ -54,25 +64,20 @@ def limit_voltage(u_d, u_q, v_max):
 
 
 @njit(cache=True)
-def rk4_step(p, x, u_d, u_q, t_s_nm, inverter_on, dt, work):
-    """Advance x in place by one RK4 step of dt; ``work`` is a (5, 6) scratch array."""
-    k1 = work[0]
-    k2 = work[1]
-    k3 = work[2]
-    k4 = work[3]
-    xt = work[4]
-    derivatives(p, x, u_d, u_q, t_s_nm, inverter_on, k1)
+def rk4_step(p, x, u_d, u_q, t_s_nm, inverter_on, dt):
+    """Advance x in place by one classical RK4 step of dt (inputs held over the step)."""
+    a0, a1, a2, a3, a4, a5 = x[0], x[1], x[2], x[3], x[4], x[5]
+    h2 = 0.5 * dt
+    k1 = _rhs(p, a0, a1, a2, a3, a4, a5, u_d, u_q, t_s_nm, inverter_on)
+    k2 = _rhs(p, a0 + h2 * k1[0], a1 + h2 * k1[1], a2 + h2 * k1[2], a3 + h2 * k1[3], a4 + h2 * k1[4],
+              a5 + h2 * k1[5], u_d, u_q, t_s_nm, inverter_on)
+    k3 = _rhs(p, a0 + h2 * k2[0], a1 + h2 * k2[1], a2 + h2 * k2[2], a3 + h2 * k2[3], a4 + h2 * k2[4],
+              a5 + h2 * k2[5], u_d, u_q, t_s_nm, inverter_on)
+    k4 = _rhs(p, a0 + dt * k3[0], a1 + dt * k3[1], a2 + dt * k3[2], a3 + dt * k3[3], a4 + dt * k3[4],
+              a5 + dt * k3[5], u_d, u_q, t_s_nm, inverter_on)
+    s = dt / 6.0
     for i in range(N_STATE):
-        xt[i] = x[i] + 0.5 * dt * k1[i]
-    derivatives(p, xt, u_d, u_q, t_s_nm, inverter_on, k2)
-    for i in range(N_STATE):
-        xt[i] = x[i] + 0.5 * dt * k2[i]
-    derivatives(p, xt, u_d, u_q, t_s_nm, inverter_on, k3)
-    for i in range(N_STATE):
-        xt[i] = x[i] + dt * k3[i]
-    derivatives(p, xt, u_d, u_q, t_s_nm, inverter_on, k4)
-    for i in range(N_STATE):
-        x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        x[i] += s * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     if not inverter_on:
         x[I_D] = 0.0
         x[I_Q] = 0.0
@@ -81,6 +86,3 @@ def rk4_step(p, x, u_d, u_q, t_s_nm, inverter_on, dt, work):
 def new_state() -> np.ndarray:
     return np.zeros(N_STATE)
 
-
-def new_work() -> np.ndarray:
-    return np.zeros((5, N_STATE))
