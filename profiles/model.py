@@ -175,6 +175,8 @@ def _waveform(table: dict, where: str, section: str, params: dict, defaults: dic
     kind = r.get("kind", str)
     if kind not in params:
         raise ProfileError(f"{where}: key '{section}.kind' expects one of {', '.join(params)}, but got '{kind}'")
+    r.used.update(params[kind])
+    r.finish()  # a misspelt key is reported as unknown before it is reported as missing
     values = {}
     for name in params[kind]:
         values[name] = r.get(name, float, defaults.get(kind, {}).get(name, ...))
