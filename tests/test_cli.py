@@ -72,3 +72,14 @@ def test_bad_input_is_one_line_and_exit_2(args, words):
     for w in words:
         assert w in lines[0]
     assert "Traceback" not in res.output
+
+
+def test_parameters_doc_is_in_step_with_the_code():
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    spec = importlib.util.spec_from_file_location("params_doc", root / "scripts" / "params_doc.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert (root / "docs" / "PARAMETERS.md").read_text() == mod.render(), "run: python scripts/params_doc.py > docs/PARAMETERS.md"
