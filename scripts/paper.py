@@ -67,9 +67,12 @@ def main() -> None:
             runs[prof_name, ctrl] = run_profile(prof, SimParams(), ctrl)
 
     # Figs. 4-5: phase trajectories of the step; Fig. 6-7: tracking and tracking error
-    fig, axs = plt.subplots(1, 2, figsize=(11, 4.5))
+    fig, axs = plt.subplots(1, 3, figsize=(16, 4.5))
     phase_plane(axs[0], runs["step", "pid"].result, "Fig. 4 analogue: phase trajectory, PID")
-    phase_plane(axs[1], runs["step", "cnftsmc"].result, "Fig. 5 analogue: phase trajectory, CNFTSMC")
+    r = runs["step", "pid"].result
+    hold = r["t_s"] >= 0.5 * r["t_s"][-1]
+    phase_plane(axs[1], {k: v[hold] for k, v in r.data.items()}, "PID, second half of the run (zoom): limit cycle")
+    phase_plane(axs[2], runs["step", "cnftsmc"].result, "Fig. 5 analogue: phase trajectory, CNFTSMC")
     fig.tight_layout()
     fig.savefig(out / "fig4-5_phase_step.png", dpi=110)
     for prof_name, figno in (("step", "6-7"), ("sinusoid", "8-11")):
