@@ -62,6 +62,7 @@ def test_set_overrides_a_parameter():
         (("sim", "step", "--set", "oops"), ["NAME=VALUE"]),
         (("sim", "no-such-profile"), ["no profile 'no-such-profile'"]),
         (("sim", "step", "--duration", "-1"), ["duration"]),
+        (("sim", "step", "--save", "/no/such/dir/run.npz"), ["cannot write", "/no/such/dir/run.npz"]),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, words):

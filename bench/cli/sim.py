@@ -10,6 +10,7 @@ from profiles import model
 from sim_backend.engine import CONTROLLERS
 from sim_backend.params import SimParams, parse_assignments
 
+from ..errors import BenchError
 from ..simrun import SimOutcome, run_profile
 
 
@@ -55,7 +56,11 @@ def sim(profile: str, controller: str | None, assignments: tuple[str, ...], dura
     params = SimParams().with_overrides(parse_assignments(assignments))
     outcome = run_profile(prof, params, controller)
     if save:
-        outcome.result.save_npz(save)
+        save = save if save.endswith(".npz") else save + ".npz"  # numpy would append it silently
+        try:
+            outcome.result.save_npz(save)
+        except OSError as err:
+            raise BenchError(f"cannot write '{save}': {err.strerror or err}; choose a writable path for --save") from err
     if as_json:
         click.echo(json.dumps(outcome.as_json()))
     else:
