@@ -6,6 +6,7 @@ naming the key and the file. Built-in profiles live in ``profiles/builtin/NAME.t
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -18,7 +19,7 @@ from . import waveforms
 from .errors import ProfileError
 
 BUILTIN_DIR = Path(__file__).resolve().parent / "builtin"
-CONTROLLERS = ("cnftsmc", "pid")
+CONTROLLERS = ("cnftsmc", "pid")  # the position controllers the DSP (and sim_backend) implement; order is the code
 
 # Metric names a profile may put limits on (bench/metrics.py computes them).
 METRIC_NAMES = (
@@ -86,13 +87,7 @@ class Profile:
     def with_duration(self, duration_s: float) -> "Profile":
         if not (duration_s > 0 and math.isfinite(duration_s)):
             raise ProfileError(f"expected a duration > 0 s, but got {duration_s!r}")
-        return _replace(self, duration_s=duration_s)
-
-
-def _replace(profile: Profile, **changes: Any) -> Profile:
-    import dataclasses
-
-    return dataclasses.replace(profile, **changes)
+        return dataclasses.replace(self, duration_s=duration_s)
 
 
 # Optional parameters per kind and their defaults; every other listed parameter is required.

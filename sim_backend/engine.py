@@ -14,11 +14,10 @@ import numpy as np
 from numba import njit
 
 from profiles import waveforms
+from profiles.model import CONTROLLERS
 
 from . import cnftsmc, dsp, pid, plant
 from .params import SimParams
-
-CONTROLLERS = ("cnftsmc", "pid")
 
 # Logged channels: one row per logged current-loop period, at the device's time t_s.
 LOG_CHANNELS = (

@@ -46,14 +46,6 @@ def _rhs(p, th, w, ths, ws, i_d, i_q, u_d, u_q, t_s_nm, inverter_on):
 
 
 @njit(cache=True)
-def derivatives(p, x, u_d, u_q, t_s_nm, inverter_on, dx):
-    """dx/dt of eqs. (1)-(2) into ``dx``. With the inverter off (switches open) the currents stay zero."""
-    r = _rhs(p, x[0], x[1], x[2], x[3], x[4], x[5], u_d, u_q, t_s_nm, inverter_on)
-    for i in range(N_STATE):
-        dx[i] = r[i]
-
-
-@njit(cache=True)
 def limit_voltage(u_d, u_q, v_max):
     """Averaged inverter: the dq voltage vector is limited to the circle |u| <= v_max (scaled)."""
     mag = math.sqrt(u_d * u_d + u_q * u_q)

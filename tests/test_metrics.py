@@ -81,3 +81,11 @@ def test_compute_gives_null_for_metrics_that_do_not_apply():
     assert m["overshoot_pct"] == 0.0
     assert m["steady_state_error_rad"] == pytest.approx(0.0, abs=1e-6)
     assert m["limit_cycle_rad"] < 1e-6
+
+
+def test_profile_limit_names_are_the_metrics():
+    import dataclasses
+
+    from profiles.model import METRIC_NAMES
+
+    assert METRIC_NAMES == tuple(f.name for f in dataclasses.fields(metrics.Metrics))
