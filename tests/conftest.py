@@ -1,6 +1,5 @@
 """Shared fixtures; hardware tests are opt-in with --hardware and skip otherwise."""
 
-import os
 
 import pytest
 from hypothesis import settings
@@ -9,7 +8,6 @@ from hypothesis import settings
 settings.register_profile("bench", deadline=None)
 settings.load_profile("bench")
 
-os.environ.setdefault("RERUN", "off")
 
 
 def pytest_addoption(parser):
