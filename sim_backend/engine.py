@@ -45,7 +45,6 @@ LOG_CHANNELS = (
 )
 COL = {name: i for i, name in enumerate(LOG_CHANNELS)}
 N_LOG = len(LOG_CHANNELS)
-CONTROLLER_TERMS = {"cnftsmc": ("s1", "s2"), "pid": ("omega_ref_rad_s", "speed_integrator_a")}
 
 
 @njit(cache=True)

@@ -16,23 +16,25 @@ THETA, OMEGA, THETA_S, OMEGA_S, I_D, I_Q = range(6)
 N_STATE = 6
 
 
+@njit(cache=True, inline="always")
+def _gear_torque(p, th, w, ths, ws):
+    """Torque T_L through the gear at the motor side, eq. (3), plus optional mesh damping in contact."""
+    t = dead_zone_torque(th - p.gear_ratio * ths, p.k_t_nm_per_rad, p.alpha_rad)
+    if t != 0.0 and p.gear_damping_nms_per_rad != 0.0:
+        t += p.gear_damping_nms_per_rad * (w - p.gear_ratio * ws)
+    return t
+
+
 @njit(cache=True)
 def gear_torque(p, x):
-    """Torque T_L through the gear at the motor side, eq. (3), plus optional mesh damping in contact."""
-    delta = x[THETA] - p.gear_ratio * x[THETA_S]
-    t = dead_zone_torque(delta, p.k_t_nm_per_rad, p.alpha_rad)
-    if t != 0.0 and p.gear_damping_nms_per_rad != 0.0:
-        t += p.gear_damping_nms_per_rad * (x[OMEGA] - p.gear_ratio * x[OMEGA_S])
-    return t
+    """T_L for the state vector x (what the engine logs as plant truth)."""
+    return _gear_torque(p, x[THETA], x[OMEGA], x[THETA_S], x[OMEGA_S])
 
 
 @njit(cache=True, inline="always")
 def _rhs(p, th, w, ths, ws, i_d, i_q, u_d, u_q, t_s_nm, inverter_on):
     """dx/dt of eqs. (1)-(2) on scalars (kept in registers by the compiler)."""
-    delta = th - p.gear_ratio * ths
-    t_l = dead_zone_torque(delta, p.k_t_nm_per_rad, p.alpha_rad)
-    if t_l != 0.0 and p.gear_damping_nms_per_rad != 0.0:
-        t_l += p.gear_damping_nms_per_rad * (w - p.gear_ratio * ws)
+    t_l = _gear_torque(p, th, w, ths, ws)
     we = p.pole_pairs * w
     dw = (1.5 * p.pole_pairs * p.flux_wb * i_q - p.b_motor_nms_per_rad * w - t_l) / p.j_motor_kgm2
     dws = (p.gear_ratio * t_l - p.b_flap_nms_per_rad * ws - t_s_nm) / p.j_flap_kgm2
