@@ -48,10 +48,14 @@ N_LOG = len(LOG_CHANNELS)
 
 
 @njit(cache=True)
-def _run(p, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k0, n_periods, log, log_every):
-    """Advance ``n_periods`` current-loop periods from period index ``k0``; returns rows logged."""
-    t_i = 1.0 / p.current_loop_hz
-    n_pos = int(round(p.current_loop_hz / p.position_loop_hz))
+def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k0, n_periods, log, log_every):
+    """Advance ``n_periods`` current-loop periods from period index ``k0``; returns rows logged.
+
+    ``p``: the simulated hardware (plant, sensors, inverter); ``m``: the parameters the DSP holds
+    (timing, gains, and the plant model its controller uses).
+    """
+    t_i = 1.0 / m.current_loop_hz
+    n_pos = int(round(m.current_loop_hz / m.position_loop_hz))
     t_p = t_i * n_pos
     n_sub = int(p.substeps)
     h = t_i / n_sub
@@ -63,15 +67,15 @@ def _run(p, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k0, n_p
         dsp.sample_sensors(p, x, d, rng)
         waveforms.reference(ref_kind, ref_p, t, ref)
         if k % n_pos == 0:
-            dsp.estimate_speeds(p, d, t_p)
+            dsp.estimate_speeds(m, d, t_p)
             if ctrl_kind == 0:
                 iq = cnftsmc.update(
-                    p, c, d[dsp.THETA_M], d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], d[dsp.I_Q], ref, t_p
+                    m, c, d[dsp.THETA_M], d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], d[dsp.I_Q], ref, t_p
                 )
             else:
-                iq = pid.update(p, c, d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], ref, t_p)
-            dsp.set_current_reference(p, d, iq)
-        dsp.current_loop(p, d, t_i)
+                iq = pid.update(m, c, d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], ref, t_p)
+            dsp.set_current_reference(m, d, iq)
+        dsp.current_loop(m, d, t_i)
         t_load = waveforms.load_torque(load_kind, load_p, t, x[plant.THETA_S])
         if k % log_every == 0 and row < log.shape[1]:
             r = log[:, row]
@@ -139,7 +143,11 @@ class SimResult:
 class Simulation:
     """One closed-loop run, advanced period by period; deterministic for given params and scenario."""
 
-    def __init__(self, params: SimParams, controller: str, scenario: Scenario, log_every: int = 1):
+    def __init__(
+        self, params: SimParams, controller: str, scenario: Scenario, log_every: int = 1,
+        dsp_params: SimParams | None = None,
+    ):
+        """``params``: the simulated hardware; ``dsp_params``: what the DSP holds (default: ``params.dsp_view()``)."""
         if controller not in CONTROLLERS:
             from .errors import ParameterError
 
@@ -149,7 +157,11 @@ class Simulation:
         self.controller = controller
         self.scenario = scenario
         self.log_every = int(log_every)
+        self.dsp_params = params.dsp_view() if dsp_params is None else dsp_params
         self._p = params.kernel_tuple()
+        self._m = self.dsp_params.kernel_tuple()
+        self.load_kind = scenario.load_kind
+        self.load_params = scenario.load_params
         self._x = plant.new_state()
         self._d = dsp.new_state()
         self._c = cnftsmc.new_state() if controller == "cnftsmc" else pid.new_state()
@@ -160,10 +172,10 @@ class Simulation:
 
     @property
     def current_period_s(self) -> float:
-        return 1.0 / self.params.current_loop_hz
+        return 1.0 / self.dsp_params.current_loop_hz
 
     def periods_for(self, duration_s: float) -> int:
-        return int(round(duration_s * self.params.current_loop_hz))
+        return int(round(duration_s * self.dsp_params.current_loop_hz))
 
     def advance(self, n_periods: int) -> np.ndarray:
         """Run ``n_periods`` current-loop periods; returns the log, shape (N_LOG, rows), one row per channel."""
@@ -172,14 +184,19 @@ class Simulation:
         log = np.empty((N_LOG, n_rows))
         s = self.scenario
         rows = _run(
-            self._p, self._x, self._d, self._c, self._rng, self._ctrl_kind,
-            s.reference_kind, s.reference_params, s.load_kind, s.load_params,
+            self._p, self._m, self._x, self._d, self._c, self._rng, self._ctrl_kind,
+            s.reference_kind, s.reference_params, self.load_kind, self.load_params,
             first, n_periods, log, self.log_every,
         )
         self.period_index += n_periods
         return log[:, :rows]
 
+    def set_load(self, kind: int, params: np.ndarray) -> None:
+        """Change the load torque from the next period on (a load simulator that stops or faults)."""
+        self.load_kind = int(kind)
+        self.load_params = params
+
     def run(self, duration_s: float) -> SimResult:
         log = self.advance(self.periods_for(duration_s))
         data = {name: log[i] for i, name in enumerate(LOG_CHANNELS)}
-        return SimResult(data, self.params, self.controller, self.params.current_loop_hz / self.log_every)
+        return SimResult(data, self.params, self.controller, self.dsp_params.current_loop_hz / self.log_every)

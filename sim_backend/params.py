@@ -12,11 +12,14 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from .errors import ParameterError
 
 
-def _p(default, unit: str, doc: str, group: str, choices: tuple[str, ...] | None = None):
-    meta = {"unit": unit, "doc": doc, "group": group}
+def _p(default, unit: str, doc: str, group: str, choices: tuple[str, ...] | None = None, dsp: bool = True):
+    # dsp: the DSP holds this value (a wire parameter, float32); False: a property of the simulated hardware.
+    meta = {"unit": unit, "doc": doc, "group": group, "dsp": dsp}
     if choices is not None:
         meta["choices"] = choices
     return field(default=default, metadata=meta)
@@ -45,7 +48,8 @@ class SimParams:
     )
     alpha_rad: float = _p(0.02, "rad", "half backlash width alpha at the motor side (2·alpha = 0.04 rad)", "plant")
     gear_damping_nms_per_rad: float = _p(
-        0.0, "N·m·s/rad", "contact damping of the gear mesh (not in the paper; 0 = the paper's eq. (3))", "plant"
+        0.0, "N·m·s/rad", "contact damping of the gear mesh (not in the paper; 0 = the paper's eq. (3))", "plant",
+        dsp=False,
     )
     # --- inverter and drive limits
     v_dc_v: float = _p(270.0, "V", "DC-link voltage; the averaged inverter limits |u_dq| to V_dc/sqrt(3)", "inverter")
@@ -53,18 +57,18 @@ class SimParams:
         13.0, "A", "current limit on i_q*: 3x the rated current 4.38 A (4.7 N·m / 1.5·p·phi_f)", "inverter"
     )
     # --- sensors as the DSP sees them
-    enc_motor_counts: float = _p(16384.0, "counts/rev", "motor encoder: 4096 lines x4 on the DSP's eQEP", "sensors")
-    enc_flap_counts: float = _p(131072.0, "counts/rev", "flap encoder: 17-bit absolute", "sensors")
-    current_lsb_a: float = _p(0.01, "A", "current ADC resolution (12 bit over ±20 A)", "sensors")
-    current_noise_a: float = _p(0.0, "A", "standard deviation of white noise on the sampled currents", "sensors")
-    noise_seed: float = _p(1.0, "-", "seed of the sensor-noise generator (runs are deterministic)", "sensors")
+    enc_motor_counts: float = _p(16384.0, "counts/rev", "motor encoder: 4096 lines x4 on the DSP's eQEP", "sensors", dsp=False)
+    enc_flap_counts: float = _p(131072.0, "counts/rev", "flap encoder: 17-bit absolute", "sensors", dsp=False)
+    current_lsb_a: float = _p(0.01, "A", "current ADC resolution (12 bit over ±20 A)", "sensors", dsp=False)
+    current_noise_a: float = _p(0.0, "A", "standard deviation of white noise on the sampled currents", "sensors", dsp=False)
+    noise_seed: float = _p(1.0, "-", "seed of the sensor-noise generator (runs are deterministic)", "sensors", dsp=False)
     speed_filter_hz: float = _p(
         800.0, "Hz", "first-order filter on the encoder-difference speed estimates", "sensors"
     )
     # --- DSP timing
     current_loop_hz: float = _p(10000.0, "Hz", "current-loop (PWM) rate", "timing")
     position_loop_hz: float = _p(5000.0, "Hz", "position-loop rate; a divisor of current_loop_hz", "timing")
-    substeps: float = _p(5.0, "-", "plant RK4 steps per current-loop period (20 µs at 10 kHz)", "timing")
+    substeps: float = _p(5.0, "-", "plant RK4 steps per current-loop period (20 µs at 10 kHz)", "timing", dsp=False)
     # --- current loops (PI with decoupling), tuned for 1 kHz bandwidth: kp = L·w_c, ki = R·w_c
     cur_kp_v_per_a: float = _p(43.98, "V/A", "current PI proportional gain", "current_loop")
     cur_ki_v_per_as: float = _p(10870.0, "V/(A·s)", "current PI integral gain", "current_loop")
@@ -149,6 +153,48 @@ class SimParams:
         new.validate()
         return new
 
+    @classmethod
+    def dsp_names(cls) -> tuple[str, ...]:
+        """The parameters the DSP holds (and the wire protocol carries), in declaration order."""
+        return tuple(f.name for f in dataclasses.fields(cls) if f.metadata["dsp"])
+
+    def dsp_values(self) -> dict[str, float]:
+        """The DSP's parameters as the wire carries them: floats, options as their integer code."""
+        out = {}
+        for f in dataclasses.fields(self):
+            if f.metadata["dsp"]:
+                value = getattr(self, f.name)
+                out[f.name] = float(f.metadata["choices"].index(value)) if isinstance(value, str) else float(value)
+        return out
+
+    def with_dsp_values(self, values: dict[str, float]) -> "SimParams":
+        """A copy holding DSP values as received over the wire (option codes become their names)."""
+        known = {f.name: f for f in dataclasses.fields(self)}
+        changes: dict[str, object] = {}
+        for name, value in values.items():
+            f = known.get(name)
+            if f is None or not f.metadata["dsp"]:
+                raise ParameterError(f"'{name}' is not a DSP parameter; DSP parameters: {', '.join(self.dsp_names())}")
+            choices = f.metadata.get("choices")
+            if choices is not None:
+                code = int(value)
+                if code != value or not 0 <= code < len(choices):
+                    raise ParameterError(f"parameter '{name}' expects a code 0..{len(choices) - 1}, but got {value!r}")
+                changes[name] = choices[code]
+            else:
+                changes[name] = float(value)
+        new = dataclasses.replace(self, **changes)
+        new.validate()
+        return new
+
+    def dsp_view(self) -> "SimParams":
+        """What the DSP holds: every DSP parameter rounded to float32, the F28335's FPU precision.
+
+        The simulation's controller reads these, its plant the exact values; a virtual DSP that
+        received the same parameters over the wire holds bit-for-bit the same numbers.
+        """
+        return self.with_dsp_values({n: _f32(v) for n, v in self.dsp_values().items()})
+
     def validate(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
@@ -194,6 +240,10 @@ class SimParams:
             (f.name, f.default, f.metadata["unit"], f.metadata["group"], f.metadata["doc"])
             for f in dataclasses.fields(cls)
         ]
+
+
+def _f32(value: float) -> float:
+    return float(np.float32(value))
 
 
 def _coerce(f: dataclasses.Field, value: object) -> object:

@@ -1,0 +1,73 @@
+"""The message catalogue: the DBC file, its node and message names, and the enumerations it defines.
+
+``drivers/ema_bench.dbc`` is the one definition of the wire protocol (docs/protocol.md describes
+it). Enumerations are built from the DBC's value descriptions, and parameter indices from its value
+tables, so that no second copy of a number lives in Python.
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+from pathlib import Path
+
+import cantools
+
+DBC_PATH = Path(__file__).resolve().parent / "ema_bench.dbc"
+
+# Node numbers as carried by ABORT.abort_source, and the message-name prefix of each device.
+NODE_HOST, NODE_EMA, NODE_LOAD_SIM = 0, 1, 2
+PREFIX = {NODE_EMA: "EMA", NODE_LOAD_SIM: "LOAD"}
+
+
+@functools.cache
+def database() -> cantools.database.can.Database:
+    """The DBC, loaded once per process (strict: overlapping signals are an error)."""
+    return cantools.database.load_file(str(DBC_PATH), strict=True)
+
+
+def protocol_version() -> tuple[int, int]:
+    """(major, minor) from the DBC's VERSION line, e.g. ``VERSION "ema-bench 1.0"``."""
+    text = database().version or ""
+    major, _, minor = text.rpartition(" ")[2].partition(".")
+    return int(major), int(minor)
+
+
+def _choices(message: str, signal: str) -> dict[int, str]:
+    sig = database().get_message_by_name(message).get_signal_by_name(signal)
+    return {int(k): str(v) for k, v in (sig.choices or {}).items()}
+
+
+def _enum(name: str, message: str, signal: str) -> type[enum.IntEnum]:
+    return enum.IntEnum(name, {v.upper(): k for k, v in _choices(message, signal).items()})
+
+
+State = _enum("State", "EMA_STATUS", "state")
+Fault = _enum("Fault", "EMA_STATUS", "fault_code")
+StopCause = _enum("StopCause", "EMA_STATUS", "stop_cause")
+DeviceType = _enum("DeviceType", "EMA_IDENTITY", "device_type")
+Command = _enum("Command", "EMA_COMMAND", "command")
+CommandStatus = _enum("CommandStatus", "EMA_CMD_ACK", "cmd_status")
+AccessStatus = _enum("AccessStatus", "EMA_PARAM_VALUE", "param_status")
+ParamOp = _enum("ParamOp", "EMA_PARAM_VALUE", "param_op")
+ProfileField = _enum("ProfileField", "EMA_PROFILE_SET", "profile_field")
+AbortReason = _enum("AbortReason", "ABORT", "abort_reason")
+HostState = _enum("HostState", "HOST_HEARTBEAT", "host_state")
+
+PROFILE_PARAM_FIELDS = tuple(f for f in ProfileField if f.name.startswith("PARAM_"))
+
+
+@functools.cache
+def parameter_table(node: int) -> dict[str, int]:
+    """Parameter name -> index for a device (the DBC's EmaParameters / LoadSimParameters tables)."""
+    table = {NODE_EMA: "EmaParameters", NODE_LOAD_SIM: "LoadSimParameters"}[node]
+    return {str(name): int(index) for index, name in database().dbc.value_tables[table].items()}
+
+
+def message_name(node: int, suffix: str) -> str:
+    """``message_name(NODE_EMA, "STATUS")`` -> ``"EMA_STATUS"``."""
+    return f"{PREFIX[node]}_{suffix}"
+
+
+def frame_id(name: str) -> int:
+    return database().get_message_by_name(name).frame_id

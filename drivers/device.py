@@ -1,0 +1,440 @@
+"""What the host does with any device on the wire: identify, parameters, profile, arm, start, abort, heartbeat.
+
+:class:`DeviceClient` holds what the EMA and the load simulator share (their message sets have the
+same shape, under the prefixes ``EMA_`` and ``LOAD_``); :mod:`drivers.ema` and
+:mod:`drivers.loadsim` add each one's telemetry. Requests wait for their reply with a timeout;
+a refusal is a :class:`DeviceError` naming the device's reason, a wrong readback a
+:class:`ProtocolError`.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import queue
+import struct
+import threading
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Callable, NamedTuple
+
+from . import catalogue
+from .catalogue import (
+    AbortReason, AccessStatus, Command, CommandStatus, DeviceType, Fault, HostState, ParamOp, ProfileField, State,
+    StopCause,
+)
+from .errors import DeviceError, DeviceTimeoutError, DriverError, ProtocolError, TransportError
+from .link import Link
+from .telemetry import SampleAssembler
+from .transport import Frame, Transport
+
+PIPELINE_WINDOW = 8  # requests in flight at once: well inside a DSP's receive mailboxes
+
+
+@dataclass(frozen=True)
+class Identity:
+    device_type: DeviceType
+    protocol: tuple[int, int]
+    hw_revision: int
+    serial_number: int
+
+
+@dataclass(frozen=True)
+class Status:
+    state: State
+    fault: Fault
+    firmware: tuple[int, int, int]
+    boot_counter: int
+    stop_cause: StopCause
+    host_time_ns: int
+
+    @property
+    def firmware_version(self) -> str:
+        return ".".join(str(v) for v in self.firmware)
+
+
+class DeviceEvent(NamedTuple):
+    """A state change, a fault, an abort seen on the bus, or trouble on the transport."""
+
+    kind: str  # "state", "fault", "abort", "transport", "heartbeat"
+    detail: str
+    host_time_ns: int
+
+
+def f32(value: float) -> float:
+    """``value`` as the device stores it (IEEE-754 single precision)."""
+    return struct.unpack("<f", struct.pack("<f", value))[0]
+
+
+def _same_f32(a: float, b: float) -> bool:
+    return struct.pack("<f", a) == struct.pack("<f", b)
+
+
+class DeviceClient:
+    NODE: int = -1
+    DEVICE_TYPE: DeviceType
+    LABEL = "device"
+
+    def __init__(self, link: Link | Transport, *, timeout_s: float = 0.5, heartbeat_period_s: float = 0.05):
+        self._owns_link = isinstance(link, Transport)
+        self.link = Link(link) if isinstance(link, Transport) else link
+        self.timeout_s = timeout_s
+        self.heartbeat_period_s = heartbeat_period_s
+        self.identity: Identity | None = None
+        self.status: Status | None = None
+        self.host_state = HostState.IDLE
+        self.parameter_index = catalogue.parameter_table(self.NODE)
+        self._names_by_index = {i: n for n, i in self.parameter_index.items()}
+        self._boxes = {s: queue.SimpleQueue() for s in ("IDENTITY", "PARAM_VALUE", "PROFILE_ACK", "CMD_ACK")}
+        self._status_cond = threading.Condition()
+        self._listeners: list[Callable[[DeviceEvent], None]] = []
+        self._sample_listeners: list[Callable] = []
+        self.telemetry_hz = 1000.0
+        self.events: collections.deque[DeviceEvent] = collections.deque(maxlen=1000)
+        self._request_lock = threading.Lock()
+        self._heartbeat: threading.Thread | None = None
+        self._hb_stop = threading.Event()
+        self._closed = False
+        self._subscriptions: list[tuple[str, Callable]] = []
+        for suffix in self._boxes:
+            self._subscribe(self._msg(suffix), self._mailbox(suffix))
+        self._subscribe(self._msg("STATUS"), self._on_status)
+        self._subscribe("ABORT", self._on_abort)
+        self.link.add_event_handler(self._on_transport_event)
+
+    # --- naming
+    def _msg(self, suffix: str) -> str:
+        return catalogue.message_name(self.NODE, suffix)
+
+    def _subscribe(self, message: str, handler: Callable) -> None:
+        self.link.subscribe(message, handler)
+        self._subscriptions.append((message, handler))
+
+    def index_of(self, name: str) -> int:
+        try:
+            return self.parameter_index[name]
+        except KeyError:
+            raise DriverError(
+                f"unknown {self.LABEL} parameter '{name}'; valid names: {', '.join(sorted(self.parameter_index))}"
+            ) from None
+
+    # --- connection
+    def connect(self) -> Identity:
+        """Identify the device, check its type and protocol version, start the heartbeat."""
+        self.status = None
+        self._command(Command.IDENTIFY)
+        values = self._await("IDENTITY", lambda v: True, "its identity")
+        device_type, major, minor, hw_revision, serial_number = values
+        identity = Identity(_enum(DeviceType, device_type), (major, minor), hw_revision, serial_number)
+        if identity.device_type != self.DEVICE_TYPE:
+            raise ProtocolError(
+                f"expected a {self.DEVICE_TYPE.name.lower()} on {self.link.name}, but got a"
+                f" {identity.device_type.name.lower()}; check the node wiring and the configuration"
+            )
+        ours = catalogue.protocol_version()
+        if major != ours[0] or minor < ours[1]:
+            raise ProtocolError(
+                f"{self.LABEL} speaks protocol {major}.{minor}, but this host needs {ours[0]}.{ours[1]}"
+                f" (same major, minor at least {ours[1]}); update the device firmware or the host software"
+            )
+        self.identity = identity
+        self.wait_for_status(lambda s: True, what="its status")
+        self.telemetry_hz = self.read_parameters(["telemetry_hz"])["telemetry_hz"]
+        self._start_heartbeat()
+        return identity
+
+    @property
+    def connected(self) -> bool:
+        return self.identity is not None and not self._closed
+
+    # --- parameters
+    def write_parameters(self, values: Mapping[str, float], verify: bool = True) -> dict[str, float]:
+        """Write each parameter, check the stored float32, then (``verify``) read all back and compare."""
+        items = [(self.index_of(n), float(v)) for n, v in values.items()]
+        for index, value in items:
+            if not math.isfinite(value):
+                raise DriverError(f"{self.LABEL} parameter '{self._names_by_index[index]}' must be finite, but got {value!r}")
+        stored = self._exchange("PARAM_WRITE", [(i, (i, v)) for i, v in items], ParamOp.WRITE)
+        for index, value in items:
+            self._check_value(index, value, stored[index], "write")
+        if verify:
+            readback = self._exchange("PARAM_READ", [(i, (i,)) for i, _ in items], ParamOp.READ)
+            for index, value in items:
+                self._check_value(index, value, readback[index], "readback")
+        result = {self._names_by_index[i]: stored[i] for i, _ in items}
+        self._remember(result)
+        return result
+
+    def _remember(self, stored: Mapping[str, float]) -> None:
+        if "telemetry_hz" in stored:
+            self.telemetry_hz = stored["telemetry_hz"]
+
+    def read_parameters(self, names: Iterable[str] | None = None) -> dict[str, float]:
+        names = list(self.parameter_index) if names is None else list(names)
+        indices = [self.index_of(n) for n in names]
+        values = self._exchange("PARAM_READ", [(i, (i,)) for i in indices], ParamOp.READ)
+        result = {self._names_by_index[i]: values[i] for i in indices}
+        self._remember(result)
+        return result
+
+    def _check_value(self, index: int, wanted: float, got: float, what: str) -> None:
+        if not _same_f32(wanted, got):
+            raise ProtocolError(
+                f"{self.LABEL} parameter '{self._names_by_index[index]}' {what}: expected {f32(wanted)!r}"
+                f" (float32 of {wanted!r}), but got {got!r}"
+            )
+
+    def _exchange(self, suffix: str, requests: list[tuple[int, tuple]], op: ParamOp) -> dict[int, float]:
+        """Send requests (key, values) with a window in flight; returns key -> value from the replies."""
+        message = self._msg(suffix)
+        results: dict[int, float] = {}
+        pending = collections.deque(requests)
+        in_flight: set[int] = set()
+        with self._request_lock:
+            while pending or in_flight:
+                while pending and len(in_flight) < PIPELINE_WINDOW:
+                    key, values = pending.popleft()
+                    self.link.send(message, values)
+                    in_flight.add(key)
+                index, value, status, reply_op = self._await(
+                    "PARAM_VALUE", lambda v: v[0] in in_flight and v[3] == op, f"a {suffix.lower()} reply"
+                )
+                in_flight.discard(index)
+                if status != AccessStatus.OK:
+                    name = self._names_by_index.get(index, f"#{index}")
+                    reason = _enum(AccessStatus, status).name.lower()
+                    raise DeviceError(f"{self.LABEL} refused {op.name.lower()} of parameter '{name}': {reason}"
+                                      f"{self._state_note()}", code=reason)
+                results[index] = value
+        return results
+
+    # --- profile
+    def upload_profile(self, fields: Mapping[ProfileField, float]) -> dict[ProfileField, float]:
+        """Set each profile field and check the device's acknowledgement (value as stored, float32)."""
+        stored = {}
+        with self._request_lock:
+            for field, value in fields.items():
+                self.link.send(self._msg("PROFILE_SET"), (int(field), float(value)))
+                _, got, status = self._await("PROFILE_ACK", lambda v: v[0] == int(field), "a profile acknowledgement")
+                if status != AccessStatus.OK:
+                    reason = _enum(AccessStatus, status).name.lower()
+                    raise DeviceError(f"{self.LABEL} refused profile field '{field.name.lower()}' = {value!r}: "
+                                      f"{reason}{self._state_note()}", code=reason)
+                if not _same_f32(value, got):
+                    raise ProtocolError(f"{self.LABEL} profile field '{field.name.lower()}': expected {f32(value)!r}, but got {got!r}")
+                stored[field] = got
+        return stored
+
+    # --- commands
+    def arm(self, run_token: int) -> Status:
+        self._command(Command.ARM, run_token)
+        return self.wait_for_state({State.ARMED})
+
+    def disarm(self) -> Status:
+        self._command(Command.DISARM)
+        return self.wait_for_state({State.IDLE})
+
+    def clear_fault(self) -> Status:
+        self._command(Command.CLEAR_FAULT)
+        return self.wait_for_state({State.IDLE})
+
+    def start(self, run_token: int) -> None:
+        """Broadcast START on this client's link (both devices act on it when they share the bus)."""
+        self._begin_run()
+        self.link.send("START", (run_token,))
+
+    def abort(self, reason: AbortReason = AbortReason.OPERATOR) -> None:
+        """Broadcast ABORT; every armed or running device on this link goes to the safe state."""
+        self.link.send("ABORT", (catalogue.NODE_HOST, int(reason)))
+
+    def _command(self, command: Command, arg: int = 0) -> None:
+        with self._request_lock:
+            self.link.send(self._msg("COMMAND"), (int(command), int(arg)))
+            _, status, detail = self._await("CMD_ACK", lambda v: v[0] == int(command), f"an answer to {command.name.lower()}")
+        if status != CommandStatus.OK:
+            reason = _enum(CommandStatus, status).name.lower()
+            note = ""
+            if reason == "invalid_config":
+                note = " (the profile)" if detail == 0xFFFF else f" (parameter '{self._names_by_index.get(detail, detail)}')"
+            raise DeviceError(f"{self.LABEL} refused {command.name.lower()}: {reason}{note}{self._state_note()}", code=reason)
+
+    def _state_note(self) -> str:
+        return f" in state {self.status.state.name.lower()}" if self.status is not None else ""
+
+    # --- status
+    def wait_for_state(self, states: set[State], timeout_s: float | None = None) -> Status:
+        return self.wait_for_status(lambda s: s.state in states, timeout_s,
+                                    what="state " + " or ".join(sorted(s.name.lower() for s in states)))
+
+    def wait_for_status(self, predicate: Callable[[Status], bool], timeout_s: float | None = None,
+                        what: str = "a status") -> Status:
+        deadline = time.monotonic() + (self.timeout_s if timeout_s is None else timeout_s)
+        with self._status_cond:
+            while self.status is None or not predicate(self.status):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    seen = f" (last: {self.status.state.name.lower()})" if self.status else ""
+                    raise DeviceTimeoutError(f"{self.LABEL} on {self.link.name} did not report {what}{seen} in time")
+                self._status_cond.wait(remaining)
+            return self.status
+
+    def add_listener(self, listener: Callable[[DeviceEvent], None]) -> None:
+        self._listeners.append(listener)
+
+    def _emit(self, kind: str, detail: str) -> None:
+        event = DeviceEvent(kind, detail, time.time_ns())
+        self.events.append(event)
+        for listener in self._listeners:
+            listener(event)
+
+    def _on_status(self, values: tuple, frame: Frame) -> None:
+        state, fault, major, minor, patch, boot, stop = values
+        new = Status(_enum(State, state), _enum(Fault, fault), (major, minor, patch), boot, _enum(StopCause, stop),
+                     frame.timestamp_ns)
+        old = self.status
+        with self._status_cond:
+            self.status = new
+            self._status_cond.notify_all()
+        if old is not None and new.state != old.state:
+            self._emit("state", f"{old.state.name.lower()} -> {new.state.name.lower()}"
+                       + (f" ({new.stop_cause.name.lower()})" if new.stop_cause != StopCause.NONE else ""))
+        if new.fault != Fault.NONE and (old is None or old.fault != new.fault):
+            self._emit("fault", new.fault.name.lower())
+
+    def _on_abort(self, values: tuple, frame: Frame) -> None:
+        source, reason = values
+        names = {catalogue.NODE_HOST: "host", catalogue.NODE_EMA: "ema", catalogue.NODE_LOAD_SIM: "load_sim"}
+        self._emit("abort", f"from {names.get(source, source)}: {_enum(AbortReason, reason).name.lower()}")
+
+    def _on_transport_event(self, event) -> None:
+        self._emit("transport", f"{event.kind}: {event.detail}")
+
+    def _mailbox(self, suffix: str) -> Callable[[tuple, Frame], None]:
+        box = self._boxes[suffix]
+        return lambda values, frame: box.put(values)
+
+    def _await(self, suffix: str, match: Callable[[tuple], bool], what: str) -> tuple:
+        box = self._boxes[suffix]
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            try:
+                values = box.get(timeout=max(remaining, 0.0)) if remaining > 0 else box.get_nowait()
+            except queue.Empty:
+                raise DeviceTimeoutError(
+                    f"{self.LABEL} on {self.link.name} sent no {what} within {self.timeout_s:g} s;"
+                    " check that it is powered, connected and configured for this bus"
+                ) from None
+            if match(values):
+                return values
+
+    # --- heartbeat
+    def _start_heartbeat(self) -> None:
+        if self._heartbeat is None:
+            self._heartbeat = threading.Thread(target=self._beat, name=f"heartbeat {self.LABEL}", daemon=True)
+            self._heartbeat.start()
+
+    def _beat(self) -> None:
+        counter = 0
+        failing = False
+        while not self._hb_stop.wait(self.heartbeat_period_s):
+            try:
+                self.link.send("HOST_HEARTBEAT", (counter, int(self.host_state)))
+                failing = False
+            except (TransportError, OSError) as err:
+                if not failing:
+                    self._emit("heartbeat", f"cannot send the heartbeat: {err}")
+                failing = True
+            counter = (counter + 1) & 0xFF
+
+    def stop_heartbeat(self) -> None:
+        """Stop sending heartbeats (tests use it to trip the device's watchdog)."""
+        self._hb_stop.set()
+        if self._heartbeat is not None:
+            self._heartbeat.join(timeout=1.0)
+
+    # --- telemetry: subclasses set ``assembler`` and call ``_deliver`` with each whole sample
+    assembler: SampleAssembler
+
+    def add_sample_listener(self, listener: Callable) -> None:
+        self._sample_listeners.append(listener)
+
+    def remove_sample_listener(self, listener: Callable) -> None:
+        if listener in self._sample_listeners:
+            self._sample_listeners.remove(listener)
+
+    @property
+    def dropped_samples(self) -> int:
+        return self.assembler.dropped
+
+    def _deliver(self, sample) -> None:
+        for listener in self._sample_listeners:
+            listener(sample)
+
+    def _begin_run(self) -> None:
+        self.assembler.reset()
+
+    # --- lifetime
+    def close(self) -> None:
+        """Stop the heartbeat, let go of the link (closing it if this client opened it); twice is harmless."""
+        if self._closed:
+            return
+        self._closed = True
+        self.stop_heartbeat()
+        for message, handler in self._subscriptions:
+            self.link.unsubscribe(message, handler)
+        if self._owns_link:
+            self.link.close()
+
+    def __enter__(self):
+        if self.identity is None:
+            self.connect()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _enum(kind, value: int):
+    try:
+        return kind(value)
+    except ValueError:
+        raise ProtocolError(f"expected a {kind.__name__} code, but got {value}") from None
+
+
+def profile_fields(kind: int, params: Sequence[float], duration_s: float,
+                   extra: Mapping[ProfileField, float] | None = None) -> dict[ProfileField, float]:
+    """A profile upload as fields: kind, extras (the EMA's controller), duration, then the parameters."""
+    if len(params) > len(catalogue.PROFILE_PARAM_FIELDS):
+        raise DriverError(f"expected at most {len(catalogue.PROFILE_PARAM_FIELDS)} profile parameters, but got {len(params)}")
+    fields = {ProfileField.KIND: kind, **(extra or {}), ProfileField.DURATION_S: duration_s}
+    for field, value in zip(catalogue.PROFILE_PARAM_FIELDS, params):
+        fields[field] = value
+    return fields
+
+
+def start_all(clients: Sequence[DeviceClient], run_token: int) -> None:
+    """One START per distinct link: on a shared bus a single frame starts every device at once."""
+    links = []
+    for client in clients:
+        client._begin_run()
+        if client.link not in links:
+            links.append(client.link)
+    for link in links:
+        link.send("START", (run_token,))
+
+
+def abort_all(clients: Sequence[DeviceClient], reason: AbortReason) -> list[str]:
+    """ABORT on every distinct link; returns the errors met (an abort must reach every link it can)."""
+    errors = []
+    sent = []
+    for client in clients:
+        if client.link in sent:
+            continue
+        sent.append(client.link)
+        try:
+            client.abort(reason)
+        except (DriverError, OSError) as err:
+            errors.append(f"{client.link.name}: {err}")
+    return errors

@@ -1,0 +1,160 @@
+"""A ``Link`` is a transport plus the message catalogue: one reader thread, frames routed by ID.
+
+Everything that talks over a transport does so through its link, host clients and virtual devices
+alike, so that two clients can share one CAN bus and every frame in either direction passes one
+place where a recorder can tap it. Handlers run on the reader thread and must be quick.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any, Callable
+
+from . import catalogue
+from .codec import Codec, MessageCodec
+from .errors import CodecError, TransportError
+from .transport import Frame, Transport, TransportEvent
+
+FrameHandler = Callable[[tuple, Frame], None]  # (decoded values, raw frame)
+RawTap = Callable[[Frame], None]  # every frame, rx and tx (``frame.is_rx`` tells which)
+
+_CODEC: Codec | None = None
+
+
+def default_codec() -> Codec:
+    """The codec of drivers/ema_bench.dbc, built once per process."""
+    global _CODEC
+    if _CODEC is None:
+        _CODEC = Codec(catalogue.database())
+    return _CODEC
+
+
+class Link:
+    def __init__(self, transport: Transport, codec: Codec | None = None, *, owns_transport: bool = True):
+        self.transport = transport
+        self.codec = codec or default_codec()
+        self.owns_transport = owns_transport
+        self._handlers: dict[int, list[FrameHandler]] = {}
+        self._taps: list[RawTap] = []
+        self._event_handlers: list[Callable[[TransportEvent], None]] = []
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self.frames_rx = 0
+        self.frames_tx = 0
+        self.unknown_frames = 0  # IDs not in the catalogue (skipped)
+        self.bad_frames = 0  # known IDs whose data did not decode (wrong length)
+        self.handler_errors: list[BaseException] = []
+        transport.on_event = self._on_event
+
+    @property
+    def name(self) -> str:
+        return self.transport.name
+
+    # --- subscription
+    def subscribe(self, message: str, handler: FrameHandler) -> None:
+        frame_id = self.codec[message].frame_id
+        with self._lock:
+            self._handlers.setdefault(frame_id, []).append(handler)
+        self.start()
+
+    def unsubscribe(self, message: str, handler: FrameHandler) -> None:
+        frame_id = self.codec[message].frame_id
+        with self._lock:
+            handlers = self._handlers.get(frame_id, [])
+            if handler in handlers:
+                handlers.remove(handler)
+
+    def add_tap(self, tap: RawTap) -> None:
+        self._taps.append(tap)
+
+    def remove_tap(self, tap: RawTap) -> None:
+        if tap in self._taps:
+            self._taps.remove(tap)
+
+    def add_event_handler(self, handler: Callable[[TransportEvent], None]) -> None:
+        self._event_handlers.append(handler)
+
+    # --- sending
+    def send(self, message: str | MessageCodec, values: Sequence[Any]) -> None:
+        codec = message if isinstance(message, MessageCodec) else self.codec[message]
+        data = codec.encode(values)
+        self.transport.send(codec.frame_id, data)
+        self.frames_tx += 1
+        if self._taps:
+            frame = Frame(codec.frame_id, data, time.time_ns(), False)
+            for tap in self._taps:
+                tap(frame)
+
+    def send_encoded(self, frames: list[tuple[int, bytes]]) -> None:
+        """Frames already encoded, in one write where the medium allows (the telemetry path)."""
+        self.transport.send_many(frames)
+        self.frames_tx += len(frames)
+        if self._taps:
+            now = time.time_ns()
+            for frame_id, data in frames:
+                frame = Frame(frame_id, data, now, False)
+                for tap in self._taps:
+                    tap(frame)
+
+    # --- the reader thread
+    def start(self) -> None:
+        with self._lock:
+            if self._thread is None and not self._stop.is_set():
+                self._thread = threading.Thread(target=self._run, name=f"link {self.name}", daemon=True)
+                self._thread.start()
+
+    def _run(self) -> None:
+        recv = self.transport.recv
+        by_id = self.codec.by_id
+        handlers = self._handlers
+        while not self._stop.is_set():
+            try:
+                frame = recv(0.05)
+            except TransportError:
+                if self._stop.is_set() or self.transport.closed:
+                    return
+                raise
+            if frame is None:
+                continue
+            self.frames_rx += 1
+            for tap in self._taps:
+                tap(frame)
+            codec = by_id.get(frame.arbitration_id)
+            if codec is None:
+                self.unknown_frames += 1
+                continue
+            subscribers = handlers.get(frame.arbitration_id)
+            if not subscribers:
+                continue
+            try:
+                values = codec.decode(frame.data)
+            except CodecError:
+                self.bad_frames += 1
+                continue
+            for handler in subscribers:
+                try:
+                    handler(values, frame)
+                except Exception as err:  # a broken handler must not kill the reader thread
+                    self.handler_errors.append(err)
+
+    def _on_event(self, event: TransportEvent) -> None:
+        for handler in self._event_handlers:
+            handler(event)
+
+    def close(self) -> None:
+        """Stop the reader thread and (if owned) shut the transport down; safe to call twice."""
+        self._stop.set()
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=2.0)
+        if self.owns_transport:
+            self.transport.shutdown()
+
+    def __enter__(self) -> "Link":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,34 @@
+"""``LoadSimClient``: the load simulator from the host: its torque schedule, and its telemetry as :class:`LoadSample`."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from . import catalogue
+from .catalogue import DeviceType
+from .device import DeviceClient, profile_fields
+from .link import Link
+from .telemetry import LoadSample, SampleAssembler
+from .transport import Frame, Transport
+
+
+class LoadSimClient(DeviceClient):
+    NODE = catalogue.NODE_LOAD_SIM
+    DEVICE_TYPE = DeviceType.LOAD_SIM
+    LABEL = "load simulator"
+
+    def __init__(self, link: Link | Transport, **kwargs):
+        super().__init__(link, **kwargs)
+        self.assembler = SampleAssembler(1, self._emit_sample)
+        self._subscribe("LOAD_TLM", self._on_tlm)
+
+    def upload_schedule(self, kind: int, params: Sequence[float], duration_s: float) -> dict:
+        """The torque schedule the load simulator applies from START, on its own clock."""
+        return self.upload_profile(profile_fields(kind, params, duration_s))
+
+    def _on_tlm(self, values: tuple, frame: Frame) -> None:
+        self.assembler.first(values[0], values, frame.timestamp_ns)
+
+    def _emit_sample(self, counter: int, parts: list, host_time_ns: int) -> None:
+        v = parts[0]
+        self._deliver(LoadSample(counter, counter / self.telemetry_hz, v[1], v[2], v[3], host_time_ns))

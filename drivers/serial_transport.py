@@ -1,0 +1,100 @@
+"""``SerialTransport``: the wire protocol's messages over a serial line (pyserial), COBS-framed with a CRC.
+
+The line carries the same messages as CAN, frame for frame (drivers/framing.py has the envelope).
+Bad bytes cost the frames they touch and are counted as ``crc_error`` and ``framing_error``
+events; the receiver resynchronises at the next delimiter.
+"""
+
+from __future__ import annotations
+
+import collections
+from typing import Any
+
+import serial
+
+from .errors import TransportError
+from .framing import DELIMITER, MAX_DATA, Deframer, encode_frame
+from .transport import Frame, Transport, time
+
+_READ_TIMEOUT_S = 0.02  # the port's own timeout; the base class loops up to the caller's
+
+
+class SerialTransport(Transport):
+    """Frames on a serial port: a device path or pyserial URL, or an open port-like object."""
+
+    def __init__(self, port: str | Any, baudrate: int = 921600, **kwargs: Any):
+        super().__init__()
+        if isinstance(port, str):
+            try:
+                port = serial.serial_for_url(port, baudrate=baudrate, timeout=_READ_TIMEOUT_S, **kwargs)
+            except (serial.SerialException, ValueError, OSError) as err:
+                raise TransportError(
+                    f"cannot open serial port '{port}': {err}; check the path and that no other program holds it"
+                ) from err
+            self.name = f"serial {port.port}@{baudrate}"
+        else:
+            port.timeout = _READ_TIMEOUT_S
+            self.name = f"serial {getattr(port, 'slave_path', getattr(port, 'port', port))}"
+        self.port = port
+        self._deframer = Deframer()
+        self._pending: collections.deque[Frame] = collections.deque()
+        try:
+            self.port.write(DELIMITER)  # ends whatever partial frame the far end holds
+        except (serial.SerialException, OSError) as err:
+            raise TransportError(f"{self.name}: cannot write: {err}") from err
+
+    @property
+    def crc_errors(self) -> int:
+        return self._deframer.crc_errors
+
+    @property
+    def framing_errors(self) -> int:
+        return self._deframer.framing_errors
+
+    def _send(self, arbitration_id: int, data: bytes) -> None:
+        if len(data) > MAX_DATA:
+            raise TransportError(f"{self.name}: expected at most {MAX_DATA} data bytes, but got {len(data)}")
+        try:
+            self.port.write(encode_frame(arbitration_id, data))
+        except (serial.SerialException, OSError) as err:
+            self._report("io_error", f"send 0x{arbitration_id:X}: {err}")
+            raise TransportError(f"{self.name}: cannot send 0x{arbitration_id:X}: {err}") from err
+
+    def _send_many(self, frames: list[tuple[int, bytes]]) -> None:
+        for _, data in frames:
+            if len(data) > MAX_DATA:
+                raise TransportError(f"{self.name}: expected at most {MAX_DATA} data bytes, but got {len(data)}")
+        try:
+            self.port.write(b"".join([encode_frame(i, d) for i, d in frames]))
+        except (serial.SerialException, OSError) as err:
+            self._report("io_error", f"send: {err}")
+            raise TransportError(f"{self.name}: cannot send: {err}") from err
+
+    def _recv_internal(self, timeout: float | None) -> Frame | None:
+        if self._pending:
+            return self._pending.popleft()
+        try:
+            waiting = self.port.in_waiting
+            if waiting == 0 and timeout is not None and timeout <= 0:
+                return None
+            chunk = self.port.read(max(waiting, 1))
+        except (serial.SerialException, OSError, TypeError) as err:
+            if self._closed:
+                return None
+            self._report("io_error", str(err))
+            time.sleep(_READ_TIMEOUT_S)
+            return None
+        if not chunk:
+            return None
+        now = time.time_ns()
+        for arbitration_id, data in self._deframer.feed(chunk):
+            self._pending.append(Frame(arbitration_id, data, now, True))
+        for kind, detail in self._deframer.take_errors():
+            self._report(kind, detail)
+        return self._pending.popleft() if self._pending else None
+
+    def _shutdown(self) -> None:
+        try:
+            self.port.close()
+        except (serial.SerialException, OSError):
+            pass

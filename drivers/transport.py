@@ -1,0 +1,124 @@
+"""The one seam between the protocol and the medium: a ``Transport`` sends and receives raw frames.
+
+Shaped after python-can's ``BusABC``: :meth:`Transport.recv` does the timeout bookkeeping once and
+each medium writes only ``_send`` and ``_recv_internal``; :meth:`Transport.shutdown` is safe to call
+twice. Trouble on the medium (error frames, bus-off, CRC and framing errors) is reported as
+:class:`TransportEvent` values and counted, never raised from ``recv``: a noisy bus is a fact to
+record, not a reason to crash the acquisition.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from abc import ABC, abstractmethod
+from typing import Callable, NamedTuple
+
+from .errors import TransportError
+
+
+class Frame(NamedTuple):
+    """One frame as it crossed the medium. ``timestamp_ns``: host clock (``time.time_ns()`` epoch)."""
+
+    arbitration_id: int
+    data: bytes
+    timestamp_ns: int
+    is_rx: bool = True
+
+
+class TransportEvent(NamedTuple):
+    """Something the medium reported: ``kind`` is one of EVENT_KINDS."""
+
+    kind: str
+    detail: str
+    timestamp_ns: int
+
+
+EVENT_KINDS = ("error_frame", "bus_off", "bus_passive", "bus_active", "crc_error", "framing_error", "io_error")
+
+
+class Transport(ABC):
+    """Raw frames in and out. Thread-safe for send; ``recv`` belongs to one reader thread."""
+
+    #: A short description for logs and error messages, e.g. ``"can virtual:bench"``.
+    name: str = "transport"
+
+    def __init__(self) -> None:
+        self._send_lock = threading.Lock()
+        self._closed = False
+        self.events: collections.deque[TransportEvent] = collections.deque(maxlen=1000)
+        self.event_counts: collections.Counter[str] = collections.Counter()
+        self.on_event: Callable[[TransportEvent], None] | None = None
+
+    # --- the public surface, written once
+    def send(self, arbitration_id: int, data: bytes) -> None:
+        if self._closed:
+            raise TransportError(f"{self.name}: send on a closed transport")
+        with self._send_lock:
+            self._send(arbitration_id, data)
+
+    def send_many(self, frames: "list[tuple[int, bytes]]") -> None:
+        """Several frames in order; one write where the medium allows (a serial line does)."""
+        if self._closed:
+            raise TransportError(f"{self.name}: send on a closed transport")
+        with self._send_lock:
+            self._send_many(frames)
+
+    def recv(self, timeout: float | None = None) -> Frame | None:
+        """The next frame, or None once ``timeout`` seconds pass (None: wait for ever)."""
+        if self._closed:
+            raise TransportError(f"{self.name}: recv on a closed transport")
+        deadline = None if timeout is None else time.monotonic() + timeout
+        remaining = timeout
+        while True:
+            frame = self._recv_internal(remaining)
+            if frame is not None:
+                return frame
+            if deadline is not None:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+            if self._closed:
+                return None
+
+    def shutdown(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._shutdown()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> "Transport":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.shutdown()
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.name}{' closed' if self._closed else ''}>"
+
+    # --- for subclasses
+    def _report(self, kind: str, detail: str = "") -> None:
+        event = TransportEvent(kind, detail, time.time_ns())
+        self.events.append(event)
+        self.event_counts[kind] += 1
+        if self.on_event is not None:
+            self.on_event(event)
+
+    @abstractmethod
+    def _send(self, arbitration_id: int, data: bytes) -> None: ...
+
+    def _send_many(self, frames: "list[tuple[int, bytes]]") -> None:
+        for arbitration_id, data in frames:
+            self._send(arbitration_id, data)
+
+    @abstractmethod
+    def _recv_internal(self, timeout: float | None) -> Frame | None:
+        """Wait at most ``timeout`` for one frame; may return None early (the base loops)."""
+
+    @abstractmethod
+    def _shutdown(self) -> None: ...

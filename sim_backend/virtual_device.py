@@ -1,0 +1,273 @@
+"""What every virtual device's firmware does: the state machine, parameters, profile, commands, watchdog.
+
+The states and their transitions are those of docs/protocol.md (section "Device state machine"):
+idle -> armed (ARM with a run token) -> running (START with that token) -> stopping -> safe; a
+fault is latched until CLEAR_FAULT. Parameters and the profile are accepted in idle and safe only.
+Subclasses (the EMA, the load simulator) say what their parameters and profile mean and what
+running is.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any
+
+from drivers import catalogue
+from drivers.catalogue import (
+    AbortReason, AccessStatus, Command, CommandStatus, DeviceType, Fault, ParamOp, ProfileField, State, StopCause,
+)
+from drivers.device import f32
+from drivers.errors import TransportError
+from drivers.link import Link
+from drivers.transport import Frame, Transport
+
+FIRMWARE_VERSION = (1, 0, 0)
+STATUS_PERIOD_S = 0.1
+WATCHDOG_POLL_S = 0.01
+NO_DETAIL = 0xFFFF  # CMD_ACK.cmd_detail when the profile, not a parameter, is at fault
+
+
+class ConfigError(Exception):
+    """A configuration the device refuses to arm with; ``index`` names the parameter (or NO_DETAIL)."""
+
+    def __init__(self, message: str, index: int = NO_DETAIL):
+        super().__init__(message)
+        self.index = index
+
+
+class VirtualDevice:
+    NODE: int = -1
+    DEVICE_TYPE: DeviceType
+    PROFILE_FIELDS: frozenset[ProfileField] = frozenset()
+
+    def __init__(self, link: Link | Transport, parameters: dict[str, float], *, serial_number: int,
+                 boot_counter: int = 1, hw_revision: int = 1):
+        self._owns_link = isinstance(link, Transport)
+        self.link = Link(link) if isinstance(link, Transport) else link
+        self.index = catalogue.parameter_table(self.NODE)
+        self.names = {i: n for n, i in self.index.items()}
+        missing = set(self.index) - set(parameters)
+        if missing:
+            raise ValueError(f"no default for parameter(s) {', '.join(sorted(missing))}")
+        self.params = {n: f32(parameters[n]) for n in self.index}
+        self.profile: dict[ProfileField, float] = {}
+        self.serial_number = serial_number
+        self.boot_counter = boot_counter
+        self.hw_revision = hw_revision
+        self.state = State.IDLE
+        self.fault = Fault.NONE
+        self.stop_cause = StopCause.NONE
+        self.run_token: int | None = None
+        self.last_heartbeat = time.monotonic()
+        self.tx_errors = 0
+        self._lock = threading.RLock()
+        self._closed = threading.Event()
+        self._m = lambda suffix: catalogue.message_name(self.NODE, suffix)
+        self._subscriptions = [
+            (self._m("COMMAND"), self._on_command), (self._m("PARAM_WRITE"), self._on_param_write),
+            (self._m("PARAM_READ"), self._on_param_read), (self._m("PROFILE_SET"), self._on_profile_set),
+            ("START", self._on_start), ("ABORT", self._on_abort), ("HOST_HEARTBEAT", self._on_heartbeat),
+        ]
+        for message, handler in self._subscriptions:
+            self.link.subscribe(message, handler)
+        self._housekeeping = threading.Thread(target=self._keep_house, name=f"{type(self).__name__} housekeeping",
+                                              daemon=True)
+        self._housekeeping.start()
+
+    # --- what subclasses provide
+    def check_parameter(self, name: str, value: float) -> bool:
+        """Is ``value`` acceptable for ``name`` on its own? (Consistency is checked at arm.)"""
+        return math.isfinite(value)
+
+    def check_config(self) -> None:
+        """Raise ConfigError if the parameters and profile cannot be run."""
+
+    def begin(self) -> None:
+        """START accepted: start moving (called with the lock held, state already running)."""
+
+    def halt(self) -> None:
+        """Stop moving now (abort, fault, watchdog); called with the lock held."""
+
+    # --- state
+    def set_state(self, state: State, stop_cause: StopCause | None = None, fault: Fault | None = None) -> None:
+        with self._lock:
+            self.state = state
+            if stop_cause is not None:
+                self.stop_cause = stop_cause
+            if fault is not None:
+                self.fault = fault
+            self.send_status()
+
+    def trip(self, fault: Fault) -> None:
+        """Latch a fault: stop, go to the fault state, and tell every node on the bus to abort."""
+        with self._lock:
+            if self.state == State.FAULT:
+                return
+            self.halt()
+            self.set_state(State.FAULT, StopCause.FAULT, fault)
+        self._send("ABORT", (self.NODE, int(AbortReason.DEVICE_FAULT)))
+
+    def stop(self, cause: StopCause) -> None:
+        """Leave armed or running for safe (through stopping)."""
+        with self._lock:
+            if self.state not in (State.ARMED, State.RUNNING):
+                return
+            self.set_state(State.STOPPING)
+            self.halt()
+            self.set_state(State.SAFE, cause)
+
+    @property
+    def watchdog_timeout_s(self) -> float:
+        return self.params["watchdog_timeout_s"]
+
+    # --- sending
+    def _send(self, message: str, values) -> None:
+        try:
+            self.link.send(message, values)
+        except TransportError:
+            self.tx_errors += 1  # a device does not crash on a full or broken bus
+
+    def send_status(self) -> None:
+        self._send(self._m("STATUS"), (int(self.state), int(self.fault), *FIRMWARE_VERSION, self.boot_counter,
+                                       int(self.stop_cause)))
+
+    def _ack(self, command: int, status: CommandStatus, detail: int = 0) -> None:
+        self._send(self._m("CMD_ACK"), (command, int(status), detail))
+
+    # --- handlers (the link's reader thread)
+    def _on_command(self, values: tuple, frame: Frame) -> None:
+        command, arg = values
+        with self._lock:
+            if command == Command.IDENTIFY:
+                self._ack(command, CommandStatus.OK)
+                major, minor = catalogue.protocol_version()
+                self._send(self._m("IDENTITY"), (int(self.DEVICE_TYPE), major, minor, self.hw_revision, self.serial_number))
+                self.send_status()
+            elif command == Command.STATUS:
+                self._ack(command, CommandStatus.OK)
+                self.send_status()
+            elif command == Command.ARM:
+                self._arm(command, arg)
+            elif command == Command.DISARM:
+                if self.state in (State.ARMED, State.SAFE, State.IDLE):
+                    self._ack(command, CommandStatus.OK)
+                    self.run_token = None
+                    self.set_state(State.IDLE, StopCause.NONE)
+                else:
+                    self._ack(command, CommandStatus.WRONG_STATE)
+            elif command == Command.CLEAR_FAULT:
+                if self.state == State.FAULT:
+                    self._ack(command, CommandStatus.OK)
+                    self.set_state(State.IDLE, StopCause.NONE, Fault.NONE)
+                else:
+                    self._ack(command, CommandStatus.WRONG_STATE)
+            else:
+                self._ack(command, CommandStatus.UNKNOWN_COMMAND)
+
+    def _arm(self, command: int, token: int) -> None:
+        if self.state not in (State.IDLE, State.SAFE):
+            self._ack(command, CommandStatus.WRONG_STATE)
+            return
+        try:
+            self.check_config()
+        except ConfigError as err:
+            self.config_error = str(err)
+            self._ack(command, CommandStatus.INVALID_CONFIG, err.index)
+            return
+        self._ack(command, CommandStatus.OK)
+        self.run_token = token
+        self.last_heartbeat = time.monotonic()
+        self.set_state(State.ARMED, StopCause.NONE)
+
+    def _writable(self) -> bool:
+        return self.state in (State.IDLE, State.SAFE)
+
+    def _on_param_write(self, values: tuple, frame: Frame) -> None:
+        index, value = values
+        with self._lock:
+            name = self.names.get(index)
+            stored = value
+            if name is None:
+                status = AccessStatus.UNKNOWN_INDEX
+            elif not self._writable():
+                status, stored = AccessStatus.WRONG_STATE, self.params[name]
+            elif not self.check_parameter(name, value):
+                status, stored = AccessStatus.INVALID_VALUE, self.params[name]
+            else:
+                status = AccessStatus.OK
+                self.params[name] = stored = f32(value)
+            self._send(self._m("PARAM_VALUE"), (index, stored, int(status), int(ParamOp.WRITE)))
+
+    def _on_param_read(self, values: tuple, frame: Frame) -> None:
+        (index,) = values
+        name = self.names.get(index)
+        if name is None:
+            self._send(self._m("PARAM_VALUE"), (index, 0.0, int(AccessStatus.UNKNOWN_INDEX), int(ParamOp.READ)))
+        else:
+            self._send(self._m("PARAM_VALUE"), (index, self.params[name], int(AccessStatus.OK), int(ParamOp.READ)))
+
+    def _on_profile_set(self, values: tuple, frame: Frame) -> None:
+        field, value = values
+        with self._lock:
+            if field not in {int(f) for f in self.PROFILE_FIELDS}:
+                status, value = AccessStatus.UNKNOWN_INDEX, 0.0
+            elif not self._writable():
+                status = AccessStatus.WRONG_STATE
+            elif not math.isfinite(value):
+                status = AccessStatus.INVALID_VALUE
+            else:
+                status = AccessStatus.OK
+                self.profile[ProfileField(field)] = value = f32(value)
+            self._send(self._m("PROFILE_ACK"), (field, value, int(status)))
+
+    def _on_start(self, values: tuple, frame: Frame) -> None:
+        (token,) = values
+        with self._lock:
+            if self.state == State.ARMED and token == self.run_token:
+                self.set_state(State.RUNNING, StopCause.NONE)
+                self.begin()
+
+    def _on_abort(self, values: tuple, frame: Frame) -> None:
+        self.stop(StopCause.ABORT)
+
+    def _on_heartbeat(self, values: tuple, frame: Frame) -> None:
+        self.last_heartbeat = time.monotonic()
+
+    # --- housekeeping: periodic status, heartbeat watchdog
+    def _keep_house(self) -> None:
+        next_status = 0.0
+        while not self._closed.wait(WATCHDOG_POLL_S):
+            now = time.monotonic()
+            if self.state in (State.ARMED, State.RUNNING) and now - self.last_heartbeat > self.watchdog_timeout_s:
+                self.trip(Fault.WATCHDOG)
+            if now >= next_status:
+                next_status = now + STATUS_PERIOD_S
+                self.send_status()
+
+    def profile_value(self, field: ProfileField, default: float | None = None) -> float:
+        if field in self.profile:
+            return self.profile[field]
+        if default is None:
+            raise ConfigError(f"profile field '{field.name.lower()}' was never set")
+        return default
+
+    def close(self) -> None:
+        """Stop moving, stop the housekeeping thread, let go of the link; twice is harmless."""
+        if self._closed.is_set():
+            return
+        with self._lock:
+            self.halt()
+        self._closed.set()
+        self._housekeeping.join(timeout=1.0)
+        for message, handler in self._subscriptions:
+            self.link.unsubscribe(message, handler)
+        if self._owns_link:
+            self.link.close()
+
+    def __enter__(self) -> Any:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

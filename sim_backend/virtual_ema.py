@@ -1,0 +1,180 @@
+"""``VirtualEma``: the EMA's DSP firmware, simulated: it runs the simulation core on its own clock.
+
+On START it generates the uploaded reference, runs plant and controller (sim_backend.engine) in
+chunks, and sends four telemetry frames per sample. It trips on overcurrent and over-travel, and
+its heartbeat watchdog (virtual_device) puts it in the fault state when the host goes quiet. The
+load simulator, when one is coupled (``load_sim``), applies its torque schedule to the same flap.
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+import time
+
+import numpy as np
+
+from drivers import catalogue
+from drivers.catalogue import DeviceType, Fault, ProfileField, State, StopCause
+from drivers.errors import TransportError
+from drivers.link import Link
+from drivers.transport import Transport
+from profiles import waveforms
+from profiles.model import CONTROLLERS
+
+from .engine import COL, Scenario, Simulation
+from .errors import ParameterError
+from .params import SimParams
+from .virtual_device import NO_DETAIL, ConfigError, VirtualDevice
+
+# Firmware defaults of the parameters that are the device's own, not the simulation's.
+DEVICE_DEFAULTS = {
+    "watchdog_timeout_s": 0.25,
+    "telemetry_hz": 1000.0,
+    "travel_limit_rad": 1.5,  # |theta_s| beyond this trips over_travel
+    "overcurrent_trip_a": 20.0,  # |i_q| beyond this trips overcurrent
+}
+FAST_CHUNK_SAMPLES = 50  # as fast as possible: samples per compiled call (abort latency 50 ms of device time)
+
+
+class VirtualEma(VirtualDevice):
+    NODE = catalogue.NODE_EMA
+    DEVICE_TYPE = DeviceType.EMA
+    PROFILE_FIELDS = frozenset({ProfileField.KIND, ProfileField.CONTROLLER, ProfileField.DURATION_S,
+                                *catalogue.PROFILE_PARAM_FIELDS})
+
+    def __init__(self, link: Link | Transport, rig: SimParams | None = None, *, realtime: bool = False,
+                 load_sim=None, serial_number: int = 0xE0A0001, **kwargs):
+        self.rig = rig or SimParams()  # the simulated hardware (plant, sensors, inverter)
+        self.realtime = realtime
+        self.load_sim = load_sim
+        self.samples_sent = 0
+        self._halt = threading.Event()
+        self._runner: threading.Thread | None = None
+        super().__init__(link, {**self.rig.dsp_values(), **DEVICE_DEFAULTS}, serial_number=serial_number, **kwargs)
+        codec = self.link.codec
+        self._tlm = [codec[n] for n in ("EMA_TLM_A", "EMA_TLM_B", "EMA_TLM_C", "EMA_TLM_D_SMC", "EMA_TLM_D_PID")]
+        Simulation(self.rig, "pid", Scenario(0, np.zeros(waveforms.MAX_PARAMS)))  # load the compiled kernel now
+
+    # --- configuration
+    def check_parameter(self, name: str, value: float) -> bool:
+        if not super().check_parameter(name, value):
+            return False
+        if name in DEVICE_DEFAULTS:
+            return value > 0
+        try:
+            self.rig.with_dsp_values({name: value})
+        except ParameterError:
+            return False
+        return True
+
+    def dsp_params(self) -> SimParams:
+        return self.rig.with_dsp_values({n: self.params[n] for n in SimParams.dsp_names()})
+
+    def check_config(self) -> None:
+        try:
+            dsp = self.dsp_params()
+        except ParameterError as err:
+            raise ConfigError(str(err), self._index_in(str(err))) from err
+        ratio = dsp.current_loop_hz / self.params["telemetry_hz"]
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ConfigError("telemetry_hz must divide current_loop_hz", self.index["telemetry_hz"])
+        kind = int(self.profile_value(ProfileField.KIND))
+        if not 0 <= kind < len(waveforms.REFERENCE_KINDS):
+            raise ConfigError(f"reference kind {kind} is unknown")
+        if not 0 <= int(self.profile_value(ProfileField.CONTROLLER)) < len(CONTROLLERS):
+            raise ConfigError("controller code is unknown")
+        if not self.profile_value(ProfileField.DURATION_S) > 0:
+            raise ConfigError("duration_s must be > 0")
+
+    def _index_in(self, message: str) -> int:
+        for name in re.findall(r"'([a-z0-9_]+)'", message):
+            if name in self.index:
+                return self.index[name]
+        return NO_DETAIL
+
+    # --- running
+    def begin(self) -> None:
+        self._halt.clear()
+        self._runner = threading.Thread(target=self._run, args=(self.run_token,), name="VirtualEma run", daemon=True)
+        self._runner.start()
+
+    def halt(self) -> None:
+        self._halt.set()
+
+    def _build(self, token: int) -> tuple[Simulation, int, object]:
+        dsp = self.dsp_params()
+        telemetry_hz = self.params["telemetry_hz"]
+        ref = np.zeros(waveforms.MAX_PARAMS)
+        for i, field in enumerate(catalogue.PROFILE_PARAM_FIELDS):
+            ref[i] = self.profile.get(field, 0.0)
+        load = self.load_sim.engage(token) if self.load_sim is not None else None
+        load_kind, load_params = (load if load is not None else (0, np.zeros(waveforms.MAX_PARAMS)))
+        scenario = Scenario(int(self.profile[ProfileField.KIND]), ref, load_kind, load_params)
+        controller = CONTROLLERS[int(self.profile[ProfileField.CONTROLLER])]
+        log_every = int(round(dsp.current_loop_hz / telemetry_hz))
+        sim = Simulation(self.rig, controller, scenario, log_every=log_every, dsp_params=dsp)
+        total = int(round(self.profile[ProfileField.DURATION_S] * telemetry_hz))
+        return sim, total, load
+
+    def _run(self, token: int) -> None:
+        try:
+            sim, total, load = self._build(token)
+        except Exception:  # firmware never dies silently: report it as a fault
+            self.trip(Fault.INTERNAL)
+            raise
+        d_codec = self._tlm[3] if sim.controller == "cnftsmc" else self._tlm[4]
+        chunk = 1 if self.realtime else FAST_CHUNK_SAMPLES
+        period_s = 1.0 / self.params["telemetry_hz"]
+        trip_a, travel = self.params["overcurrent_trip_a"], self.params["travel_limit_rad"]
+        counter = 0
+        t0 = time.monotonic()
+        while counter < total and not self._halt.is_set():
+            n = min(chunk, total - counter)
+            log = sim.advance(n * sim.log_every)
+            rows = log.T.tolist()
+            fault = self._send_telemetry(rows, counter, d_codec, trip_a, travel)
+            if load is not None and not self.load_sim.publish(rows, counter):
+                sim.set_load(0, np.zeros(waveforms.MAX_PARAMS))
+                load = None
+            counter += n
+            self.samples_sent = counter
+            if fault is not None:
+                self.trip(fault)
+                return
+            if self.realtime:
+                delay = t0 + counter * period_s - time.monotonic()
+                if delay > 0:
+                    self._halt.wait(delay)
+        with self._lock:
+            if self.state == State.RUNNING and not self._halt.is_set():
+                self.set_state(State.STOPPING)
+                self.set_state(State.SAFE, StopCause.COMPLETE)
+
+    def _send_telemetry(self, rows: list, counter: int, d_codec, trip_a: float, travel: float) -> Fault | None:
+        a, b, c = self._tlm[0].encode, self._tlm[1].encode, self._tlm[2].encode
+        d = d_codec.encode
+        ia, ib, ic, idd = self._tlm[0].frame_id, self._tlm[1].frame_id, self._tlm[2].frame_id, d_codec.frame_id
+        th_s, th_ref, th, om, om_s = COL["theta_s_rad"], COL["theta_s_ref_rad"], COL["theta_rad"], COL["omega_rad_s"], COL["omega_s_rad_s"]
+        iq, iq_ref, i_d, vsat, isat = COL["i_q_a"], COL["i_q_ref_a"], COL["i_d_a"], COL["voltage_saturated"], COL["current_saturated"]
+        uq, ud, ca, cb = COL["u_q_v"], COL["u_d_v"], COL["ctrl_a"], COL["ctrl_b"]
+        frames = []
+        fault = None
+        for j, r in enumerate(rows):
+            k = counter + j
+            seq = k & 0xFF
+            frames.append((ia, a((k & 0xFFFF, r[th_s], r[th_ref]))))
+            frames.append((ib, b((seq, r[th], r[om], r[om_s]))))
+            frames.append((ic, c((seq, r[iq], r[iq_ref], r[i_d], int(r[vsat]), int(r[isat])))))
+            frames.append((idd, d((seq, r[uq], r[ud], r[ca], r[cb]))))
+            if abs(r[iq]) > trip_a:
+                fault = Fault.OVERCURRENT
+            elif abs(r[th_s]) > travel:
+                fault = Fault.OVER_TRAVEL
+            if fault is not None:
+                break
+        try:
+            self.link.send_encoded(frames)
+        except TransportError:
+            self.tx_errors += 1
+        return fault
