@@ -1,5 +1,6 @@
 """The errors the CLI reports as one line (no traceback unless --debug)."""
 
+from drivers.errors import DriverError
 from profiles.errors import ProfileError
 from sim_backend.errors import SimError
 
@@ -8,4 +9,4 @@ class BenchError(Exception):
     """Root of the application's own errors."""
 
 
-USER_ERRORS = (BenchError, ProfileError, SimError)
+USER_ERRORS = (BenchError, ProfileError, SimError, DriverError)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 from profiles.model import Limit, Profile
 from sim_backend.engine import Scenario, SimResult, Simulation
 from sim_backend.params import SimParams
@@ -54,9 +56,10 @@ def judge(metrics: Metrics, limits: dict[str, Limit]) -> list[Verdict]:
 
 
 def scenario_for(profile: Profile) -> Scenario:
+    """The profile as the devices hold it once uploaded: kind codes and float32 parameters."""
     rk, rp = profile.reference_code()
     lk, lp = profile.load_code()
-    return Scenario(rk, rp, lk, lp)
+    return Scenario(rk, rp.astype(np.float32).astype(float), lk, lp.astype(np.float32).astype(float))
 
 
 def metrics_for(profile: Profile, result: SimResult) -> Metrics:

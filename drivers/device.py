@@ -124,7 +124,7 @@ class DeviceClient:
         """Identify the device, check its type and protocol version, start the heartbeat."""
         self.status = None
         self._command(Command.IDENTIFY)
-        values = self._await("IDENTITY", lambda v: True, "its identity")
+        values = self._await("IDENTITY", lambda v: True, "identity")
         device_type, major, minor, hw_revision, serial_number = values
         identity = Identity(_enum(DeviceType, device_type), (major, minor), hw_revision, serial_number)
         if identity.device_type != self.DEVICE_TYPE:
@@ -198,7 +198,7 @@ class DeviceClient:
                     self.link.send(message, values)
                     in_flight.add(key)
                 index, value, status, reply_op = self._await(
-                    "PARAM_VALUE", lambda v: v[0] in in_flight and v[3] == op, f"a {suffix.lower()} reply"
+                    "PARAM_VALUE", lambda v: v[0] in in_flight and v[3] == op, f"{suffix.lower()} reply"
                 )
                 in_flight.discard(index)
                 if status != AccessStatus.OK:
@@ -216,7 +216,7 @@ class DeviceClient:
         with self._request_lock:
             for field, value in fields.items():
                 self.link.send(self._msg("PROFILE_SET"), (int(field), float(value)))
-                _, got, status = self._await("PROFILE_ACK", lambda v: v[0] == int(field), "a profile acknowledgement")
+                _, got, status = self._await("PROFILE_ACK", lambda v: v[0] == int(field), "profile acknowledgement")
                 if status != AccessStatus.OK:
                     reason = _enum(AccessStatus, status).name.lower()
                     raise DeviceError(f"{self.LABEL} refused profile field '{field.name.lower()}' = {value!r}: "
@@ -251,7 +251,7 @@ class DeviceClient:
     def _command(self, command: Command, arg: int = 0) -> None:
         with self._request_lock:
             self.link.send(self._msg("COMMAND"), (int(command), int(arg)))
-            _, status, detail = self._await("CMD_ACK", lambda v: v[0] == int(command), f"an answer to {command.name.lower()}")
+            _, status, detail = self._await("CMD_ACK", lambda v: v[0] == int(command), f"answer to {command.name.lower()}")
         if status != CommandStatus.OK:
             reason = _enum(CommandStatus, status).name.lower()
             note = ""

@@ -32,10 +32,14 @@ def default_codec() -> Codec:
 
 
 class Link:
-    def __init__(self, transport: Transport, codec: Codec | None = None, *, owns_transport: bool = True):
+    def __init__(self, transport: Transport, codec: Codec | None = None, *, owns_transport: bool = True,
+                 local_echo: bool = False):
+        """``local_echo``: frames sent here also reach this link's own handlers, as they would reach
+        another node on the bus (for two virtual devices sharing one adapter)."""
         self.transport = transport
         self.codec = codec or default_codec()
         self.owns_transport = owns_transport
+        self.local_echo = local_echo
         self._handlers: dict[int, list[FrameHandler]] = {}
         self._taps: list[RawTap] = []
         self._event_handlers: list[Callable[[TransportEvent], None]] = []
@@ -83,10 +87,13 @@ class Link:
         data = codec.encode(values)
         self.transport.send(codec.frame_id, data)
         self.frames_tx += 1
-        if self._taps:
+        if self._taps or self.local_echo:
             frame = Frame(codec.frame_id, data, time.time_ns(), False)
             for tap in self._taps:
                 tap(frame)
+            if self.local_echo:
+                for handler in list(self._handlers.get(codec.frame_id, ())):
+                    handler(codec.decode(data), frame)
 
     def send_encoded(self, frames: list[tuple[int, bytes]]) -> None:
         """Frames already encoded, in one write where the medium allows (the telemetry path)."""

@@ -56,6 +56,7 @@ class VirtualDevice:
         self.serial_number = serial_number
         self.boot_counter = boot_counter
         self.hw_revision = hw_revision
+        self.protocol_version = catalogue.protocol_version()  # what IDENTITY reports (tests change it)
         self.state = State.IDLE
         self.fault = Fault.NONE
         self.stop_cause = StopCause.NONE
@@ -142,7 +143,7 @@ class VirtualDevice:
         with self._lock:
             if command == Command.IDENTIFY:
                 self._ack(command, CommandStatus.OK)
-                major, minor = catalogue.protocol_version()
+                major, minor = self.protocol_version
                 self._send(self._m("IDENTITY"), (int(self.DEVICE_TYPE), major, minor, self.hw_revision, self.serial_number))
                 self.send_status()
             elif command == Command.STATUS:

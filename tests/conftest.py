@@ -1,5 +1,7 @@
 """Shared fixtures; hardware tests are opt-in with --hardware and skip otherwise."""
 
+import threading
+import time
 
 import pytest
 from hypothesis import settings
@@ -8,6 +10,19 @@ from hypothesis import settings
 settings.register_profile("bench", deadline=None)
 settings.load_profile("bench")
 
+
+@pytest.fixture(autouse=True)
+def no_leaked_threads():
+    """Fail a test that leaves a link, heartbeat or device thread running (python-can's conftest habit)."""
+    before = set(threading.enumerate())
+    yield
+    deadline = time.monotonic() + 2.0
+    while True:
+        leaked = [t for t in threading.enumerate() if t not in before and t.is_alive()]
+        if not leaked or time.monotonic() > deadline:
+            break
+        time.sleep(0.02)
+    assert not leaked, f"threads left running: {[t.name for t in leaked]}"
 
 
 def pytest_addoption(parser):

@@ -1,0 +1,21 @@
+"""A profile and a parameter set, uploaded to the devices and read back: what a run is configured with."""
+
+from __future__ import annotations
+
+from drivers.ema import EmaClient
+from drivers.loadsim import LoadSimClient
+from profiles.model import CONTROLLERS, Profile
+from sim_backend.params import SimParams
+
+
+def upload(ema: EmaClient, load: LoadSimClient | None, profile: Profile, params: SimParams,
+           controller: str | None = None) -> dict[str, float]:
+    """Write every DSP parameter (with readback), the reference, and the load schedule; returns the readback."""
+    controller = controller or profile.controller
+    readback = ema.write_parameters(params.dsp_values(), verify=True)
+    kind, ref = profile.reference_code()
+    ema.upload_reference(kind, list(ref), profile.duration_s, CONTROLLERS.index(controller))
+    if load is not None:
+        load_kind, load_params = profile.load_code()
+        load.upload_schedule(load_kind, list(load_params), profile.duration_s)
+    return readback

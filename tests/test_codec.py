@@ -1,0 +1,187 @@
+"""The generated codec agrees with cantools for every message; the serial envelope and the assembler hold up to abuse."""
+
+import math
+import random
+
+import cantools
+import pytest
+from hypothesis import given, strategies as st
+
+from drivers import catalogue
+from drivers.codec import Codec
+from drivers.errors import CodecError
+from drivers.framing import Deframer, encode_frame
+from drivers.telemetry import SampleAssembler
+
+DB = catalogue.database()
+CODEC = Codec(DB)
+MESSAGES = [m.name for m in DB.messages]
+
+
+def _physical(signal, draw):
+    """A value cantools accepts for ``signal``: its raw range, scaled."""
+    if signal.is_float:
+        return draw(st.floats(width=32, allow_nan=False, allow_infinity=False))
+    lo = -(1 << (signal.length - 1)) if signal.is_signed else 0
+    hi = (1 << (signal.length - 1)) - 1 if signal.is_signed else (1 << signal.length) - 1
+    raw = draw(st.integers(lo, hi))
+    return raw if signal.scale == 1 and signal.offset == 0 else raw * signal.scale + signal.offset
+
+
+@pytest.mark.parametrize("name", MESSAGES)
+@given(data=st.data())
+def test_round_trip_against_cantools(name, data):
+    message = DB.get_message_by_name(name)
+    values = {s.name: _physical(s, data.draw) for s in message.signals}
+    ours = CODEC[name].encode([values[s.name] for s in message.signals])
+    theirs = message.encode(values, scaling=True, strict=True)
+    assert ours == theirs
+    decoded = CODEC[name].decode(theirs)
+    expected = message.decode(theirs, decode_choices=False, scaling=True)
+    assert decoded == tuple(expected[s.name] for s in message.signals)
+
+
+@pytest.mark.parametrize("name", MESSAGES)
+@given(blob=st.binary(max_size=12))
+def test_random_bytes_decode_or_give_a_clear_error(name, blob):
+    codec = CODEC[name]
+    try:
+        values = codec.decode(blob)
+    except CodecError as err:
+        assert name in str(err) and "expected" in str(err)
+        assert len(blob) != codec.length
+    else:
+        assert len(values) == len(codec.signals)
+
+
+def test_unknown_frame_id_is_a_codec_error():
+    with pytest.raises(CodecError, match="0x7FF is not in the message catalogue"):
+        CODEC.decode(0x7FF, bytes(8))
+
+
+def test_out_of_range_values_saturate_instead_of_wrapping():
+    codec = CODEC["EMA_TLM_B"]
+    seq, theta, omega, omega_s = codec.decode(codec.encode((3, 1e6, -1e6, 99.0)))
+    assert theta == pytest.approx((2**23 - 1) * 5e-5)
+    assert omega == pytest.approx(-(2**15) * 0.01)
+    assert omega_s == pytest.approx(32.767)
+
+
+def test_nan_is_a_clear_error():
+    with pytest.raises(CodecError, match="theta_s_rad: expected a finite number"):
+        CODEC["EMA_TLM_A"].encode((0, math.nan, 0.0))
+
+
+def test_encode_dict_names_missing_and_unknown_signals():
+    with pytest.raises(CodecError, match="expected a value for run_token"):
+        CODEC["START"].encode_dict({})
+    with pytest.raises(CodecError, match="unknown signal 'x'"):
+        CODEC["START"].encode_dict({"run_token": 1, "x": 2})
+
+
+def test_parameter_tables_cover_every_dsp_parameter():
+    from sim_backend.params import SimParams
+    from sim_backend.virtual_ema import DEVICE_DEFAULTS as EMA_DEVICE
+    from sim_backend.virtual_loadsim import DEVICE_DEFAULTS as LOAD_DEVICE
+
+    ema = catalogue.parameter_table(catalogue.NODE_EMA)
+    assert set(ema) == set(SimParams.dsp_names()) | set(EMA_DEVICE)
+    assert set(catalogue.parameter_table(catalogue.NODE_LOAD_SIM)) == set(LOAD_DEVICE)
+
+
+# --- the serial envelope
+
+@given(st.lists(st.tuples(st.integers(0, 0x7FF), st.binary(max_size=8)), max_size=20), st.integers(1, 40))
+def test_frames_survive_any_chunking(frames, chunk):
+    stream = b"".join(encode_frame(i, d) for i, d in frames)
+    deframer = Deframer()
+    out = []
+    for k in range(0, len(stream), chunk):
+        out += deframer.feed(stream[k:k + chunk])
+    assert out == [(i, bytes(d)) for i, d in frames]
+    assert deframer.crc_errors == deframer.framing_errors == 0
+
+
+@given(st.binary(max_size=300))
+def test_garbage_never_raises_and_the_link_resynchronises(garbage):
+    deframer = Deframer()
+    deframer.feed(garbage)
+    # after garbage, the first delimiter ends the damaged packet; the frame after it is whole
+    out = deframer.feed(b"\x00" + encode_frame(0x110, b"\x01\x02"))
+    assert out == [(0x110, b"\x01\x02")]
+
+
+def test_a_flipped_bit_is_a_crc_error_and_costs_one_frame():
+    good = encode_frame(0x111, bytes(range(8)))
+    bad = bytearray(good)
+    bad[3] ^= 0x10
+    deframer = Deframer()
+    out = deframer.feed(bytes(bad) + good)
+    assert out == [(0x111, bytes(range(8)))]
+    assert deframer.crc_errors + deframer.framing_errors == 1
+
+
+def test_random_corruption_is_counted_not_crashed():
+    rng = random.Random(7)
+    frames = [encode_frame(rng.randrange(0x800), bytes(rng.randrange(256) for _ in range(8))) for _ in range(2000)]
+    stream = bytearray(b"".join(frames))
+    for _ in range(100):
+        stream[rng.randrange(len(stream))] ^= 1 << rng.randrange(8)
+    deframer = Deframer()
+    out = deframer.feed(bytes(stream))
+    lost = len(frames) - len(out)
+    assert 0 < lost <= 200  # each flipped bit costs at most two frames (a flipped delimiter joins two)
+    assert deframer.crc_errors + deframer.framing_errors >= lost // 2
+
+
+# --- the sample assembler
+
+def _assembler():
+    got = []
+    return SampleAssembler(4, lambda counter, parts, t: got.append((counter, parts))), got
+
+
+def _send(asm, counter, parts=(0, 1, 2, 3)):
+    for p in parts:
+        if p == 0:
+            asm.first(counter & 0xFFFF, ("A", counter), 0)
+        else:
+            asm.part(p, counter & 0xFF, (p, counter))
+
+
+def test_whole_samples_are_emitted_in_order():
+    asm, got = _assembler()
+    for k in range(5):
+        _send(asm, k)
+    assert [c for c, _ in got] == [0, 1, 2, 3, 4] and asm.dropped == 0
+
+
+def test_a_missing_frame_drops_its_sample_and_is_never_filled_in():
+    asm, got = _assembler()
+    _send(asm, 0)
+    _send(asm, 1, parts=(0, 1, 3))  # C lost
+    _send(asm, 2)
+    assert [c for c, _ in got] == [0, 2]
+    assert asm.dropped == 1
+
+
+def test_a_gap_of_whole_samples_is_counted():
+    asm, got = _assembler()
+    _send(asm, 0)
+    _send(asm, 5)
+    assert [c for c, _ in got] == [0, 5] and asm.dropped == 4
+
+
+def test_the_counter_unwraps_past_65536():
+    asm, got = _assembler()
+    for k in range(0, 70000, 1000):
+        _send(asm, k)
+    assert got[-1][0] == 69000 and asm.dropped == 69001 - 70
+
+
+def test_stale_and_stray_frames_are_counted():
+    asm, got = _assembler()
+    _send(asm, 10)
+    asm.first(3, ("A", 3), 0)  # behind: stale
+    asm.part(2, 99, (2, 99))  # fits no sample
+    assert asm.stray_frames == 2 and [c for c, _ in got] == [10]
