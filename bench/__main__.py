@@ -1,0 +1,5 @@
+"""``python -m bench``: the same as the ``bench`` command."""
+
+from .cli import main
+
+main()
