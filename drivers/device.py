@@ -57,7 +57,7 @@ class Status:
 class DeviceEvent(NamedTuple):
     """A state change, a fault, an abort seen on the bus, or trouble on the transport."""
 
-    kind: str  # "state", "fault", "abort", "transport", "heartbeat"
+    kind: str  # "state", "fault", "abort", "transport"
     detail: str
     host_time_ns: int
 
@@ -83,7 +83,6 @@ class DeviceClient:
         self.heartbeat_period_s = heartbeat_period_s
         self.identity: Identity | None = None
         self.status: Status | None = None
-        self.host_state = HostState.IDLE
         self.parameter_index = catalogue.parameter_table(self.NODE)
         self._names_by_index = {i: n for n, i in self.parameter_index.items()}
         self._boxes = {s: queue.SimpleQueue() for s in ("IDENTITY", "PARAM_VALUE", "PROFILE_ACK", "CMD_ACK")}
@@ -93,8 +92,7 @@ class DeviceClient:
         self.telemetry_hz = 1000.0
         self.events: collections.deque[DeviceEvent] = collections.deque(maxlen=1000)
         self._request_lock = threading.Lock()
-        self._heartbeat: threading.Thread | None = None
-        self._hb_stop = threading.Event()
+        self._beating = False
         self._closed = False
         self._subscriptions: list[tuple[str, Callable]] = []
         for suffix in self._boxes:
@@ -329,30 +327,25 @@ class DeviceClient:
             if match(values):
                 return values
 
-    # --- heartbeat
-    def _start_heartbeat(self) -> None:
-        if self._heartbeat is None:
-            self._heartbeat = threading.Thread(target=self._beat, name=f"heartbeat {self.LABEL}", daemon=True)
-            self._heartbeat.start()
+    # --- heartbeat (one per link: clients sharing a bus share it)
+    @property
+    def host_state(self) -> HostState:
+        return HostState(self.link.host_state)
 
-    def _beat(self) -> None:
-        counter = 0
-        failing = False
-        while not self._hb_stop.wait(self.heartbeat_period_s):
-            try:
-                self.link.send("HOST_HEARTBEAT", (counter, int(self.host_state)))
-                failing = False
-            except (TransportError, OSError) as err:
-                if not failing:
-                    self._emit("heartbeat", f"cannot send the heartbeat: {err}")
-                failing = True
-            counter = (counter + 1) & 0xFF
+    @host_state.setter
+    def host_state(self, state: HostState) -> None:
+        self.link.host_state = int(state)
+
+    def _start_heartbeat(self) -> None:
+        if not self._beating:
+            self._beating = True
+            self.link.acquire_heartbeat(self.heartbeat_period_s)
 
     def stop_heartbeat(self) -> None:
-        """Stop sending heartbeats (tests use it to trip the device's watchdog)."""
-        self._hb_stop.set()
-        if self._heartbeat is not None:
-            self._heartbeat.join(timeout=1.0)
+        """Stop this client's share of the heartbeat (tests use it to trip the device's watchdog)."""
+        if self._beating:
+            self._beating = False
+            self.link.release_heartbeat()
 
     # --- telemetry: subclasses set ``assembler`` and call ``_deliver`` with each whole sample
     assembler: SampleAssembler

@@ -51,6 +51,10 @@ class Link:
         self.unknown_frames = 0  # IDs not in the catalogue (skipped)
         self.bad_frames = 0  # known IDs whose data did not decode (wrong length)
         self.handler_errors: list[BaseException] = []
+        self.host_state = 0  # HOST_HEARTBEAT.host_state, set by the runner
+        self._hb_users = 0
+        self._hb_stop = threading.Event()
+        self._hb_thread: threading.Thread | None = None
         transport.on_event = self._on_event
 
     @property
@@ -106,6 +110,39 @@ class Link:
                 for tap in self._taps:
                     tap(frame)
 
+    # --- the host heartbeat: one per link, however many clients share it
+    def acquire_heartbeat(self, period_s: float) -> None:
+        with self._lock:
+            self._hb_users += 1
+            if self._hb_thread is None:
+                self._hb_stop.clear()
+                self._hb_thread = threading.Thread(target=self._beat, args=(period_s,), name=f"heartbeat {self.name}",
+                                                   daemon=True)
+                self._hb_thread.start()
+
+    def release_heartbeat(self) -> None:
+        with self._lock:
+            self._hb_users = max(self._hb_users - 1, 0)
+            thread = self._hb_thread if self._hb_users == 0 else None
+            if thread is not None:
+                self._hb_thread = None
+                self._hb_stop.set()
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=1.0)
+
+    def _beat(self, period_s: float) -> None:
+        counter = 0
+        failing = False
+        while not self._hb_stop.wait(period_s):
+            try:
+                self.send("HOST_HEARTBEAT", (counter, int(self.host_state)))
+                failing = False
+            except (TransportError, OSError) as err:
+                if not failing:  # say it once, keep trying
+                    self._on_event(TransportEvent("io_error", f"heartbeat not sent: {err}", time.time_ns()))
+                failing = True
+            counter = (counter + 1) & 0xFF
+
     # --- the reader thread
     def start(self) -> None:
         with self._lock:
@@ -154,6 +191,11 @@ class Link:
     def close(self) -> None:
         """Stop the reader thread and (if owned) shut the transport down; safe to call twice."""
         self._stop.set()
+        with self._lock:
+            hb, self._hb_thread = self._hb_thread, None
+        self._hb_stop.set()
+        if hb is not None:
+            hb.join(timeout=1.0)
         thread = self._thread
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout=2.0)

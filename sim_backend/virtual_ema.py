@@ -28,12 +28,13 @@ from .params import SimParams
 from .virtual_device import NO_DETAIL, ConfigError, VirtualDevice
 
 # Firmware defaults of the parameters that are the device's own, not the simulation's.
-DEVICE_DEFAULTS = {
-    "watchdog_timeout_s": 0.25,
-    "telemetry_hz": 1000.0,
-    "travel_limit_rad": 1.5,  # |theta_s| beyond this trips over_travel
-    "overcurrent_trip_a": 20.0,  # |i_q| beyond this trips overcurrent
+DEVICE_PARAMS = {  # name: (default, unit, meaning)
+    "watchdog_timeout_s": (0.25, "s", "armed or running with no host heartbeat for this long: fault watchdog"),
+    "telemetry_hz": (1000.0, "Hz", "telemetry samples per second; must divide current_loop_hz"),
+    "travel_limit_rad": (1.5, "rad", "|theta_s| beyond this: fault over_travel"),
+    "overcurrent_trip_a": (20.0, "A", "|i_q| beyond this: fault overcurrent"),
 }
+DEVICE_DEFAULTS = {name: spec[0] for name, spec in DEVICE_PARAMS.items()}
 FAST_CHUNK_SAMPLES = 50  # as fast as possible: samples per compiled call (abort latency 50 ms of device time)
 
 
