@@ -33,13 +33,15 @@ def default_codec() -> Codec:
 
 class Link:
     def __init__(self, transport: Transport, codec: Codec | None = None, *, owns_transport: bool = True,
-                 local_echo: bool = False):
+                 local_echo: bool = False, autostart: bool = True):
         """``local_echo``: frames sent here also reach this link's own handlers, as they would reach
-        another node on the bus (for two virtual devices sharing one adapter)."""
+        another node on the bus (for two virtual devices sharing one adapter). ``autostart``: start the
+        reader thread on the first subscription (else call :meth:`start`)."""
         self.transport = transport
         self.codec = codec or default_codec()
         self.owns_transport = owns_transport
         self.local_echo = local_echo
+        self.autostart = autostart
         self._handlers: dict[int, list[FrameHandler]] = {}
         self._taps: list[RawTap] = []
         self._event_handlers: list[Callable[[TransportEvent], None]] = []
@@ -66,7 +68,8 @@ class Link:
         frame_id = self.codec[message].frame_id
         with self._lock:
             self._handlers.setdefault(frame_id, []).append(handler)
-        self.start()
+        if self.autostart:
+            self.start()
 
     def unsubscribe(self, message: str, handler: FrameHandler) -> None:
         frame_id = self.codec[message].frame_id
