@@ -65,7 +65,7 @@ class CanTransport(Transport):
     ):
         super().__init__()
         self.fd = fd
-        self.name = f"can {interface or getattr(bus, 'interface', '?')}:{channel if channel is not None else getattr(bus, 'channel_info', '')}"
+        self.name = f"can {interface}:{channel}" if bus is None else f"can {type(bus).__name__}:{bus.channel_info}"
         if bus is None:
             options = dict(kwargs)
             if bitrate is not None:
@@ -108,8 +108,8 @@ class CanTransport(Transport):
 
     def _recv_internal(self, timeout: float | None) -> Frame | None:
         self._poll_state()
-        try:
-            msg = self.bus.recv(timeout)
+        try:  # in slices, so that the bus state is polled while the bus is quiet
+            msg = self.bus.recv(_STATE_POLL_S if timeout is None else min(timeout, _STATE_POLL_S))
         except can.CanError as err:
             self._report("io_error", str(err))
             time.sleep(min(timeout or 0.01, 0.01))  # do not spin on a broken adapter
