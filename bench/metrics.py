@@ -142,6 +142,9 @@ def saturated_fraction(flag: np.ndarray) -> float:
     return float(np.mean(flag > SAT_TOLERANCE)) if flag.size else math.nan
 
 
+TRACKING_SETTLE_S = 0.25  # tracking errors of multistep, triangle and chirp skip the first 0.25 s
+
+
 def compute(
     signals: dict[str, np.ndarray],
     reference_kind: str,
@@ -196,4 +199,8 @@ def compute(
             phase_lag_deg=lag,
             **common,
         )
-    raise ValueError(f"expected a reference kind step or sinusoid, but got '{reference_kind}'")
+    if reference_kind in ("multistep", "triangle", "chirp"):
+        window = t >= t[0] + min(TRACKING_SETTLE_S, 0.1 * duration)  # skip the start transient
+        err = y[window] - ref[window]
+        return Metrics(rms_error_rad=float(np.sqrt(np.mean(err**2))), max_error_rad=float(np.max(np.abs(err))), **common)
+    raise ValueError(f"expected a reference kind step, sinusoid, multistep, triangle or chirp, but got '{reference_kind}'")

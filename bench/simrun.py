@@ -69,9 +69,25 @@ def metrics_for(profile: Profile, result: SimResult) -> Metrics:
     )
 
 
-def run_profile(profile: Profile, params: SimParams, controller: str | None = None) -> SimOutcome:
+DEFAULT_SAMPLE_RATE_HZ = 1000.0  # the bench's telemetry rate: bench sim and bench run log alike
+
+
+def log_every_for(params: SimParams, sample_rate_hz: float) -> int:
+    """Current-loop periods per logged sample; the rate must divide the current-loop rate."""
+    ratio = params.current_loop_hz / sample_rate_hz
+    if sample_rate_hz <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        from sim_backend.errors import ParameterError
+
+        raise ParameterError(
+            f"expected a sample rate that divides current_loop_hz {params.current_loop_hz:g}, but got {sample_rate_hz:g}"
+        )
+    return int(round(ratio))
+
+
+def run_profile(profile: Profile, params: SimParams, controller: str | None = None,
+                sample_rate_hz: float = DEFAULT_SAMPLE_RATE_HZ) -> SimOutcome:
     controller = controller or profile.controller
-    sim = Simulation(params, controller, scenario_for(profile))
+    sim = Simulation(params, controller, scenario_for(profile), log_every=log_every_for(params, sample_rate_hz))
     start = time.perf_counter()
     result = sim.run(profile.duration_s)
     wall = time.perf_counter() - start

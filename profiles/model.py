@@ -94,6 +94,9 @@ class Profile:
 _REFERENCE_DEFAULTS = {
     "step": {"start_s": 0.0, "offset_rad": 0.0},
     "sinusoid": {"offset_rad": 0.0, "phase_rad": 0.0},
+    "multistep": {"offset_rad": 0.0},
+    "triangle": {"offset_rad": 0.0},
+    "chirp": {"offset_rad": 0.0},
 }
 _LOAD_DEFAULTS = {"sinusoid": {"offset_nm": 0.0}}
 
@@ -176,8 +179,9 @@ def _waveform(table: dict, where: str, section: str, params: dict, defaults: dic
     for name in params[kind]:
         values[name] = r.get(name, float, defaults.get(kind, {}).get(name, ...))
     r.finish()
-    if "frequency_hz" in values and values["frequency_hz"] <= 0:
-        raise ProfileError(f"{where}: key '{section}.frequency_hz' must be > 0, but got {values['frequency_hz']!r}")
+    for key in ("frequency_hz", "dwell_s", "f0_hz", "f1_hz", "sweep_s"):
+        if key in values and values[key] <= 0:
+            raise ProfileError(f"{where}: key '{section}.{key}' must be > 0, but got {values[key]!r}")
     return Waveform(kind, values)
 
 

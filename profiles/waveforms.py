@@ -11,14 +11,21 @@ import numpy as np
 from numba import njit
 
 # Kind codes, shared with the profile model (and later the wire protocol). Order is the code.
-REFERENCE_KINDS = ("step", "sinusoid")
+REFERENCE_KINDS = ("step", "sinusoid", "multistep", "triangle", "chirp")
 LOAD_KINDS = ("none", "constant", "spring", "sinusoid")
 
 # Parameter order per kind (names as in the TOML tables, SI units in the names).
 REFERENCE_PARAMS = {
     "step": ("amplitude_rad", "start_s", "offset_rad"),
     "sinusoid": ("amplitude_rad", "frequency_hz", "offset_rad", "phase_rad"),
+    # staircase: amplitude * (1, 2, 3, 2, 1, 0, -1, -2, -3, -2, -1, 0) / 3, one level per dwell_s
+    "multistep": ("amplitude_rad", "dwell_s", "offset_rad"),
+    # triangle wave: constant-rate sweeps, reversals at +-amplitude (backlash shows at each reversal)
+    "triangle": ("amplitude_rad", "frequency_hz", "offset_rad"),
+    # linear chirp from f0 to f1 over sweep_s, then f1; for the frequency response
+    "chirp": ("amplitude_rad", "f0_hz", "f1_hz", "sweep_s", "offset_rad"),
 }
+MULTISTEP_LEVELS = (1.0, 2.0, 3.0, 2.0, 1.0, 0.0, -1.0, -2.0, -3.0, -2.0, -1.0, 0.0)
 LOAD_PARAMS = {
     "none": (),
     "constant": ("torque_nm",),
@@ -28,6 +35,7 @@ LOAD_PARAMS = {
 MAX_PARAMS = 8
 
 TWO_PI = 2.0 * math.pi
+_LEVELS = np.array(MULTISTEP_LEVELS)
 
 
 @njit(cache=True)
@@ -38,7 +46,7 @@ def reference(kind, p, t_s, out):
         out[1] = 0.0
         out[2] = 0.0
         out[3] = 0.0
-    else:  # sinusoid: offset + A sin(2 pi f t + phase)
+    elif kind == 1:  # sinusoid: offset + A sin(2 pi f t + phase)
         w = TWO_PI * p[1]
         ph = w * t_s + p[3]
         s = math.sin(ph)
@@ -47,6 +55,38 @@ def reference(kind, p, t_s, out):
         out[1] = p[0] * w * c
         out[2] = -p[0] * w * w * s
         out[3] = -p[0] * w * w * w * c
+    elif kind == 2:  # multistep: a staircase of steps, each held for dwell_s
+        k = int(math.floor(t_s / p[1])) % 12
+        out[0] = p[2] + p[0] * _LEVELS[k] / 3.0
+        out[1] = 0.0
+        out[2] = 0.0
+        out[3] = 0.0
+    elif kind == 3:  # triangle: +-A, rate 4 A f, starting at the offset going up
+        x = (t_s * p[1] + 0.25) % 1.0  # phase in periods, 0 at the lowest point
+        if x < 0.5:
+            out[0] = p[2] + p[0] * (4.0 * x - 1.0)
+            out[1] = 4.0 * p[0] * p[1]
+        else:
+            out[0] = p[2] + p[0] * (3.0 - 4.0 * x)
+            out[1] = -4.0 * p[0] * p[1]
+        out[2] = 0.0
+        out[3] = 0.0
+    else:  # chirp: phase 2 pi (f0 t + (f1 - f0) t^2 / (2 T)) up to T, then at f1
+        f0, f1, sweep = p[1], p[2], p[3]
+        if t_s <= sweep:
+            ph = TWO_PI * (f0 * t_s + 0.5 * (f1 - f0) * t_s * t_s / sweep)
+            w = TWO_PI * (f0 + (f1 - f0) * t_s / sweep)
+            a = TWO_PI * (f1 - f0) / sweep
+        else:
+            ph = TWO_PI * (f0 * sweep + 0.5 * (f1 - f0) * sweep + f1 * (t_s - sweep))
+            w = TWO_PI * f1
+            a = 0.0
+        s = math.sin(ph)
+        c = math.cos(ph)
+        out[0] = p[4] + p[0] * s
+        out[1] = p[0] * w * c
+        out[2] = p[0] * (a * c - w * w * s)
+        out[3] = -p[0] * (w * w * w * c + 3.0 * w * a * s)
 
 
 @njit(cache=True)
@@ -59,6 +99,23 @@ def load_torque(kind, p, t_s, theta_s_rad):
     if kind == 2:
         return p[0] * theta_s_rad
     return p[2] + p[0] * math.sin(TWO_PI * p[1] * t_s)
+
+
+@njit(cache=True)
+def reference_trace(kind, p, t_s):
+    """theta_s* and its derivatives at every time of ``t_s``: shape (len(t_s), 4)."""
+    out = np.empty((t_s.shape[0], 4))
+    for i in range(t_s.shape[0]):
+        reference(kind, p, t_s[i], out[i])
+    return out
+
+
+@njit(cache=True)
+def load_trace(kind, p, t_s, theta_s_rad):
+    out = np.empty(t_s.shape[0])
+    for i in range(t_s.shape[0]):
+        out[i] = load_torque(kind, p, t_s[i], theta_s_rad[i])
+    return out
 
 
 def pack(names: tuple[str, ...], values: dict[str, float]) -> np.ndarray:

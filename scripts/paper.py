@@ -19,6 +19,7 @@ from bench.simrun import run_profile  # noqa: E402
 from profiles import model  # noqa: E402
 from sim_backend.params import SimParams  # noqa: E402
 
+RATE = 10000.0  # every current-loop period: the paper's figures and tables at the DSP's own rate
 STEP_COLS = ["rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_rad", "limit_cycle_rad"]
 SINE_COLS = ["rms_error_rad", "max_error_rad", "gain", "phase_lag_deg"]
 BOTH_COLS = ["peak_iq_a", "voltage_saturated_frac", "current_saturated_frac", "chattering_a_per_s",
@@ -64,7 +65,7 @@ def main() -> None:
     for prof_name in ("step", "sinusoid"):
         prof = model.load(prof_name)
         for ctrl in ("pid", "cnftsmc"):
-            runs[prof_name, ctrl] = run_profile(prof, SimParams(), ctrl)
+            runs[prof_name, ctrl] = run_profile(prof, SimParams(), ctrl, RATE)
 
     # Figs. 4-5: phase trajectories of the step; Fig. 6-7: tracking and tracking error
     fig, axs = plt.subplots(1, 3, figsize=(16, 4.5))
@@ -99,16 +100,16 @@ def main() -> None:
     print("\n### CNFTSMC variants, step\n")
     rows = []
     for label, over in VARIANTS:
-        rows.append((label, run_profile(model.load("step"), SimParams().with_overrides(over), "cnftsmc").metrics.as_dict()))
+        rows.append((label, run_profile(model.load("step"), SimParams().with_overrides(over), "cnftsmc", RATE).metrics.as_dict()))
     print(table(rows, STEP_COLS + ["peak_iq_a", "voltage_saturated_frac"]))
     print("\n### Small step, 0.05 rad (no saturation), both controllers\n")
     small = model.from_dict({"name": "small", "duration_s": 2.0, "reference": {"kind": "step", "amplitude_rad": 0.05}})
-    print(table([(c, run_profile(small, SimParams(), c).metrics.as_dict()) for c in ("pid", "cnftsmc")],
+    print(table([(c, run_profile(small, SimParams(), c, RATE).metrics.as_dict()) for c in ("pid", "cnftsmc")],
                 STEP_COLS + ["voltage_saturated_frac"]))
     print("\n### Sinusoid within the envelope, 0.3 rad at 2 Hz\n")
     feasible = model.from_dict({"name": "feasible", "duration_s": 2.0,
                                 "reference": {"kind": "sinusoid", "amplitude_rad": 0.3, "frequency_hz": 2.0}})
-    print(table([(c, run_profile(feasible, SimParams(), c).metrics.as_dict()) for c in ("pid", "cnftsmc")],
+    print(table([(c, run_profile(feasible, SimParams(), c, RATE).metrics.as_dict()) for c in ("pid", "cnftsmc")],
                 SINE_COLS + ["voltage_saturated_frac", "current_saturated_frac"]))
 
 

@@ -43,8 +43,12 @@ def test_sim_duration_and_save(tmp_path):
     res = run("sim", "step", "--controller", "pid", "--duration", "0.3", "--json", "--save", str(path))
     assert json.loads(res.stdout)["sim_time_s"] == 0.3
     data = np.load(path)
-    assert data["t_s"].size == 3000
-    assert data["t_s"][1] - data["t_s"][0] == pytest.approx(1e-4)
+    assert data["t_s"].size == 300  # the bench's 1 kHz telemetry rate by default
+    assert data["t_s"][1] - data["t_s"][0] == pytest.approx(1e-3)
+    res = run("sim", "step", "--duration", "0.3", "--sample-rate-hz", "10000", "--save", str(path))
+    assert np.load(path)["t_s"].size == 3000
+    res = run("sim", "step", "--sample-rate-hz", "3000")
+    assert res.exit_code == 2 and "divides current_loop_hz" in res.output
 
 
 def test_set_overrides_a_parameter():

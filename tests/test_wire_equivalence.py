@@ -42,7 +42,7 @@ def _scale(message, signal):
 def test_wire_telemetry_equals_bench_sim(kind, controller, profile):
     prof = load_profile(profile).with_duration(1.0)
     params = SimParams()
-    expected = run_profile(prof, params, controller).result.data
+    expected = run_profile(prof, params, controller, 10000.0).result.data
     w = make_wire(kind)
     try:
         w.ema.connect()

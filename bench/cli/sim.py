@@ -11,7 +11,7 @@ from sim_backend.engine import CONTROLLERS
 from sim_backend.params import SimParams, parse_assignments
 
 from ..errors import BenchError
-from ..simrun import SimOutcome, run_profile
+from ..simrun import DEFAULT_SAMPLE_RATE_HZ, SimOutcome, run_profile
 
 
 def _fmt(value: float | None) -> str:
@@ -45,16 +45,18 @@ def print_table(outcome: SimOutcome) -> None:
 @click.option("--controller", type=click.Choice(CONTROLLERS), help="Override the profile's controller.")
 @click.option("--set", "assignments", multiple=True, metavar="NAME=VALUE", help="Override a parameter (repeatable).")
 @click.option("--duration", type=float, help="Simulated time in seconds (default: the profile's).")
+@click.option("--sample-rate-hz", type=float, default=DEFAULT_SAMPLE_RATE_HZ, show_default=True,
+              help="Logged samples per second (the bench's telemetry rate; up to the 10 kHz current loop).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of the table.")
 @click.option("--save", type=click.Path(dir_okay=False, writable=True), help="Save the logged signals to FILE.npz.")
 def sim(profile: str, controller: str | None, assignments: tuple[str, ...], duration: float | None,
-        as_json: bool, save: str | None) -> None:
+        sample_rate_hz: float, as_json: bool, save: str | None) -> None:
     """Simulate PROFILE (a built-in name or a TOML file) and print its metrics with PASS/FAIL."""
     prof = model.load(profile)
     if duration is not None:
         prof = prof.with_duration(duration)
     params = SimParams().with_overrides(parse_assignments(assignments))
-    outcome = run_profile(prof, params, controller)
+    outcome = run_profile(prof, params, controller, sample_rate_hz)
     if save:
         save = save if save.endswith(".npz") else save + ".npz"  # numpy would append it silently
         try:
