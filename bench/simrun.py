@@ -64,9 +64,13 @@ def scenario_for(profile: Profile) -> Scenario:
 
 def metrics_for(profile: Profile, result: SimResult) -> Metrics:
     p = result.params
-    return compute(
-        result.data, profile.reference.kind, profile.reference.params, p.gear_ratio, p.alpha_rad, result.sample_rate_hz
-    )
+    return metrics_for_signals(profile, result.data, p.gear_ratio, p.alpha_rad, result.sample_rate_hz)
+
+
+def metrics_for_signals(profile: Profile, signals: dict, gear_ratio: float, alpha_rad: float,
+                        sample_rate_hz: float) -> Metrics:
+    """The metrics of logged signals (a simulation's log, or telemetry read back from a run's MCAP)."""
+    return compute(signals, profile.reference.kind, profile.reference.params, gear_ratio, alpha_rad, sample_rate_hz)
 
 
 DEFAULT_SAMPLE_RATE_HZ = 1000.0  # the bench's telemetry rate: bench sim and bench run log alike

@@ -39,9 +39,10 @@ def cli(ctx: click.Context, debug: bool) -> None:
 
 
 def _register() -> None:
-    from . import sim, sim_device
+    from . import run, sim, sim_device
 
     cli.add_command(sim.sim)
+    cli.add_command(run.run)
     cli.add_command(sim_device.sim_device)
 
 

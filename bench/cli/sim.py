@@ -14,28 +14,14 @@ from ..errors import BenchError
 from ..simrun import DEFAULT_SAMPLE_RATE_HZ, SimOutcome, run_profile
 
 
-def _fmt(value: float | None) -> str:
-    return "n/a" if value is None else f"{value:.4g}"
-
-
 def print_table(outcome: SimOutcome) -> None:
     from rich.console import Console
-    from rich.table import Table
+
+    from ..console import metrics_table
 
     console = Console()
-    table = Table(title=f"{outcome.profile.name} · {outcome.controller} · {outcome.profile.duration_s:g} s simulated")
-    table.add_column("metric")
-    table.add_column("value", justify="right")
-    table.add_column("limit")
-    table.add_column("result")
-    verdicts = {v.metric: v for v in outcome.verdicts}
-    for name, value in outcome.metrics.as_dict().items():
-        v = verdicts.get(name)
-        if value is None and v is None:
-            continue
-        result = "" if v is None else {True: "[green]PASS[/]", False: "[red]FAIL[/]", None: "n/a"}[v.passed]
-        table.add_row(name, _fmt(value), "" if v is None else v.limit.describe(), result)
-    console.print(table)
+    title = f"{outcome.profile.name} · {outcome.controller} · {outcome.profile.duration_s:g} s simulated"
+    console.print(metrics_table(title, outcome.metrics, outcome.verdicts))
     verdict = "[green]PASSED[/]" if outcome.passed else "[red]FAILED[/]"
     console.print(f"{verdict}  (wall time {outcome.wall_time_s:.3f} s)")
 

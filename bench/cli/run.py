@@ -1,0 +1,190 @@
+"""``bench run PROFILE``: a safe, fully recorded, judged test run on the bench or the simulation backend."""
+
+from __future__ import annotations
+
+import datetime
+import json
+import platform
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import click
+
+from drivers import catalogue
+from drivers.resources import TransportSpec
+from profiles import model
+from profiles.model import CONTROLLERS
+from sim_backend.params import SimParams, parse_assignments
+
+from ..config import BenchConfig, load_config
+from ..errors import BenchError
+from . import EXIT_ABORTED, EXIT_FAILED, EXIT_PASSED
+from .options import transport_options
+
+
+def git_commit() -> str:
+    root = Path(__file__).resolve().parents[2]
+    try:
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if out.returncode != 0:
+        return "unknown"
+    return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+
+
+def software_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("ema-bench")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def transport_overrides(prefix: str, spec: TransportSpec | None) -> dict:
+    if spec is None:
+        return {}
+    keys = {"transport": spec.kind, "interface": spec.interface, "channel": spec.channel, "bitrate": spec.bitrate,
+            "fd": spec.fd, "port": spec.port, "baudrate": spec.baudrate}
+    return {f"{prefix}.{k}": v for k, v in keys.items()}
+
+
+def config_options(func):
+    """--config, --backend and the transports: shared by the commands that reach the devices."""
+    func = transport_options("load", "load simulator")(func)
+    func = transport_options("ema", "EMA")(func)
+    func = click.option("--backend", type=click.Choice(["simulation", "hardware"]), default=None,
+                        help="Override backend.kind.")(func)
+    func = click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
+                        help="bench.toml to use (default: ./bench.toml if present, else the built-in simulation bench).")(func)
+    return func
+
+
+def resolve_config(config_path, backend, ema_transport, load_transport, **more) -> BenchConfig:
+    overrides = {"backend.kind": backend, **transport_overrides("ema", ema_transport),
+                 **transport_overrides("load_sim", load_transport), **more}
+    return load_config(config_path, overrides=overrides)
+
+
+def run_path(config: BenchConfig, profile: str, controller: str) -> Path:
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")[:-3]
+    return Path(config["run.output_dir"]) / f"{stamp}_{profile}_{controller}.mcap"
+
+
+@click.command()
+@click.argument("profile")
+@click.option("--controller", type=click.Choice(CONTROLLERS), help="Override the profile's controller.")
+@click.option("--set", "assignments", multiple=True, metavar="NAME=VALUE",
+              help="Override a parameter (repeatable): uploaded to the DSP; in simulation also the simulated hardware.")
+@click.option("--duration", type=float, help="Run length in seconds (default: the profile's).")
+@config_options
+@click.option("--realtime/--fast", default=None, help="Simulation: pace the virtual devices to the wall clock, or not.")
+@click.option("--output-dir", type=click.Path(file_okay=False), default=None, help="Override run.output_dir.")
+@click.option("--operator", default=None, help="Override run.operator.")
+@click.option("--force-envelope", is_flag=True, help="Simulation only: run a profile the envelope check refuses.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object (bench sim's, plus mcap and end_cause).")
+def run(profile: str, controller: str | None, assignments: tuple[str, ...], duration: float | None,
+        config_path, backend, ema_transport, load_transport, realtime, output_dir, operator,
+        force_envelope: bool, as_json: bool) -> None:
+    """Run PROFILE (a built-in name or a TOML file): connect, configure with readback, arm, start,
+    monitor, stop safe; record everything to one MCAP file and judge the metrics.
+
+    Exit codes: 0 passed, 1 a limit failed, 2 bad input (nothing moved), 3 aborted.
+    """
+    from ..devices import open_devices
+    from ..recorder import Recorder
+    from ..runner import Runner, Terminated
+
+    config = resolve_config(config_path, backend, ema_transport, load_transport, **{
+        "backend.realtime": realtime, "run.output_dir": output_dir, "run.operator": operator})
+    prof = model.load(profile)
+    if duration is not None:
+        prof = prof.with_duration(duration)
+    controller = controller or prof.controller
+    params = SimParams().with_overrides(parse_assignments(assignments))
+    if force_envelope and not config.simulation:
+        raise BenchError("--force-envelope is for the simulation backend only; on the bench the envelope is the law")
+
+    path = run_path(config, prof.name, controller)
+    recorder = Recorder(path, library=f"ema-bench {software_version()}")
+    _describe_run(recorder, config, prof, controller)
+    devices = None
+    previous = signal.signal(signal.SIGTERM, _raise_terminated(Terminated))
+    try:
+        devices = open_devices(config, rig=params if config.simulation else None)
+        console = _console(as_json)
+        if console is not None:
+            from ..console import LiveProgress
+
+            with LiveProgress(console, f"{prof.name} · {controller}", prof.duration_s) as live:
+                result = Runner(devices, config, recorder, force_envelope=force_envelope,
+                                on_sample=live.on_sample).run(prof, params, controller)
+        else:
+            result = Runner(devices, config, recorder, force_envelope=force_envelope).run(prof, params, controller)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        try:
+            if devices is not None:
+                devices.close()
+        finally:
+            recorder.close()
+    _report(result, as_json)
+    if result.end_cause.value != "complete":
+        raise SystemExit(EXIT_ABORTED)
+    raise SystemExit(EXIT_PASSED if result.passed else EXIT_FAILED)
+
+
+def _raise_terminated(exc):
+    def handler(signum, frame):
+        raise exc()
+    return handler
+
+
+def _console(as_json: bool):
+    from rich.console import Console
+
+    if as_json:
+        return None
+    console = Console(stderr=True)
+    return console if console.is_terminal else None
+
+
+def _describe_run(recorder, config: BenchConfig, prof, controller: str) -> None:
+    recorder.metadata("run", {
+        "software_version": software_version(), "git_commit": git_commit(), "host": platform.node(),
+        "operator": config.operator, "profile": prof.name, "controller": controller,
+        "duration_s": prof.duration_s, "backend": config.backend,
+        "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds"),
+        "command": " ".join(sys.argv), "python": platform.python_version(),
+    })
+    recorder.metadata("config", {k: f"{v} ({config.sources[k]})" for k, v in config.values.items()})
+    recorder.attachment("bench.toml", "application/toml", config.as_toml().encode())
+    if prof.source and Path(prof.source).is_file():
+        recorder.attachment(Path(prof.source).name, "application/toml", Path(prof.source).read_bytes())
+    recorder.attachment(catalogue.DBC_PATH.name, "text/x-dbc", catalogue.DBC_PATH.read_bytes())
+
+
+def _report(result, as_json: bool) -> None:
+    if as_json:
+        click.echo(json.dumps(result.as_json()))
+        return
+    from rich.console import Console
+
+    from ..console import metrics_table
+
+    console = Console()
+    title = f"{result.profile.name} · {result.controller} · {result.samples}/{result.expected_samples} samples"
+    if result.metrics is not None:
+        console.print(metrics_table(title, result.metrics, result.verdicts))
+    ended = "[green]complete[/]" if result.end_cause.value == "complete" else f"[red]{result.end_cause.value}[/]"
+    console.print(f"run ended: {ended} ({result.detail}); dropped samples: {result.dropped_samples}")
+    if result.end_cause.value == "complete":
+        console.print("[green]PASSED[/]" if result.passed else "[red]FAILED[/]")
+    else:
+        console.print("[red]ABORTED[/]: the devices were stopped and left safe")
+    console.print(f"log: {result.mcap}  (wall time {result.wall_time_s:.2f} s)")

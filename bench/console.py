@@ -1,0 +1,75 @@
+"""What the console shows: the metrics table with PASS/FAIL per limit, and a run's live progress line."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from rich.console import Console
+from rich.table import Table
+
+from .metrics import Metrics
+from .simrun import Verdict
+
+
+def _fmt(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.4g}"
+
+
+def metrics_table(title: str, metrics: Metrics, verdicts: list[Verdict]) -> Table:
+    table = Table(title=title)
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    table.add_column("limit")
+    table.add_column("result")
+    by_name = {v.metric: v for v in verdicts}
+    for name, value in metrics.as_dict().items():
+        v = by_name.get(name)
+        if value is None and v is None:
+            continue
+        result = "" if v is None else {True: "[green]PASS[/]", False: "[red]FAIL[/]", None: "n/a"}[v.passed]
+        table.add_row(name, _fmt(value), "" if v is None else v.limit.describe(), result)
+    return table
+
+
+class LiveProgress:
+    """A progress bar with elapsed and remaining time and the latest key values, refreshed 5 times a second.
+
+    ``on_sample`` only stores the sample; rich's refresh thread renders it, so acquisition never waits.
+    """
+
+    def __init__(self, console: Console, label: str, duration_s: float):
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        self._progress = Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[device_time]}"),
+            TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), TextColumn("{task.fields[values]}"),
+            console=console, refresh_per_second=5, transient=False,
+        )
+        self._task = self._progress.add_task(label, total=duration_s, device_time="", values="")
+        self._latest = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._refresh, name="progress", daemon=True)
+
+    def on_sample(self, sample) -> None:
+        self._latest = sample
+
+    def _refresh(self) -> None:
+        while not self._stop.wait(0.2):
+            s = self._latest
+            if s is not None:
+                self._progress.update(
+                    self._task, completed=s.t_s, device_time=f"{s.t_s:6.2f} s",
+                    values=f"θs {s.theta_s_rad:+.4f} rad  θs* {s.theta_s_ref_rad:+.4f}  i_q {s.i_q_a:+6.2f} A",
+                )
+
+    def __enter__(self) -> "LiveProgress":
+        self._progress.start()
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        time.sleep(0)
+        self._progress.stop()

@@ -1,0 +1,327 @@
+"""One test run, as DESIGN.md's state machine: connect, identify, configure with readback, arm, one
+synchronous start, monitor, stop, safe; recorded to one MCAP file.
+
+Every way out of *running* (the profile's end, a monitor, Ctrl-C, SIGTERM, an exception anywhere)
+goes through :meth:`Runner._finish`: ABORT on every link, wait for the safe state, record why the
+run ended, close the log readable. Monitors run on the link threads as samples arrive and raise a
+flag; the main thread acts on the first one.
+"""
+
+from __future__ import annotations
+
+import enum
+import random
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+
+from drivers.catalogue import AbortReason, HostState, State, StopCause
+from drivers.device import abort_all, start_all
+from drivers.errors import DriverError
+from drivers.telemetry import EmaSample, LoadSample
+from profiles import envelope
+from profiles.model import Profile
+from sim_backend.params import SimParams
+
+from . import mcaplog
+from .config import BenchConfig
+from .devices import Devices
+from .errors import BenchError
+from .metrics import Metrics
+from .recorder import Recorder
+from .simrun import Verdict, judge, metrics_for_signals
+from .upload import upload
+
+
+class RunState(enum.Enum):
+    IDLE = "idle"
+    CONNECTED = "connected"
+    CONFIGURED = "configured"
+    ARMED = "armed"
+    RUNNING = "running"
+    STOPPING = "stopping"
+    SAFE = "safe"
+    FAULTED = "faulted"
+
+
+class EndCause(str, enum.Enum):
+    COMPLETE = "complete"
+    SOFT_LIMIT = "soft_limit"
+    TELEMETRY_TIMEOUT = "telemetry_timeout"
+    DEVICE_FAULT = "device_fault"
+    DROPPED_SAMPLES = "dropped_samples"
+    OPERATOR = "operator"  # Ctrl-C
+    TERMINATED = "terminated"  # SIGTERM
+    HOST_ERROR = "host_error"  # an exception in the host
+    REFUSED = "refused"  # the envelope check refused the profile: nothing moved
+
+
+ABORT_REASON = {
+    EndCause.COMPLETE: AbortReason.END_OF_PROFILE, EndCause.SOFT_LIMIT: AbortReason.SOFT_LIMIT,
+    EndCause.TELEMETRY_TIMEOUT: AbortReason.TELEMETRY_TIMEOUT, EndCause.DEVICE_FAULT: AbortReason.DEVICE_FAULT,
+    EndCause.DROPPED_SAMPLES: AbortReason.DROPPED_SAMPLES, EndCause.OPERATOR: AbortReason.OPERATOR,
+    EndCause.TERMINATED: AbortReason.OPERATOR, EndCause.HOST_ERROR: AbortReason.HOST_ERROR,
+    EndCause.REFUSED: AbortReason.UNSPECIFIED,
+}
+SAFE_WAIT_S = 2.0
+START_GRACE_S = 0.5  # the first sample may take this long after START (a device loading its kernel)
+
+
+class Terminated(Exception):
+    """SIGTERM, raised in the main thread by the CLI's handler."""
+
+
+class EnvelopeRefused(BenchError):
+    pass
+
+
+def actuator_of(params: SimParams) -> envelope.Actuator:
+    p = params
+    return envelope.Actuator(
+        gear_ratio=p.gear_ratio, torque_constant_nm_per_a=p.torque_constant_nm_per_a,
+        back_emf_v_s_per_rad=p.pole_pairs * p.flux_wb, pole_pairs=p.pole_pairs, r_ohm=p.r_ohm, l_h=p.l_h,
+        v_max_v=p.v_max_v, i_max_a=p.i_max_a, j_motor_side_kgm2=p.j_motor_kgm2 + p.j_flap_kgm2 / p.gear_ratio**2,
+        b_motor_side_nms_per_rad=p.b_motor_nms_per_rad + p.b_flap_nms_per_rad / p.gear_ratio**2,
+    )
+
+
+@dataclass
+class RunResult:
+    profile: Profile
+    controller: str
+    end_cause: EndCause
+    detail: str
+    mcap: str
+    metrics: Metrics | None
+    verdicts: list[Verdict]
+    samples: int
+    expected_samples: int
+    dropped_samples: int
+    wall_time_s: float
+    readback: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def passed(self) -> bool:
+        return self.end_cause == EndCause.COMPLETE and all(v.passed is not False for v in self.verdicts)
+
+    def as_json(self) -> dict:
+        metrics = self.metrics.as_dict() if self.metrics is not None else {}
+        return {
+            "profile": self.profile.name, "controller": self.controller, "sim_time_s": self.profile.duration_s,
+            "wall_time_s": self.wall_time_s, "metrics": metrics,
+            "limits": {v.metric: {"min": v.limit.min, "max": v.limit.max, "abs": v.limit.abs, "value": v.value,
+                                  "passed": v.passed} for v in self.verdicts},
+            "passed": self.passed, "mcap": self.mcap, "end_cause": self.end_cause.value, "detail": self.detail,
+            "samples": self.samples, "dropped_samples": self.dropped_samples,
+        }
+
+
+class Runner:
+    def __init__(self, devices: Devices, config: BenchConfig, recorder: Recorder, *, force_envelope: bool = False,
+                 on_sample=None):
+        self.devices = devices
+        self.config = config
+        self.recorder = recorder
+        self.force_envelope = force_envelope
+        self.on_sample = on_sample  # the console's live view: latest sample only
+        self.state = RunState.IDLE
+        self._flag = threading.Event()
+        self._cause: tuple[EndCause, str] | None = None
+        self._last_sample = 0.0
+        self.ema_samples = 0
+        self.load_samples = 0
+        self.readback: dict[str, float] = {}
+        limits = config.limits
+        self._travel, self._current, self._torque = limits.travel_rad, limits.current_a, limits.load_torque_nm
+
+    # --- monitors (link threads)
+    def _stop_for(self, cause: EndCause, detail: str) -> None:
+        if self._cause is None:
+            self._cause = (cause, detail)
+            self._flag.set()
+
+    def _on_ema(self, s: EmaSample) -> None:
+        self.recorder.ema_sample(s)
+        self.ema_samples += 1
+        self._last_sample = time.monotonic()
+        if abs(s.theta_s_rad) > self._travel:
+            self._stop_for(EndCause.SOFT_LIMIT, f"|theta_s| = {abs(s.theta_s_rad):.4g} rad > travel_rad {self._travel:g}"
+                           f" at t = {s.t_s:.3f} s")
+        elif abs(s.i_q_a) > self._current:
+            self._stop_for(EndCause.SOFT_LIMIT, f"|i_q| = {abs(s.i_q_a):.4g} A > current_a {self._current:g}"
+                           f" at t = {s.t_s:.3f} s")
+        if self.on_sample is not None:
+            self.on_sample(s)
+
+    def _on_load(self, s: LoadSample) -> None:
+        self.recorder.load_sample(s)
+        self.load_samples += 1
+        if abs(s.torque_meas_nm) > self._torque:
+            self._stop_for(EndCause.SOFT_LIMIT, f"|load torque| = {abs(s.torque_meas_nm):.4g} N·m > load_torque_nm"
+                           f" {self._torque:g} at t = {s.t_s:.3f} s")
+
+    def _device_event(self, source: str):
+        def handler(event) -> None:
+            self.recorder.event(source, event.kind, event.detail)
+            if event.kind == "fault" and self.state in (RunState.ARMED, RunState.RUNNING):
+                self._stop_for(EndCause.DEVICE_FAULT, f"{source} fault: {event.detail}")
+        return handler
+
+    def _set_state(self, state: RunState, detail: str = "") -> None:
+        self.state = state
+        host_state = HostState[state.name] if state.name in HostState.__members__ else HostState.SAFE
+        for link in self.devices.links.values():
+            link.host_state = int(host_state)  # carried by the heartbeat
+        self.recorder.event("host", "state", detail, state.value)
+
+    # --- the run
+    def run(self, profile: Profile, params: SimParams, controller: str | None = None) -> RunResult:
+        controller = controller or profile.controller
+        d = self.devices
+        t0 = time.perf_counter()
+        expected = 0
+        readback: dict[str, float] = {}
+        cause, detail = EndCause.HOST_ERROR, ""
+        d.ema.add_sample_listener(self._on_ema)
+        d.load.add_sample_listener(self._on_load)
+        d.ema.add_listener(self._device_event("ema"))
+        d.load.add_listener(self._device_event("load_sim"))
+        for link in d.links.values():
+            self.recorder.attach(link, link.name)
+        reraise: BaseException | None = None
+        try:
+            self._connect()
+            self._check_envelope(profile, params)
+            readback = upload(d.ema, d.load, profile, params, controller)
+            self.readback = readback
+            self.recorder.metadata("parameters", readback)
+            expected = int(round(profile.duration_s * d.ema.telemetry_hz))
+            self._set_state(RunState.CONFIGURED)
+            token = random.getrandbits(32)
+            d.ema.arm(token)
+            d.load.arm(token)
+            self._set_state(RunState.ARMED)
+            self._last_sample = time.monotonic() + START_GRACE_S
+            self._set_state(RunState.RUNNING)
+            start_all([d.ema, d.load], token)
+            cause, detail = self._monitor(expected)
+        except EnvelopeRefused as err:
+            cause, detail, reraise = EndCause.REFUSED, str(err), err
+        except KeyboardInterrupt:
+            cause, detail = EndCause.OPERATOR, "interrupted (Ctrl-C)"
+        except Terminated:
+            cause, detail = EndCause.TERMINATED, "terminated (SIGTERM)"
+        except DriverError as err:
+            cause, detail = EndCause.HOST_ERROR, str(err)
+            if self.state in (RunState.IDLE, RunState.CONNECTED, RunState.CONFIGURED):
+                reraise = err  # nothing moved: a configuration or connection problem, reported as bad input
+        except Exception as err:
+            cause, detail = EndCause.HOST_ERROR, f"{type(err).__name__}: {err}"
+            self.recorder.event("host", "exception", traceback.format_exc())
+        result = self._finish(cause, detail, profile, controller, expected, t0, readback)
+        if reraise is not None:
+            raise reraise
+        return result
+
+    def _connect(self) -> None:
+        d = self.devices
+        for label, client in (("ema", d.ema), ("load_sim", d.load)):
+            ident = client.connect()
+            self.recorder.metadata(f"{label}_identity", {
+                "device_type": ident.device_type.name.lower(), "protocol": "%d.%d" % ident.protocol,
+                "serial_number": f"0x{ident.serial_number:08X}", "hw_revision": ident.hw_revision,
+                "firmware": client.status.firmware_version, "boot_counter": client.status.boot_counter,
+                "link": client.link.name,
+            })
+        self._set_state(RunState.CONNECTED)
+
+    def _check_envelope(self, profile: Profile, params: SimParams) -> None:
+        prediction, violations = envelope.check(profile, actuator_of(params), self.config.limits)
+        self.recorder.metadata("envelope", {k: f"{v:.6g}" for k, v in envelope.describe(prediction).items()})
+        if not violations:
+            return
+        text = "; ".join(v.message() for v in violations)
+        if self.force_envelope and self.config.simulation:
+            self.recorder.event("host", "envelope_forced", text)
+            return
+        self.recorder.event("host", "refused", text)
+        hint = " (the simulation backend may be forced past it with --force-envelope)" if self.config.simulation else ""
+        raise EnvelopeRefused(f"profile '{profile.name}' is outside the envelope: {text}{hint}")
+
+    def _monitor(self, expected: int) -> tuple[EndCause, str]:
+        d = self.devices
+        timeout = self.config["run.telemetry_timeout_s"]
+        budget = self.config["run.dropped_sample_budget"]
+        ended_at = None
+        while True:
+            if self._flag.wait(0.01):
+                return self._cause
+            now = time.monotonic()
+            ema_status = d.ema.status
+            if ema_status.state == State.FAULT:
+                return EndCause.DEVICE_FAULT, f"ema fault: {ema_status.fault.name.lower()}"
+            if d.load.status.state == State.FAULT:
+                return EndCause.DEVICE_FAULT, f"load_sim fault: {d.load.status.fault.name.lower()}"
+            if d.ema.dropped_samples + d.load.dropped_samples > budget:
+                return EndCause.DROPPED_SAMPLES, (f"{d.ema.dropped_samples} EMA and {d.load.dropped_samples} load"
+                                                  f" samples dropped, budget {budget}")
+            done = ema_status.state == State.SAFE
+            if done and ema_status.stop_cause == StopCause.COMPLETE:
+                ended_at = ended_at or now
+                if (self.ema_samples >= expected and self.load_samples >= expected) or now - ended_at > timeout:
+                    return EndCause.COMPLETE, f"{expected} samples"
+                continue
+            if done:
+                return EndCause.DEVICE_FAULT, f"ema stopped by itself: {ema_status.stop_cause.name.lower()}"
+            if now - self._last_sample > timeout:
+                return EndCause.TELEMETRY_TIMEOUT, f"no telemetry for {now - self._last_sample:.3f} s (limit {timeout:g} s)"
+
+    def _finish(self, cause: EndCause, detail: str, profile: Profile, controller: str, expected: int,
+                t0: float, readback: dict) -> RunResult:
+        d = self.devices
+        reached_devices = self.state not in (RunState.IDLE,)
+        if reached_devices:
+            self._set_state(RunState.STOPPING, cause.value)
+            errors = abort_all([d.ema, d.load], ABORT_REASON[cause])
+            for err in errors:
+                self.recorder.event("host", "abort_failed", err)
+            states = []
+            for label, client in (("ema", d.ema), ("load_sim", d.load)):
+                try:
+                    states.append(client.wait_for_state({State.SAFE, State.FAULT, State.IDLE}, SAFE_WAIT_S).state)
+                except DriverError as err:
+                    self.recorder.event("host", "not_safe", f"{label}: {err}")
+                    states.append(None)
+            final = RunState.FAULTED if State.FAULT in states or None in states else RunState.SAFE
+            self._set_state(final)
+        d.ema.assembler.finish()
+        d.load.assembler.finish()
+        received = self.ema_samples
+        dropped = d.ema.dropped_samples + max(expected - received - d.ema.dropped_samples, 0) if expected else 0
+        self.recorder.event("host", "end", cause.value, detail)
+        metrics, verdicts = None, []
+        if cause == EndCause.COMPLETE or received > 10:
+            metrics = self._metrics(profile, controller)
+            verdicts = judge(metrics, profile.limits) if metrics else []
+        wall = time.perf_counter() - t0
+        result = RunResult(profile, controller, cause, detail, str(self.recorder.path), metrics, verdicts,
+                           received, expected, dropped, wall, readback)
+        if metrics is not None:
+            self.recorder.metrics(metrics.as_dict(), result.passed, cause.value)
+        self.recorder.metadata("result", {"end_cause": cause.value, "detail": detail, "passed": result.passed,
+                                          "samples": received, "expected_samples": expected,
+                                          "dropped_samples": dropped, "wall_time_s": f"{wall:.3f}"})
+        return result
+
+    def _metrics(self, profile: Profile, controller: str) -> Metrics | None:
+        """From the log itself: flush it, read the telemetry back, compute as bench sim does."""
+        self.recorder.sync()
+        log = mcaplog.read(self.recorder.path, topics={"/ema/telemetry"})
+        data = log.telemetry()
+        if data.get("t_s") is None or len(data["t_s"]) < 2:
+            return None
+        model = SimParams()  # the DSP's model as read back: gear ratio and backlash for the gap metric
+        gear = self.readback.get("gear_ratio", model.gear_ratio)
+        alpha = self.readback.get("alpha_rad", model.alpha_rad)
+        return metrics_for_signals(profile, data, gear, alpha, self.devices.ema.telemetry_hz)
