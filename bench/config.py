@@ -43,7 +43,7 @@ SCHEMA: dict[str, tuple[type, Any, str]] = {
     "load_sim.port": (str, PTY, "serial port (path, pyserial URL, or 'pty' in simulation)"),
     "load_sim.baudrate": (int, 921_600, "serial baud rate"),
     "limits.travel_rad": (float, 1.2, "soft limit on |theta_s|, rad"),
-    "limits.current_a": (float, 13.5, "soft limit on |i_q|, A"),
+    "limits.current_a": (float, 15.0, "soft limit on |i_q|, A (the drive clamps i_q* at 13 A; the DSP trips at 20 A)"),
     "limits.load_torque_nm": (float, 200.0, "soft limit on |load torque|, N·m"),
     "run.output_dir": (str, "runs", "folder for the MCAP files"),
     "run.telemetry_timeout_s": (float, 0.1, "abort when no telemetry arrives for this long, s"),

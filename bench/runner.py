@@ -298,7 +298,9 @@ class Runner:
         d.ema.assembler.finish()
         d.load.assembler.finish()
         received = self.ema_samples
-        dropped = d.ema.dropped_samples + max(expected - received - d.ema.dropped_samples, 0) if expected else 0
+        dropped = d.ema.dropped_samples
+        if cause == EndCause.COMPLETE:  # samples missing at the end of a whole run were lost, too
+            dropped += max(expected - received - d.ema.dropped_samples, 0)
         self.recorder.event("host", "end", cause.value, detail)
         metrics, verdicts = None, []
         if cause == EndCause.COMPLETE or received > 10:

@@ -40,7 +40,7 @@ class Actuator:
 @dataclass(frozen=True)
 class BenchLimits:
     travel_rad: float = 1.2  # soft limit on |theta_s|
-    current_a: float = 13.5  # |i_q|
+    current_a: float = 15.0  # |i_q|
     load_torque_nm: float = 200.0  # |load-simulator torque|
 
 

@@ -50,6 +50,9 @@ class VirtualEma(VirtualDevice):
         self.realtime = realtime
         self.load_sim = load_sim
         self.samples_sent = 0
+        # Fault injection, for tests of the host's monitors: "mute" silences telemetry (a cut cable),
+        # "drop_every" = N leaves frame C out of every Nth sample (a lossy bus).
+        self.inject: dict[str, object] = {"mute": False, "drop_every": 0}
         self._halt = threading.Event()
         self._runner: threading.Thread | None = None
         super().__init__(link, {**self.rig.dsp_values(), **DEVICE_DEFAULTS}, serial_number=serial_number, **kwargs)
@@ -161,12 +164,14 @@ class VirtualEma(VirtualDevice):
         uq, ud, ca, cb = COL["u_q_v"], COL["u_d_v"], COL["ctrl_a"], COL["ctrl_b"]
         frames = []
         fault = None
+        drop_every = int(self.inject["drop_every"])
         for j, r in enumerate(rows):
             k = counter + j
             seq = k & 0xFF
             frames.append((ia, a((k & 0xFFFF, r[th_s], r[th_ref]))))
             frames.append((ib, b((seq, r[th], r[om], r[om_s]))))
-            frames.append((ic, c((seq, r[iq], r[iq_ref], r[i_d], int(r[vsat]), int(r[isat])))))
+            if not (drop_every and k % drop_every == drop_every - 1):
+                frames.append((ic, c((seq, r[iq], r[iq_ref], r[i_d], int(r[vsat]), int(r[isat])))))
             frames.append((idd, d((seq, r[uq], r[ud], r[ca], r[cb]))))
             if abs(r[iq]) > trip_a:
                 fault = Fault.OVERCURRENT
@@ -174,6 +179,8 @@ class VirtualEma(VirtualDevice):
                 fault = Fault.OVER_TRAVEL
             if fault is not None:
                 break
+        if self.inject["mute"]:
+            return fault
         try:
             self.link.send_encoded(frames)
         except TransportError:

@@ -39,10 +39,15 @@ def cli(ctx: click.Context, debug: bool) -> None:
 
 
 def _register() -> None:
-    from . import run, sim, sim_device
+    from . import config_cmd, devices_cmd, logs, profiles_cmd, run, sim, sim_device
 
     cli.add_command(sim.sim)
     cli.add_command(run.run)
+    cli.add_command(profiles_cmd.profiles)
+    cli.add_command(config_cmd.config)
+    cli.add_command(devices_cmd.devices)
+    cli.add_command(logs.inspect)
+    cli.add_command(logs.recover)
     cli.add_command(sim_device.sim_device)
 
 

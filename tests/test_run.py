@@ -1,0 +1,299 @@
+"""``bench run`` on the simulation backend: every built-in profile, every way out, the log, bad input."""
+
+import _thread
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from click.testing import CliRunner
+
+from bench import mcaplog
+from bench.cli import cli
+from bench.config import load_config
+from bench.devices import open_devices
+from bench.recorder import Recorder
+from bench.runner import EndCause, Runner, RunState
+from bench.simrun import run_profile
+from drivers.catalogue import Fault, State
+from drivers.link import default_codec
+from profiles import model
+from sim_backend.params import SimParams
+
+ENV = {"RERUN_ANALYTICS": "0"}
+
+
+def bench(*args, env=None):
+    return CliRunner().invoke(cli, list(args), env={**ENV, **(env or {})}, catch_exceptions=False)
+
+
+def _run_json(tmp_path, *args, env=None):
+    res = bench("run", *args, "--json", "--output-dir", str(tmp_path), env=env)
+    assert res.exit_code in (0, 1, 3), res.output
+    return json.loads(res.stdout), res.exit_code
+
+
+@pytest.mark.parametrize("name", model.builtin_names())
+def test_every_builtin_profile_runs_through_the_wire(tmp_path, name):
+    extra = ["--force-envelope"] if name == "sinusoid" else []  # the paper's sinusoid is beyond the drive
+    out, code = _run_json(tmp_path, name, "--duration", "1.0", *extra)
+    assert out["end_cause"] == "complete", out["detail"]
+    assert out["samples"] == 1000 and out["dropped_samples"] == 0
+    assert code == (0 if out["passed"] else 1)
+    log = mcaplog.read(out["mcap"])
+    assert log.complete and log.end_cause == "complete"
+    assert log.counts["/ema/telemetry"] == 1000 and log.counts["/load_sim/telemetry"] == 1000
+    assert set(log.attachments) >= {"bench.toml", "ema_bench.dbc", f"{name}.toml"}
+    assert {"run", "ema_identity", "load_sim_identity", "parameters", "result"} <= set(log.metadata)
+    assert len(log.messages["/metrics"]) == 1
+
+
+def test_run_metrics_equal_sim_metrics(tmp_path):
+    out, _ = _run_json(tmp_path, "step", "--controller", "pid")
+    sim = run_profile(model.load("step"), SimParams(), "pid").metrics.as_dict()
+    for name, value in out["metrics"].items():
+        if value is None:
+            assert sim[name] is None, name
+            continue
+        # the wire carries the flap angle to 1 µrad and currents to 1 mA: metrics agree to that
+        assert value == pytest.approx(sim[name], rel=1e-3, abs=2e-6 if name.endswith("_rad") else 1e-3), name
+
+
+def test_json_has_the_log_and_the_end_cause(tmp_path):
+    out, code = _run_json(tmp_path, "step", "--duration", "0.5")
+    assert out["mcap"].endswith(".mcap") and os.path.isfile(out["mcap"])
+    assert out["end_cause"] == "complete" and set(out) >= {"profile", "controller", "metrics", "limits", "passed"}
+
+
+# --- every way out of a run ends safe, with a readable log that names the cause
+
+def _runner_run(tmp_path, profile="step", duration_s=3.0, realtime=True, overrides=None, during=None, after=50):
+    config = load_config(None, env={}, overrides={"backend.realtime": realtime, "run.output_dir": str(tmp_path),
+                                                  **(overrides or {})})
+    recorder = Recorder(tmp_path / "run.mcap")
+    devices = open_devices(config)
+    fired = threading.Event()
+
+    def watch(sample):
+        if sample.sample_counter >= after and not fired.is_set() and during is not None:
+            fired.set()
+            threading.Thread(target=during, args=(devices,), daemon=True).start()
+
+    runner = Runner(devices, config, recorder, on_sample=watch)
+    try:
+        result = runner.run(model.load(profile).with_duration(duration_s), SimParams())
+        states = (devices.ema.status.state, devices.load.status.state)
+    finally:
+        devices.close()
+        recorder.close()
+    log = mcaplog.read(tmp_path / "run.mcap")
+    return result, runner, states, log
+
+
+def test_soft_limit_aborts_safe(tmp_path):
+    result, runner, states, log = _runner_run(tmp_path, overrides={"limits.current_a": 5.0}, during=None)
+    assert result.end_cause == EndCause.SOFT_LIMIT and "i_q" in result.detail
+    assert runner.state == RunState.SAFE and states == (State.SAFE, State.SAFE)
+    assert log.complete and log.end_cause == "soft_limit"
+
+
+def test_telemetry_timeout_aborts_safe(tmp_path):
+    def cut(devices):
+        devices.virtual.ema.inject["mute"] = True
+
+    result, runner, states, log = _runner_run(tmp_path, during=cut)
+    assert result.end_cause == EndCause.TELEMETRY_TIMEOUT
+    assert states == (State.SAFE, State.SAFE) and log.end_cause == "telemetry_timeout"
+
+
+def test_dropped_samples_abort(tmp_path):
+    def lossy(devices):
+        devices.virtual.ema.inject["drop_every"] = 7
+
+    result, runner, states, log = _runner_run(tmp_path, during=lossy, overrides={"run.dropped_sample_budget": 5})
+    assert result.end_cause == EndCause.DROPPED_SAMPLES
+    assert states == (State.SAFE, State.SAFE) and log.end_cause == "dropped_samples"
+
+
+def test_device_fault_aborts_and_is_recorded(tmp_path):
+    def fault(devices):
+        devices.virtual.ema.trip(Fault.OVERCURRENT)
+
+    result, runner, states, log = _runner_run(tmp_path, during=fault)
+    assert result.end_cause == EndCause.DEVICE_FAULT and "overcurrent" in result.detail
+    assert runner.state == RunState.FAULTED and states[0] == State.FAULT and states[1] == State.SAFE
+    assert log.end_cause == "device_fault"
+    assert any(e.kind == "fault" and e.source == "ema" for e in log.events())
+
+
+def test_ctrl_c_aborts_safe(tmp_path):
+    result, runner, states, log = _runner_run(tmp_path, during=lambda d: _thread.interrupt_main())
+    assert result.end_cause == EndCause.OPERATOR
+    assert states == (State.SAFE, State.SAFE) and log.end_cause == "operator"
+
+
+def test_an_exception_in_the_host_aborts_safe(tmp_path, monkeypatch):
+    def broken_monitor(self, expected):
+        time.sleep(0.1)
+        raise RuntimeError("a bug in the host")
+
+    monkeypatch.setattr(Runner, "_monitor", broken_monitor)
+    result, runner, states, log = _runner_run(tmp_path)
+    assert result.end_cause == EndCause.HOST_ERROR and "a bug in the host" in result.detail
+    assert states == (State.SAFE, State.SAFE) and log.end_cause == "host_error"
+    assert any(e.kind == "exception" and "RuntimeError" in e.detail for e in log.events())
+
+
+def _spawn_run(tmp_path, *args):
+    return subprocess.Popen(
+        [sys.executable, "-m", "bench", "run", "step", "--realtime", "--output-dir", str(tmp_path), "--json", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, **ENV},
+    )
+
+
+def _wait_for_file(tmp_path, timeout_s=60.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        files = list(tmp_path.glob("*.mcap"))
+        if files and files[0].stat().st_size > 200_000:  # well into the run
+            return files[0]
+        time.sleep(0.05)
+    raise AssertionError("the run did not get going")
+
+
+def test_sigterm_aborts_safe_and_closes_the_log(tmp_path):
+    proc = _spawn_run(tmp_path, "--duration", "20")
+    path = _wait_for_file(tmp_path)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 3, err
+    assert json.loads(out)["end_cause"] == "terminated"
+    log = mcaplog.read(path)
+    assert log.complete and log.end_cause == "terminated"
+
+
+def test_a_killed_writer_loses_at_most_a_second(tmp_path):
+    proc = _spawn_run(tmp_path, "--duration", "20")
+    path = _wait_for_file(tmp_path)
+    time.sleep(1.5)
+    proc.kill()
+    proc.wait(timeout=10)
+    # what the device had sent by the kill: its sample counter in the last telemetry we logged, plus < 1 s
+    log = mcaplog.read(path)
+    assert not log.complete
+    samples = log.counts["/ema/telemetry"]
+    assert samples > 1000
+    res = bench("inspect", str(path), "--json")
+    assert res.exit_code == 0 and json.loads(res.stdout)["telemetry_samples"] == samples
+    res = bench("recover", str(path), "-o", str(tmp_path / "fixed.mcap"))
+    assert res.exit_code == 0, res.output
+    fixed = mcaplog.read(tmp_path / "fixed.mcap")
+    assert fixed.complete and fixed.counts["/ema/telemetry"] == samples
+    # the standard reader (summary and index) reads the recovered file
+    from mcap.reader import make_reader
+
+    with open(tmp_path / "fixed.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary.statistics.message_count == sum(fixed.counts.values())
+
+
+def test_killed_file_message_loss_is_bounded_by_the_flush_interval(tmp_path):
+    """Compare the last logged sample with the wall clock of the kill: under 1 s is lost."""
+    proc = _spawn_run(tmp_path, "--duration", "20")
+    path = _wait_for_file(tmp_path)
+    time.sleep(1.0)
+    killed_ns = time.time_ns()
+    proc.kill()
+    proc.wait(timeout=10)
+    last = max(t for t, _ in mcaplog.read(path).messages["/ema/telemetry"])
+    assert (killed_ns - last) / 1e9 < 1.0
+
+
+def test_a_profile_outside_the_envelope_is_refused_before_anything_moves(tmp_path):
+    res = bench("run", "sinusoid", "--output-dir", str(tmp_path))
+    assert res.exit_code == 2
+    line = res.output.strip().splitlines()
+    assert len(line) == 1 and "voltage limit: predicted 270 V" in line[0] and "0.578 rad" in line[0]
+    (path,) = tmp_path.glob("*.mcap")
+    log = mcaplog.read(path, keep_raw=True)
+    codec = default_codec()
+    motion = {codec[n].frame_id for n in ("START", "EMA_PROFILE_SET", "LOAD_PROFILE_SET", "EMA_PARAM_WRITE")}
+    arm = codec["EMA_COMMAND"].frame_id
+    sent = [m for _, m in log.messages["/frames"] if m.direction == "tx"]
+    assert sent, "the devices were reached (identified) before the refusal"
+    assert not [m for m in sent if m.arbitration_id in motion]
+    assert not [m for m in sent if m.arbitration_id == arm and m.data[0] == 2]  # no ARM
+    assert log.end_cause == "refused"
+
+
+@pytest.mark.parametrize("args,message", [
+    (["run", "nope"], "no profile 'nope'"),
+    (["run", "step", "--set", "nope=1"], "unknown parameter 'nope'"),
+    (["run", "step", "--backend", "hardware", "--ema-serial", "/dev/no-such-port", "--load-serial", "/dev/no-such-2"],
+     "cannot open serial port '/dev/no-such-port'"),
+    (["run", "step", "--ema-interface", "slcan", "--ema-channel", "/dev/x"], "the simulation backend runs its devices"),
+    (["run", "step", "--force-envelope", "--backend", "hardware", "--load-serial", "/dev/x"],
+     "--force-envelope is for the simulation backend"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
+    res = bench(*args, "--output-dir", str(tmp_path))
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], res.output
+
+
+def test_bad_profile_files_are_one_line_and_exit_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = 'x'\nduration_s = [")
+    res = bench("run", str(bad), "--output-dir", str(tmp_path))
+    assert res.exit_code == 2 and "not valid TOML" in res.output
+    bad.write_text('name = "x"\nduration_s = 1.0\ncolour = "red"\n[reference]\nkind = "step"\namplitude_rad = 0.1\n')
+    res = bench("run", str(bad), "--output-dir", str(tmp_path))
+    assert res.exit_code == 2 and "unknown key 'colour'" in res.output
+    res = bench("run", str(tmp_path / "missing.toml"), "--output-dir", str(tmp_path))
+    assert res.exit_code == 2 and "no profile" in res.output
+
+
+def test_bad_bench_toml_is_one_line_and_exit_2(tmp_path):
+    cfg = tmp_path / "bench.toml"
+    cfg.write_text("[limits]\ntravel = 1.0\n")
+    res = bench("run", "step", "--config", str(cfg))
+    assert res.exit_code == 2 and "unknown key 'limits.travel'" in res.output
+    cfg.write_text("[limits]\ntravel_rad = 'far'\n")
+    res = bench("config", "show", "--config", str(cfg))
+    assert res.exit_code == 2 and "'limits.travel_rad' expects a number" in res.output
+    res = bench("config", "show", env={"EMA_BENCH_RUN_DROPPED_SAMPLE_BUDGET": "many"})
+    assert res.exit_code == 2 and "EMA_BENCH_RUN_DROPPED_SAMPLE_BUDGET" in res.output
+
+
+def test_config_show_says_where_each_value_came_from(tmp_path):
+    cfg = tmp_path / "bench.toml"
+    cfg.write_text("[limits]\ntravel_rad = 0.9\n")
+    config = load_config(cfg, env={"EMA_BENCH_RUN_OPERATOR": "ada"}, overrides={"run.output_dir": "x"})
+    assert config.sources["limits.travel_rad"] == str(cfg) and config["limits.travel_rad"] == 0.9
+    assert config.sources["run.operator"] == "environment EMA_BENCH_RUN_OPERATOR" and config.operator == "ada"
+    assert config.sources["run.output_dir"] == "command line"
+    assert config.sources["ema.channel"] == "default"
+    res = bench("config", "show", "--config", str(cfg))
+    assert res.exit_code == 0 and "limits.travel_rad" in res.output
+
+
+def test_profiles_commands():
+    res = bench("profiles", "list")
+    assert res.exit_code == 0 and all(n in res.output for n in ("step", "sinusoid", "multistep", "triangle", "chirp"))
+    res = bench("profiles", "show", "chirp")
+    assert res.exit_code == 0 and 'kind = "chirp"' in res.output
+    assert bench("profiles", "check", "step").exit_code == 0
+    res = bench("profiles", "check", "sinusoid")
+    assert res.exit_code == 1 and "REFUSED: voltage limit" in res.output
+
+
+def test_devices_lists_and_pings():
+    res = bench("devices")
+    assert res.exit_code == 0, res.output
+    assert "virtual" in res.output and "EMA on CAN virtual:ema-bench" in res.output and "firmware 1.0.0" in res.output
+    assert "udp_multicast" not in res.output
