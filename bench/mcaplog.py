@@ -48,6 +48,12 @@ class RunLog:
         order = np.argsort(data["sample_counter"], kind="stable")
         return {n: v[order] for n, v in data.items()}
 
+    def frames(self):
+        """Every raw frame: (bus, is_rx, arbitration_id, data, host_time_ns), in the order logged."""
+        for _, batch in self.messages.get("/frames", []):
+            for is_rx, fid, data, t in zip(batch.is_rx, batch.arbitration_id, batch.data, batch.host_time_ns):
+                yield batch.bus, is_rx, fid, data, t
+
     def events(self) -> list:
         return [m for _, m in self.messages.get("/events", [])]
 

@@ -5,7 +5,8 @@ the items into protobuf messages and MCAP records. A chunk is closed and flushed
 least every ``FLUSH_S`` seconds, so a killed bench loses at most that much (plus what was queued):
 ``bench inspect`` and ``bench recover`` read such a file (bench/mcaplog.py).
 
-Topics: ``/frames`` (every raw frame, both directions), ``/ema/telemetry``, ``/load_sim/telemetry``
+Topics: ``/frames`` (every raw frame, both directions, batched per bus per writer cycle: a
+``RawFrames`` message holds parallel arrays), ``/ema/telemetry``, ``/load_sim/telemetry``
 (one message per sample), ``/commands`` (the host's frames to the devices, decoded), ``/events``
 (state transitions, faults, the end cause), ``/metrics``. Log time: host clock, ns; publish time
 of telemetry: device time since START, ns.
@@ -14,9 +15,13 @@ of telemetry: device time since START, ns.
 from __future__ import annotations
 
 import collections
+import struct
+import tempfile
 import threading
 import time
 from pathlib import Path
+
+import numpy as np
 
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
@@ -30,7 +35,7 @@ from .schemas import message_classes
 
 FLUSH_S = 0.5
 POLL_S = 0.02
-TOPICS = {"/frames": "RawFrame", "/ema/telemetry": "EmaTelemetry", "/load_sim/telemetry": "LoadTelemetry",
+TOPICS = {"/frames": "RawFrames", "/ema/telemetry": "EmaTelemetry", "/load_sim/telemetry": "LoadTelemetry",
           "/commands": "Command", "/events": "Event", "/metrics": "Metrics"}
 QUIET = {"HOST_HEARTBEAT"}  # sent every 50 ms: raw frames only, not /commands
 
@@ -51,11 +56,17 @@ class Recorder:
             schema_id = register_schema(self._writer, self._classes[type_name])
             self._channels[topic] = self._writer.register_channel(topic, "protobuf", schema_id)
         self._codec = default_codec()
+        # The EMA's samples, also as raw float64 rows in a temporary file: the run's metrics read them
+        # back at once, and memory stays flat however long the run (bench/runner.py).
+        self._spool = tempfile.TemporaryFile()
+        self._row = struct.Struct(f"<{len(EmaSample._fields)}d")
         self._queue: collections.deque = collections.deque()
         self._stop = threading.Event()
         self._closed = False
         self.messages_written = 0
+        self.frames_written = 0
         self.flushes = 0
+        self.cpu_s = 0.0  # CPU time of the writer thread so far
         self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
@@ -93,6 +104,7 @@ class Recorder:
     # --- the writer thread
     def _run(self) -> None:
         last_flush = time.monotonic()
+        start_cpu = time.thread_time()
         try:
             while True:
                 stopping = self._stop.wait(POLL_S)
@@ -102,6 +114,7 @@ class Recorder:
                     self._writer.flush()
                     self.flushes += 1
                     last_flush = now
+                self.cpu_s = time.thread_time() - start_cpu
                 if stopping and not self._queue:
                     return
         except Exception as err:  # a full disk must not take the run down: the runner reads .error
@@ -109,22 +122,37 @@ class Recorder:
 
     def _drain(self) -> None:
         queue, write = self._queue, self._write
+        frames: dict[str, list[Frame]] = {}
         while queue:
-            write(queue.popleft())
+            item = queue.popleft()
+            if item[0] == "frame":
+                frames.setdefault(item[1], []).append(item[2])
+                continue
+            if item[0] == "sync":
+                self._write_frames(frames)
+                frames = {}
+            write(item)
+        self._write_frames(frames)
+
+    def _write_frames(self, by_bus: dict[str, list[Frame]]) -> None:
+        cls = self._classes["RawFrames"]
+        for bus, frames in by_bus.items():
+            msg = cls(bus=bus, is_rx=[f.is_rx for f in frames], arbitration_id=[f.arbitration_id for f in frames],
+                      data=[f.data for f in frames], host_time_ns=[f.timestamp_ns for f in frames])
+            self._add("/frames", msg, frames[0].timestamp_ns)
+            self.frames_written += len(frames)
+            for frame in frames:
+                if not frame.is_rx:
+                    self._command(bus, frame)
 
     def _write(self, item: tuple) -> None:
         kind = item[0]
         w, cls = self._writer, self._classes
-        if kind == "frame":
-            _, bus, frame = item
-            self._add("/frames", cls["RawFrame"](
-                bus=bus, direction="rx" if frame.is_rx else "tx", arbitration_id=frame.arbitration_id,
-                dlc=len(frame.data), data=frame.data, host_time_ns=frame.timestamp_ns), frame.timestamp_ns)
-            if not frame.is_rx:
-                self._command(bus, frame)
-        elif kind == "ema" or kind == "load":
+        if kind == "ema" or kind == "load":
             sample = item[1]
             topic, name = ("/ema/telemetry", "EmaTelemetry") if kind == "ema" else ("/load_sim/telemetry", "LoadTelemetry")
+            if kind == "ema":
+                self._spool.write(self._row.pack(*sample))
             self._add(topic, cls[name](**sample._asdict()), sample.host_time_ns, int(round(sample.t_s * 1e9)))
         elif kind == "event":
             _, source, ev, detail, state, t_ns = item
@@ -161,6 +189,15 @@ class Recorder:
                                  log_time if publish_time is None else publish_time)
         self.messages_written += 1
 
+    def ema_telemetry(self) -> dict[str, np.ndarray]:
+        """Every EMA sample recorded so far, channel-major, in sample order (call :meth:`sync` first)."""
+        self._spool.flush()
+        self._spool.seek(0)
+        rows = np.frombuffer(self._spool.read(), dtype="<f8").reshape(-1, len(EmaSample._fields))
+        self._spool.seek(0, 2)
+        rows = rows[np.argsort(rows[:, 0], kind="stable")]
+        return {name: rows[:, i] for i, name in enumerate(EmaSample._fields)}
+
     # --- lifetime
     @property
     def backlog(self) -> int:
@@ -179,5 +216,6 @@ class Recorder:
                 self._writer.finish()
         finally:
             self._file.close()
+            self._spool.close()
         if self.error is not None:
             raise BenchError(f"the run log '{self.path}' could not be written: {self.error}") from self.error

@@ -24,7 +24,6 @@ from profiles import envelope
 from profiles.model import Profile
 from sim_backend.params import SimParams
 
-from . import mcaplog
 from .config import BenchConfig
 from .devices import Devices
 from .errors import BenchError
@@ -317,10 +316,9 @@ class Runner:
         return result
 
     def _metrics(self, profile: Profile, controller: str) -> Metrics | None:
-        """From the log itself: flush it, read the telemetry back, compute as bench sim does."""
+        """From the samples as recorded, computed as bench sim computes them."""
         self.recorder.sync()
-        log = mcaplog.read(self.recorder.path, topics={"/ema/telemetry"})
-        data = log.telemetry()
+        data = self.recorder.ema_telemetry()
         if data.get("t_s") is None or len(data["t_s"]) < 2:
             return None
         model = SimParams()  # the DSP's model as read back: gear ratio and backlash for the gap metric

@@ -27,8 +27,9 @@ def _sample_fields(sample_type) -> list[tuple[str, str]]:
 
 
 MESSAGES: dict[str, list[tuple[str, str]]] = {
-    "RawFrame": [("bus", "string"), ("direction", "string"), ("arbitration_id", "uint32"), ("dlc", "uint32"),
-                 ("data", "bytes"), ("host_time_ns", "int64")],
+    # every raw frame of one bus over a few tens of ms: parallel arrays, one entry per frame
+    "RawFrames": [("bus", "string"), ("is_rx", "repeated bool"), ("arbitration_id", "repeated uint32"),
+                  ("data", "repeated bytes"), ("host_time_ns", "repeated int64")],
     "EmaTelemetry": _sample_fields(EmaSample),
     "LoadTelemetry": _sample_fields(LoadSample),
     "Event": [("source", "string"), ("kind", "string"), ("detail", "string"), ("state", "string"),
@@ -45,7 +46,9 @@ def message_classes() -> dict[str, type]:
     for name, fields in MESSAGES.items():
         msg = file.message_type.add(name=name)
         for number, (field, kind) in enumerate(fields, start=1):
-            msg.field.add(name=field, number=number, type=_TYPES[kind], label=F.LABEL_OPTIONAL)
+            repeated = kind.startswith("repeated ")
+            msg.field.add(name=field, number=number, type=_TYPES[kind.removeprefix("repeated ")],
+                          label=F.LABEL_REPEATED if repeated else F.LABEL_OPTIONAL)
     pool = descriptor_pool.DescriptorPool()
     pool.Add(file)
     return {name: message_factory.GetMessageClass(pool.FindMessageTypeByName(f"{PACKAGE}.{name}"))

@@ -223,10 +223,10 @@ def test_a_profile_outside_the_envelope_is_refused_before_anything_moves(tmp_pat
     codec = default_codec()
     motion = {codec[n].frame_id for n in ("START", "EMA_PROFILE_SET", "LOAD_PROFILE_SET", "EMA_PARAM_WRITE")}
     arm = codec["EMA_COMMAND"].frame_id
-    sent = [m for _, m in log.messages["/frames"] if m.direction == "tx"]
+    sent = [(fid, data) for _, is_rx, fid, data, _ in log.frames() if not is_rx]
     assert sent, "the devices were reached (identified) before the refusal"
-    assert not [m for m in sent if m.arbitration_id in motion]
-    assert not [m for m in sent if m.arbitration_id == arm and m.data[0] == 2]  # no ARM
+    assert not [fid for fid, _ in sent if fid in motion]
+    assert not [fid for fid, data in sent if fid == arm and data[0] == 2]  # no ARM
     assert log.end_cause == "refused"
 
 

@@ -1,0 +1,102 @@
+"""The whole of ``bench run`` on the simulation backend: speed, the recorder's CPU share, memory over a long run.
+
+    python benchmarks/run_speed.py [--long-s 600]
+
+Prints, in one run:
+- a 10 s ``step`` through the whole stack (virtual EMA on a pty, virtual load simulator on the
+  in-process CAN bus, host clients, monitors, MCAP recorder) as fast as possible, side by side with
+  ``bench sim`` of the same profile (no wire) and with the host's clients alone (no recorder);
+- the recorder's writer thread's CPU time during a 10 s run paced to real time, as a share of one core;
+- resident memory sampled through a long run (default 600 s simulated), as fast as possible.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import threading
+import time
+
+from bench.config import load_config
+from bench.devices import open_devices
+from bench.recorder import Recorder
+from bench.runner import Runner
+from bench.simrun import run_profile
+from profiles import model
+from sim_backend.params import SimParams
+
+
+def rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def full_run(duration_s: float, realtime: bool = False, record: bool = True, on_sample=None):
+    with tempfile.TemporaryDirectory() as tmp:
+        config = load_config(None, env={}, overrides={"backend.realtime": realtime, "run.output_dir": tmp})
+        recorder = Recorder(os.path.join(tmp, "run.mcap"))
+        if not record:  # the clients and monitors alone: nothing written
+            recorder.attach = lambda link, bus: None
+            recorder.ema_sample = recorder.load_sample = lambda s: None
+        devices = open_devices(config)
+        try:
+            runner = Runner(devices, config, recorder, on_sample=on_sample)
+            t0 = time.perf_counter()
+            result = runner.run(model.load("step").with_duration(duration_s), SimParams())
+            wall = time.perf_counter() - t0
+        finally:
+            devices.close()
+            recorder.close()
+        size = os.path.getsize(os.path.join(tmp, "run.mcap"))
+    assert result.end_cause.value == "complete", result.detail
+    return wall, recorder, size
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--long-s", type=float, default=600.0, help="simulated seconds of the memory run")
+    args = ap.parse_args()
+    full_run(0.2)  # kernels loaded, caches warm
+
+    prof = model.load("step").with_duration(10.0)
+    sim = min(run_profile(prof, SimParams(), "pid").wall_time_s for _ in range(3))
+    walls = [full_run(10.0)[0] for _ in range(3)]
+    bare = min(full_run(10.0, record=False)[0] for _ in range(3))
+    wall = min(walls)
+    print(f"bench run step, 10 s simulated, as fast as possible: {wall:.2f} s wall = {10 / wall:.1f}x real time"
+          f" (runs: {', '.join(f'{w:.2f}' for w in walls)})")
+    print(f"  same run without the recorder: {bare:.2f} s = {10 / bare:.1f}x;"
+          f" bench sim (no wire): {sim:.3f} s = {10 / sim:.0f}x; wire/sim {wall / sim:.0f}x slower")
+
+    wall_rt, recorder, size = full_run(10.0, realtime=True)
+    print(f"recorder at 1 kHz telemetry, 10 s in real time ({wall_rt:.2f} s wall): writer thread {recorder.cpu_s:.3f} s CPU"
+          f" = {100 * recorder.cpu_s / wall_rt:.1f} % of one core; {recorder.messages_written} messages,"
+          f" {recorder.frames_written} raw frames, {size / 2**20:.2f} MiB")
+
+    samples: list[tuple[float, float]] = []
+    stop = threading.Event()
+
+    def sampler():
+        while not stop.wait(0.5):
+            samples.append((latest[0], rss_mb()))
+
+    latest = [0.0]
+    thread = threading.Thread(target=sampler, daemon=True)
+    thread.start()
+    wall_long, _, size = full_run(args.long_s, on_sample=lambda s: latest.__setitem__(0, s.t_s))
+    stop.set()
+    thread.join()
+    marks = [0.1, 0.25, 0.5, 0.75, 1.0]
+    points = []
+    for m in marks:
+        target = m * args.long_s
+        t, r = min(samples, key=lambda p: abs(p[0] - target))
+        points.append(f"{t:5.0f} s: {r:6.1f} MiB")
+    grow = [r for t, r in samples if t >= 0.1 * args.long_s]
+    print(f"memory over {args.long_s:g} s simulated ({wall_long:.0f} s wall, log {size / 2**20:.1f} MiB): "
+          + "; ".join(points) + f"; after 10 %: min {min(grow):.1f}, max {max(grow):.1f} MiB")
+
+
+if __name__ == "__main__":
+    main()
