@@ -1,9 +1,12 @@
 """The MCAP recorder: everything about one run in one file, written off the acquisition path.
 
-Producers (link taps, sample listeners, the runner) only append to a queue; one writer thread turns
-the items into protobuf messages and MCAP records. A chunk is closed and flushed to the file at
-least every ``FLUSH_S`` seconds, so a killed bench loses at most that much (plus what was queued):
-``bench inspect`` and ``bench recover`` read such a file (bench/mcaplog.py).
+Producers (link taps, sample listeners, the runner) only append to a queue. A sender thread hands
+the queue over in batches, every ``BATCH_S``, to a child process that turns the items into
+protobuf messages and MCAP records (bench/mcapwriter.py): the serialising runs on the other core,
+not under the acquisition's GIL. The child closes and flushes a chunk at least every 0.5 s, so a
+bench killed with its writer loses at most that (plus a batch): ``bench inspect`` and ``bench
+recover`` read such a file (bench/mcaplog.py). If only the bench is killed, the child finishes the
+file.
 
 Topics: ``/frames`` (every raw frame, both directions, batched per bus per writer cycle: a
 ``RawFrames`` message holds parallel arrays), ``/ema/telemetry``, ``/load_sim/telemetry``
@@ -15,6 +18,8 @@ of telemetry: device time since START, ns.
 from __future__ import annotations
 
 import collections
+import multiprocessing
+import pickle
 import struct
 import tempfile
 import threading
@@ -23,21 +28,14 @@ from pathlib import Path
 
 import numpy as np
 
-from mcap.writer import CompressionType, Writer
-from mcap_protobuf.schema import register_schema
+from drivers.link import Link
+from drivers.telemetry import EmaSample
 
-from drivers.link import Link, default_codec
-from drivers.telemetry import EmaSample, LoadSample
-from drivers.transport import Frame
-
+from . import mcapwriter
 from .errors import BenchError
-from .schemas import message_classes
 
-FLUSH_S = 0.5
-POLL_S = 0.02
-TOPICS = {"/frames": "RawFrames", "/ema/telemetry": "EmaTelemetry", "/load_sim/telemetry": "LoadTelemetry",
-          "/commands": "Command", "/events": "Event", "/metrics": "Metrics"}
-QUIET = {"HOST_HEARTBEAT"}  # sent every 50 ms: raw frames only, not /commands
+BATCH_S = 0.02
+SYNC_TIMEOUT_S = 30.0
 
 
 class Recorder:
@@ -45,42 +43,67 @@ class Recorder:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(self.path, "wb")
+            self.path.touch()
         except OSError as err:
             raise BenchError(f"cannot write the run log '{self.path}': {err.strerror or err}; check run.output_dir") from err
-        self._writer = Writer(self._file, chunk_size=4 * 2**20, compression=CompressionType.ZSTD)
-        self._writer.start(profile="ema-bench", library=library)
-        self._classes = message_classes()
-        self._channels = {}
-        for topic, type_name in TOPICS.items():
-            schema_id = register_schema(self._writer, self._classes[type_name])
-            self._channels[topic] = self._writer.register_channel(topic, "protobuf", schema_id)
-        self._codec = default_codec()
+        # fork: the child needs no imports of its own and starts at once; it touches no thread of ours
+        ctx = multiprocessing.get_context("fork")
+        self._conn, child_conn = ctx.Pipe()
+        self._process = ctx.Process(target=mcapwriter.serve, args=(str(self.path), library, child_conn, self._conn),
+                                    name="ema-bench recorder", daemon=True)
+        self._process.start()
+        child_conn.close()
+        self._status = self._expect("ready")
         # The EMA's samples, also as raw float64 rows in a temporary file: the run's metrics read them
         # back at once, and memory stays flat however long the run (bench/runner.py).
         self._spool = tempfile.TemporaryFile()
         self._row = struct.Struct(f"<{len(EmaSample._fields)}d")
-        self._queue: collections.deque = collections.deque()
+        # one queue per kind, appended to by bound methods: the acquisition path pays one append
+        self._queue: collections.deque = collections.deque()  # events, metadata, attachments, metrics
+        self._frames: dict[str, collections.deque] = {}
+        self._ema: collections.deque = collections.deque()
+        self._load: collections.deque = collections.deque()
+        self.ema_sample = self._ema.append
+        self.load_sample = self._load.append
+        self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._closed = False
-        self.messages_written = 0
-        self.frames_written = 0
-        self.flushes = 0
-        self.cpu_s = 0.0  # CPU time of the writer thread so far
-        self.error: BaseException | None = None
+        self.error: str | None = None
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
+
+    @property
+    def messages_written(self) -> int:
+        return self._status["messages_written"]
+
+    @property
+    def frames_written(self) -> int:
+        return self._status["frames_written"]
+
+    @property
+    def cpu_s(self) -> float:
+        """CPU time of the writer process (at the last sync, or in all once closed)."""
+        return self._status["cpu_s"]
+
+    def _expect(self, what: str) -> dict:
+        if not self._conn.poll(SYNC_TIMEOUT_S):
+            raise BenchError(f"the run log writer for '{self.path}' did not answer within {SYNC_TIMEOUT_S:g} s")
+        try:
+            kind, status = self._conn.recv()
+        except (EOFError, OSError) as err:
+            raise BenchError(f"the run log writer for '{self.path}' died") from err
+        if status.get("error"):
+            raise BenchError(f"the run log '{self.path}' could not be written: {status['error']}")
+        if kind != what:
+            raise BenchError(f"the run log writer said '{kind}', expected '{what}'")
+        return status
 
     # --- producers: any thread, never blocking
     def attach(self, link: Link, bus: str) -> None:
         """Record every frame that crosses ``link``, both directions."""
-        link.add_tap(lambda frame: self._queue.append(("frame", bus, frame)))
+        link.add_tap(self._frames.setdefault(bus, collections.deque()).append)
 
-    def ema_sample(self, sample: EmaSample) -> None:
-        self._queue.append(("ema", sample))
-
-    def load_sample(self, sample: LoadSample) -> None:
-        self._queue.append(("load", sample))
+    # ema_sample(sample) and load_sample(sample) are the queues' append methods (see __init__)
 
     def event(self, source: str, kind: str, detail: str = "", state: str = "") -> None:
         self._queue.append(("event", source, kind, detail, state, time.time_ns()))
@@ -94,100 +117,31 @@ class Recorder:
     def metrics(self, values: dict, passed: bool, end_cause: str) -> None:
         self._queue.append(("metrics", dict(values), passed, end_cause, time.time_ns()))
 
-    def sync(self, timeout_s: float = 10.0) -> None:
+    def sync(self) -> None:
         """Wait until everything queued so far is in the file (a chunk closed and flushed)."""
-        done = threading.Event()
-        self._queue.append(("sync", done))
-        if not done.wait(timeout_s) and self.error is None:
-            raise BenchError(f"the run log '{self.path}' did not catch up within {timeout_s:g} s")
+        self._send("sync")
+        self._status = self._expect("synced")
 
-    # --- the writer thread
+    # --- the sender thread
     def _run(self) -> None:
-        last_flush = time.monotonic()
-        start_cpu = time.thread_time()
-        try:
-            while True:
-                stopping = self._stop.wait(POLL_S)
-                self._drain()
-                now = time.monotonic()
-                if now - last_flush >= FLUSH_S or stopping:
-                    self._writer.flush()
-                    self.flushes += 1
-                    last_flush = now
-                self.cpu_s = time.thread_time() - start_cpu
-                if stopping and not self._queue:
-                    return
-        except Exception as err:  # a full disk must not take the run down: the runner reads .error
-            self.error = err
+        while not self._stop.wait(BATCH_S):
+            try:
+                self._send("batch")
+            except (OSError, BenchError) as err:  # the writer is gone: say so at close, keep acquiring
+                self.error = str(err)
+                return
 
-    def _drain(self) -> None:
-        queue, write = self._queue, self._write
-        frames: dict[str, list[Frame]] = {}
-        while queue:
-            item = queue.popleft()
-            if item[0] == "frame":
-                frames.setdefault(item[1], []).append(item[2])
-                continue
-            if item[0] == "sync":
-                self._write_frames(frames)
-                frames = {}
-            write(item)
-        self._write_frames(frames)
-
-    def _write_frames(self, by_bus: dict[str, list[Frame]]) -> None:
-        cls = self._classes["RawFrames"]
-        for bus, frames in by_bus.items():
-            msg = cls(bus=bus, is_rx=[f.is_rx for f in frames], arbitration_id=[f.arbitration_id for f in frames],
-                      data=[f.data for f in frames], host_time_ns=[f.timestamp_ns for f in frames])
-            self._add("/frames", msg, frames[0].timestamp_ns)
-            self.frames_written += len(frames)
-            for frame in frames:
-                if not frame.is_rx:
-                    self._command(bus, frame)
-
-    def _write(self, item: tuple) -> None:
-        kind = item[0]
-        w, cls = self._writer, self._classes
-        if kind == "ema" or kind == "load":
-            sample = item[1]
-            topic, name = ("/ema/telemetry", "EmaTelemetry") if kind == "ema" else ("/load_sim/telemetry", "LoadTelemetry")
-            if kind == "ema":
-                self._spool.write(self._row.pack(*sample))
-            self._add(topic, cls[name](**sample._asdict()), sample.host_time_ns, int(round(sample.t_s * 1e9)))
-        elif kind == "event":
-            _, source, ev, detail, state, t_ns = item
-            self._add("/events", cls["Event"](source=source, kind=ev, detail=detail, state=state, host_time_ns=t_ns), t_ns)
-        elif kind == "metadata":
-            w.add_metadata(item[1], item[2])
-        elif kind == "attachment":
-            _, name, media_type, data, t_ns = item
-            w.add_attachment(create_time=t_ns, log_time=t_ns, name=name, media_type=media_type, data=data)
-        elif kind == "sync":
-            self._writer.flush()
-            self.flushes += 1
-            item[1].set()
-        elif kind == "metrics":
-            _, values, passed, cause, t_ns = item
-            fields = {k: (float("nan") if v is None else float(v)) for k, v in values.items()}
-            self._add("/metrics", cls["Metrics"](passed=passed, end_cause=cause, **fields), t_ns)
-
-    def _command(self, bus: str, frame: Frame) -> None:
-        codec = self._codec.by_id.get(frame.arbitration_id)
-        if codec is None or codec.name in QUIET:
-            return
-        try:
-            values = codec.decode(frame.data)
-        except Exception:
-            return
-        signals = " ".join(f"{n}={v:g}" if isinstance(v, float) else f"{n}={v}" for n, v in zip(codec.signal_names, values))
-        device = {"EMA": "ema", "LOAD": "load_sim"}.get(codec.name.split("_")[0], "all")
-        self._add("/commands", self._classes["Command"](device=device, message=codec.name, signals=signals,
-                                                        host_time_ns=frame.timestamp_ns), frame.timestamp_ns)
-
-    def _add(self, topic: str, message, log_time: int, publish_time: int | None = None) -> None:
-        self._writer.add_message(self._channels[topic], log_time, message.SerializeToString(),
-                                 log_time if publish_time is None else publish_time)
-        self.messages_written += 1
+    def _send(self, kind: str) -> None:
+        with self._send_lock:
+            # plain tuples: pickling a NamedTuple costs five times as much
+            batch = {"other": _take(self._queue), "ema": [tuple(s) for s in _take(self._ema)],
+                     "load": [tuple(s) for s in _take(self._load)],
+                     "frames": {bus: [tuple(f) for f in _take(q)] for bus, q in self._frames.items()}}
+            if batch["ema"]:
+                pack = self._row.pack
+                self._spool.write(b"".join([pack(*row) for row in batch["ema"]]))
+            if kind != "batch" or any(batch.values()):
+                self._conn.send_bytes(pickle.dumps((kind, batch), protocol=pickle.HIGHEST_PROTOCOL))
 
     def ema_telemetry(self) -> dict[str, np.ndarray]:
         """Every EMA sample recorded so far, channel-major, in sample order (call :meth:`sync` first)."""
@@ -201,7 +155,7 @@ class Recorder:
     # --- lifetime
     @property
     def backlog(self) -> int:
-        return len(self._queue)
+        return len(self._queue) + len(self._ema) + len(self._load) + sum(len(q) for q in self._frames.values())
 
     def close(self) -> None:
         """Write what is queued, the summary and the footer; the file is complete. Twice is harmless."""
@@ -212,10 +166,16 @@ class Recorder:
         self._thread.join()
         try:
             if self.error is None:
-                self._drain()
-                self._writer.finish()
+                self._send("close")
+                self._status = self._expect("closed")
         finally:
-            self._file.close()
+            self._process.join(timeout=SYNC_TIMEOUT_S)
+            self._conn.close()
             self._spool.close()
         if self.error is not None:
-            raise BenchError(f"the run log '{self.path}' could not be written: {self.error}") from self.error
+            raise BenchError(f"the run log '{self.path}' could not be written: {self.error}")
+
+
+def _take(queue: collections.deque) -> list:
+    """What is in ``queue`` now (producers may go on appending)."""
+    return [queue.popleft() for _ in range(len(queue))]

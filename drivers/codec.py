@@ -136,36 +136,47 @@ def _compile_decode(m: MessageCodec) -> Callable[[bytes], tuple]:
 
 
 def _compile_encode(m: MessageCodec) -> Callable[[Sequence[Any]], bytes]:
+    names = ", ".join(f"x{i}" for i in range(len(m.signals))) + ("," if len(m.signals) == 1 else "")
     lines = [
         "def encode(values):",
         f"    if len(values) != {len(m.signals)}:",
         f"        raise CodecError(f'{m.name}: expected {len(m.signals)} values, but got {{len(values)}}')",
-        f"    ({', '.join(f'x{i}' for i in range(len(m.signals)))}{',' if len(m.signals) == 1 else ''}) = values",
-        "    v = 0",
+        f"    ({names}) = values",
+        "    try:",
+        "        v = 0",
     ]
     for i, s in enumerate(m.signals):
         mask = (1 << s.length) - 1
         if s.is_float:
             fmt = "_F32" if s.length == 32 else "_F64"
-            lines.append(f"    r = int.from_bytes({fmt}.pack(x{i}), 'little')")
+            lines.append(f"        r = int.from_bytes({fmt}.pack(x{i}), 'little')")
         else:
             lo, hi = s.raw_range
             scaled = f"x{i}" if s.is_integer else f"(x{i} - {s.offset!r}) / {s.scale!r}"
-            lines.append(f"    r = _round({scaled}, {m.name!r}, {s.name!r})")
-            lines.append(f"    r = {lo} if r < {lo} else ({hi} if r > {hi} else r)")
-        lines.append(f"    v |= (r & {mask:#x}) << {s.start}")
-    lines.append(f"    return v.to_bytes({m.length}, 'little')")
+            lines.append(f"        r = round({scaled})")
+            lines.append(f"        r = {lo} if r < {lo} else ({hi} if r > {hi} else r)")
+        lines.append(f"        v |= (r & {mask:#x}) << {s.start}")
+    lines += [
+        "    except (ValueError, OverflowError, TypeError, struct.error):",
+        f"        _bad_value({m.name!r}, {list(m.signal_names)!r}, values)",
+        f"    return v.to_bytes({m.length}, 'little')",
+    ]
     return _exec("\n".join(lines) + "\n", "encode", m.name)
 
 
-def _round(x: float, message: str, signal: str) -> int:
-    try:
-        return round(x)
-    except (ValueError, OverflowError, TypeError) as err:
-        raise CodecError(f"{message}.{signal}: expected a finite number, but got {x!r}") from err
+def _bad_value(message: str, names: list[str], values: Sequence[Any]) -> None:
+    """The slow path of a failed encode: name the signal whose value is not a finite number."""
+    for name, x in zip(names, values):
+        try:
+            finite = math.isfinite(x)
+        except TypeError:
+            finite = False
+        if not finite:
+            raise CodecError(f"{message}.{name}: expected a finite number, but got {x!r}")
+    raise CodecError(f"{message}: a value is out of what its signal can carry: {list(values)!r}")
 
 
 def _exec(src: str, name: str, message: str) -> Callable:
-    namespace = {"CodecError": CodecError, "_F32": _F32, "_F64": _F64, "_round": _round, "math": math}
+    namespace = {"CodecError": CodecError, "_F32": _F32, "_F64": _F64, "_bad_value": _bad_value, "struct": struct}
     exec(compile(src, f"<codec {message}.{name}>", "exec"), namespace)  # noqa: S102 - source built from the DBC
     return namespace[name]

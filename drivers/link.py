@@ -154,38 +154,38 @@ class Link:
                 self._thread.start()
 
     def _run(self) -> None:
-        recv = self.transport.recv
+        recv_many = self.transport.recv_many
         by_id = self.codec.by_id
         handlers = self._handlers
+        taps = self._taps
         while not self._stop.is_set():
             try:
-                frame = recv(0.05)
+                frames = recv_many(0.05)
             except TransportError:
                 if self._stop.is_set() or self.transport.closed:
                     return
                 raise
-            if frame is None:
-                continue
-            self.frames_rx += 1
-            for tap in self._taps:
-                tap(frame)
-            codec = by_id.get(frame.arbitration_id)
-            if codec is None:
-                self.unknown_frames += 1
-                continue
-            subscribers = handlers.get(frame.arbitration_id)
-            if not subscribers:
-                continue
-            try:
-                values = codec.decode(frame.data)
-            except CodecError:
-                self.bad_frames += 1
-                continue
-            for handler in subscribers:
+            self.frames_rx += len(frames)
+            for frame in frames:
+                for tap in taps:
+                    tap(frame)
+                codec = by_id.get(frame.arbitration_id)
+                if codec is None:
+                    self.unknown_frames += 1
+                    continue
+                subscribers = handlers.get(frame.arbitration_id)
+                if not subscribers:
+                    continue
                 try:
-                    handler(values, frame)
-                except Exception as err:  # a broken handler must not kill the reader thread
-                    self.handler_errors.append(err)
+                    values = codec.decode(frame.data)
+                except CodecError:
+                    self.bad_frames += 1
+                    continue
+                for handler in subscribers:
+                    try:
+                        handler(values, frame)
+                    except Exception as err:  # a broken handler must not kill the reader thread
+                        self.handler_errors.append(err)
 
     def _on_event(self, event: TransportEvent) -> None:
         for handler in self._event_handlers:

@@ -93,6 +93,15 @@ class SerialTransport(Transport):
             self._report(kind, detail)
         return self._pending.popleft() if self._pending else None
 
+    def recv_many(self, timeout: float | None = None) -> list[Frame]:
+        frame = self.recv(timeout)  # fills the pending queue from one read
+        if frame is None:
+            return []
+        frames = [frame]
+        frames += self._pending
+        self._pending.clear()
+        return frames
+
     def _shutdown(self) -> None:
         try:
             self.port.close()

@@ -82,6 +82,11 @@ class Transport(ABC):
             if self._closed:
                 return None
 
+    def recv_many(self, timeout: float | None = None) -> list[Frame]:
+        """Every frame that is ready (at least one, or none once ``timeout`` passes): the reader's fast path."""
+        frame = self.recv(timeout)
+        return [] if frame is None else [frame]
+
     def shutdown(self) -> None:
         if self._closed:
             return

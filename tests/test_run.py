@@ -152,6 +152,7 @@ def _spawn_run(tmp_path, *args):
     return subprocess.Popen(
         [sys.executable, "-m", "bench", "run", "step", "--realtime", "--output-dir", str(tmp_path), "--json", *args],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, **ENV},
+        start_new_session=True,  # its own process group: the bench and its log writer, killed together
     )
 
 
@@ -176,12 +177,16 @@ def test_sigterm_aborts_safe_and_closes_the_log(tmp_path):
     assert log.complete and log.end_cause == "terminated"
 
 
-def test_a_killed_writer_loses_at_most_a_second(tmp_path):
+def _kill_all(proc):
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=10)
+
+
+def test_a_killed_bench_and_writer_lose_at_most_a_second(tmp_path):
     proc = _spawn_run(tmp_path, "--duration", "20")
     path = _wait_for_file(tmp_path)
     time.sleep(1.5)
-    proc.kill()
-    proc.wait(timeout=10)
+    _kill_all(proc)
     # what the device had sent by the kill: its sample counter in the last telemetry we logged, plus < 1 s
     log = mcaplog.read(path)
     assert not log.complete
@@ -207,10 +212,21 @@ def test_killed_file_message_loss_is_bounded_by_the_flush_interval(tmp_path):
     path = _wait_for_file(tmp_path)
     time.sleep(1.0)
     killed_ns = time.time_ns()
-    proc.kill()
-    proc.wait(timeout=10)
+    _kill_all(proc)
     last = max(t for t, _ in mcaplog.read(path).messages["/ema/telemetry"])
     assert (killed_ns - last) / 1e9 < 1.0
+
+
+def test_a_killed_bench_leaves_its_writer_to_finish_the_file(tmp_path):
+    proc = _spawn_run(tmp_path, "--duration", "20")
+    path = _wait_for_file(tmp_path)
+    proc.kill()  # the bench alone: its log writer sees the pipe end and completes the file
+    proc.wait(timeout=10)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and not mcaplog.read(path).complete:
+        time.sleep(0.1)
+    log = mcaplog.read(path)
+    assert log.complete and log.counts["/ema/telemetry"] > 0
 
 
 def test_a_profile_outside_the_envelope_is_refused_before_anything_moves(tmp_path):
@@ -236,7 +252,7 @@ def test_a_profile_outside_the_envelope_is_refused_before_anything_moves(tmp_pat
     (["run", "step", "--backend", "hardware", "--ema-serial", "/dev/no-such-port", "--load-serial", "/dev/no-such-2"],
      "cannot open serial port '/dev/no-such-port'"),
     (["run", "step", "--ema-interface", "slcan", "--ema-channel", "/dev/x"], "the simulation backend runs its devices"),
-    (["run", "step", "--force-envelope", "--backend", "hardware", "--load-serial", "/dev/x"],
+    (["run", "step", "--force-envelope", "--backend", "hardware", "--ema-serial", "/dev/x"],
      "--force-envelope is for the simulation backend"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
@@ -295,5 +311,6 @@ def test_profiles_commands():
 def test_devices_lists_and_pings():
     res = bench("devices")
     assert res.exit_code == 0, res.output
-    assert "virtual" in res.output and "EMA on CAN virtual:ema-bench" in res.output and "firmware 1.0.0" in res.output
+    assert "virtual" in res.output and "EMA on serial pty" in res.output and "firmware 1.0.0" in res.output
+    assert "load simulator on CAN virtual:ema-bench" in res.output
     assert "udp_multicast" not in res.output

@@ -1,0 +1,159 @@
+"""The MCAP writing half of the recorder: items in, protobuf messages and MCAP records out.
+
+:class:`McapSink` does the writing; :func:`serve` runs it in the recorder's child process, fed
+batches of items over a pipe. A chunk is closed and flushed to the file at least every
+``FLUSH_S`` seconds. When the pipe ends without a ``close`` (the bench was killed), the sink still
+finishes the file: it is then complete up to the last batch received.
+"""
+
+from __future__ import annotations
+
+import pickle
+import time
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import register_schema
+
+from drivers.link import default_codec
+from drivers.telemetry import EmaSample, LoadSample
+from drivers.transport import Frame
+
+from .schemas import message_classes
+
+FLUSH_S = 0.5
+TOPICS = {"/frames": "RawFrames", "/ema/telemetry": "EmaTelemetry", "/load_sim/telemetry": "LoadTelemetry",
+          "/commands": "Command", "/events": "Event", "/metrics": "Metrics"}
+QUIET = {"HOST_HEARTBEAT"}  # sent every 50 ms: raw frames only, not /commands
+EMA_FIELDS, LOAD_FIELDS = EmaSample._fields, LoadSample._fields
+
+
+class McapSink:
+    def __init__(self, path: Path, library: str):
+        self._file = open(path, "wb")
+        self._writer = Writer(self._file, chunk_size=4 * 2**20, compression=CompressionType.ZSTD)
+        self._writer.start(profile="ema-bench", library=library)
+        self._classes = message_classes()
+        self._channels = {}
+        for topic, type_name in TOPICS.items():
+            schema_id = register_schema(self._writer, self._classes[type_name])
+            self._channels[topic] = self._writer.register_channel(topic, "protobuf", schema_id)
+        self._codec = default_codec()
+        self.messages_written = 0
+        self.frames_written = 0
+
+    def write_batch(self, batch: dict) -> None:
+        """``batch``: {"frames": {bus: [(id, data, host ns, is_rx)]}, "ema": [row], "load": [row], "other": [item]}."""
+        for topic, name, fields, rows in (("/ema/telemetry", "EmaTelemetry", EMA_FIELDS, batch["ema"]),
+                                          ("/load_sim/telemetry", "LoadTelemetry", LOAD_FIELDS, batch["load"])):
+            cls = self._classes[name]
+            t_index, host_index = fields.index("t_s"), fields.index("host_time_ns")
+            for row in rows:
+                self._add(topic, cls(**dict(zip(fields, row))), row[host_index], int(round(row[t_index] * 1e9)))
+        for item in batch["other"]:
+            self._write(item)
+        for bus, frames in batch["frames"].items():
+            if frames:
+                self._write_frames(bus, frames)
+
+    def _write(self, item: tuple) -> None:
+        kind = item[0]
+        cls = self._classes
+        if kind == "event":
+            _, source, ev, detail, state, t_ns = item
+            self._add("/events", cls["Event"](source=source, kind=ev, detail=detail, state=state, host_time_ns=t_ns), t_ns)
+        elif kind == "metadata":
+            self._writer.add_metadata(item[1], item[2])
+        elif kind == "attachment":
+            _, name, media_type, data, t_ns = item
+            self._writer.add_attachment(create_time=t_ns, log_time=t_ns, name=name, media_type=media_type, data=data)
+        elif kind == "metrics":
+            _, values, passed, cause, t_ns = item
+            fields = {k: (float("nan") if v is None else float(v)) for k, v in values.items()}
+            self._add("/metrics", cls["Metrics"](passed=passed, end_cause=cause, **fields), t_ns)
+
+    def _write_frames(self, bus: str, frames: list[tuple]) -> None:
+        ids, data, times, is_rx = zip(*frames)
+        msg = self._classes["RawFrames"](bus=bus, is_rx=is_rx, arbitration_id=ids, data=data, host_time_ns=times)
+        self._add("/frames", msg, times[0])
+        self.frames_written += len(frames)
+        for frame in frames:
+            if not frame[3]:
+                self._command(Frame(*frame))
+
+    def _command(self, frame: Frame) -> None:
+        codec = self._codec.by_id.get(frame.arbitration_id)
+        if codec is None or codec.name in QUIET:
+            return
+        try:
+            values = codec.decode(frame.data)
+        except ValueError:
+            return
+        signals = " ".join(f"{n}={v:g}" if isinstance(v, float) else f"{n}={v}" for n, v in zip(codec.signal_names, values))
+        device = {"EMA": "ema", "LOAD": "load_sim"}.get(codec.name.split("_")[0], "all")
+        self._add("/commands", self._classes["Command"](device=device, message=codec.name, signals=signals,
+                                                        host_time_ns=frame.timestamp_ns), frame.timestamp_ns)
+
+    def _add(self, topic: str, message, log_time: int, publish_time: int | None = None) -> None:
+        self._writer.add_message(self._channels[topic], log_time, message.SerializeToString(),
+                                 log_time if publish_time is None else publish_time)
+        self.messages_written += 1
+
+    def flush(self) -> None:
+        self._writer.flush()
+
+    def finish(self) -> None:
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
+
+
+def serve(path: str, library: str, conn, parent_end=None) -> None:
+    """The child process: batches from ``conn`` until ``close`` or the end of the pipe."""
+    if parent_end is not None:
+        parent_end.close()  # the fork copied the bench's end too: hold it and the pipe never ends
+    start_cpu = time.process_time()
+    status = {"messages_written": 0, "frames_written": 0, "cpu_s": 0.0, "error": None}
+    sink = None
+    try:
+        sink = McapSink(Path(path), library)
+        conn.send(("ready", status))
+        last_flush = time.monotonic()
+        while True:
+            if not conn.poll(FLUSH_S / 5):
+                message = None
+            else:
+                try:
+                    message = pickle.loads(conn.recv_bytes())
+                except (EOFError, OSError):
+                    break  # the bench is gone: finish what we have
+            if message is not None:
+                kind, payload = message
+                sink.write_batch(payload)
+                if kind in ("sync", "close"):
+                    sink.flush()
+                    last_flush = time.monotonic()
+                    status.update(messages_written=sink.messages_written, frames_written=sink.frames_written,
+                                  cpu_s=time.process_time() - start_cpu)
+                    if kind == "close":
+                        break
+                    conn.send(("synced", status))
+            if time.monotonic() - last_flush >= FLUSH_S:
+                sink.flush()
+                last_flush = time.monotonic()
+    except Exception as err:  # reported to the parent, which turns it into one line
+        status["error"] = f"{type(err).__name__}: {err}"
+    finally:
+        if sink is not None:
+            try:
+                sink.finish()
+            except Exception as err:
+                status["error"] = status["error"] or f"{type(err).__name__}: {err}"
+        status.update(cpu_s=time.process_time() - start_cpu)
+        if sink is not None:
+            status.update(messages_written=sink.messages_written, frames_written=sink.frames_written)
+        try:
+            conn.send(("closed", status))
+        except (OSError, EOFError):
+            pass
