@@ -149,7 +149,8 @@ class Recorder:
         self._spool.seek(0)
         rows = np.frombuffer(self._spool.read(), dtype="<f8").reshape(-1, len(EmaSample._fields))
         self._spool.seek(0, 2)
-        rows = rows[np.argsort(rows[:, 0], kind="stable")]
+        if rows.shape[0] > 1 and not np.all(np.diff(rows[:, 0]) > 0):  # arrival order is sample order, as a rule
+            rows = rows[np.argsort(rows[:, 0], kind="stable")]
         return {name: rows[:, i] for i, name in enumerate(EmaSample._fields)}
 
     # --- lifetime

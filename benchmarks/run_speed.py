@@ -87,15 +87,15 @@ def main() -> None:
     wall_long, _, size = full_run(args.long_s, on_sample=lambda s: latest.__setitem__(0, s.t_s))
     stop.set()
     thread.join()
-    marks = [0.1, 0.25, 0.5, 0.75, 1.0]
+    during = [(t, r) for t, r in samples if t < args.long_s - 1.0]  # before the last second's samples
     points = []
-    for m in marks:
-        target = m * args.long_s
-        t, r = min(samples, key=lambda p: abs(p[0] - target))
-        points.append(f"{t:5.0f} s: {r:6.1f} MiB")
-    grow = [r for t, r in samples if t >= 0.1 * args.long_s]
-    print(f"memory over {args.long_s:g} s simulated ({wall_long:.0f} s wall, log {size / 2**20:.1f} MiB): "
-          + "; ".join(points) + f"; after 10 %: min {min(grow):.1f}, max {max(grow):.1f} MiB")
+    for m in (0.1, 0.25, 0.5, 0.75, 0.99):
+        t, r = min(during, key=lambda p: abs(p[0] - m * args.long_s))
+        points.append(f"{t:4.0f} s {r:6.1f} MiB")
+    settled = [r for t, r in during if t >= 0.1 * args.long_s]
+    print(f"memory over {args.long_s:g} s simulated ({wall_long:.0f} s wall, log {size / 2**20:.1f} MiB), resident:"
+          f" {'; '.join(points)}; from 10 % to the end of the samples min {min(settled):.1f}, max {max(settled):.1f} MiB;"
+          f" peak after the run, while the metrics read the samples back: {max(r for _, r in samples):.1f} MiB")
 
 
 if __name__ == "__main__":

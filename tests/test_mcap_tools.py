@@ -19,8 +19,10 @@ def run_file(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs")
     res = CliRunner().invoke(cli, ["run", "step", "--duration", "0.3", "--json", "--output-dir", str(out)],
                              env={"RERUN_ANALYTICS": "0"})
-    assert res.exit_code == 0, res.output
-    return json.loads(res.stdout)["mcap"]
+    assert res.exit_code in (0, 1), res.output  # 0.3 s is too short to settle: limits may fail, the log is whole
+    out = json.loads(res.stdout)
+    assert out["end_cause"] == "complete"
+    return out["mcap"]
 
 
 @pytest.mark.skipif(RERUN is None, reason="the rerun CLI (rerun-sdk) is not installed")
