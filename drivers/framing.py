@@ -47,12 +47,19 @@ class Deframer:
         *packets, rest = self._buffer.split(DELIMITER)
         self._buffer = bytearray(rest)
         frames = []
+        decode, crc_of, append = cobs.decode, binascii.crc_hqx, frames.append
         for packet in packets:
             if not packet:
                 continue  # back-to-back delimiters: an idle line or a resync marker
-            frame = self._unpack(bytes(packet))
-            if frame is not None:
-                frames.append(frame)
+            try:  # the fast path: a whole, good frame
+                body = decode(packet)
+                if len(body) >= 4 and crc_of(body[:-2], CRC_INIT) == int.from_bytes(body[-2:], "little") \
+                        and body[1] < 8 and len(packet) <= _MAX_ENCODED:
+                    append((body[0] | body[1] << 8, body[2:-2]))
+                    continue
+            except cobs.DecodeError:
+                pass
+            self._unpack(bytes(packet))  # says what was wrong with it
         return frames
 
     def take_errors(self) -> list[tuple[str, str]]:
