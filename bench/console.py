@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import threading
-import time
 
 from rich.console import Console
 from rich.table import Table
@@ -42,10 +41,11 @@ class LiveProgress:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
         self._progress = Progress(
-            TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[device_time]}"),
-            TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), TextColumn("{task.fields[values]}"),
+            TextColumn("[bold]{task.description}"), BarColumn(bar_width=16), TextColumn("{task.fields[device_time]}"),
+            TimeElapsedColumn(), TimeRemainingColumn(compact=True), TextColumn("{task.fields[values]}"),
             console=console, refresh_per_second=5, transient=False,
         )
+        self._duration_s = duration_s
         self._task = self._progress.add_task(label, total=duration_s, device_time="", values="")
         self._latest = None
         self._stop = threading.Event()
@@ -58,10 +58,13 @@ class LiveProgress:
         while not self._stop.wait(0.2):
             s = self._latest
             if s is not None:
-                self._progress.update(
-                    self._task, completed=s.t_s, device_time=f"{s.t_s:6.2f} s",
-                    values=f"θs {s.theta_s_rad:+.4f} rad  θs* {s.theta_s_ref_rad:+.4f}  i_q {s.i_q_a:+6.2f} A",
-                )
+                self._show(s)
+
+    def _show(self, s) -> None:
+        self._progress.update(
+            self._task, completed=s.t_s + 1e-3, device_time=f"{s.t_s + 1e-3:.2f}/{self._duration_s:g} s",
+            values=f"θs {s.theta_s_rad:+.4f}/{s.theta_s_ref_rad:+.4f} rad i_q {s.i_q_a:+5.2f} A",
+        )
 
     def __enter__(self) -> "LiveProgress":
         self._progress.start()
@@ -71,5 +74,6 @@ class LiveProgress:
     def __exit__(self, *exc) -> None:
         self._stop.set()
         self._thread.join()
-        time.sleep(0)
+        if self._latest is not None:
+            self._show(self._latest)  # the line ends where the run ended
         self._progress.stop()

@@ -1,0 +1,81 @@
+"""A recorded run, as the analysis needs it: telemetry arrays, the profile it ran, the parameters read back.
+
+Everything comes from the MCAP file itself (the profile from its attachment, the parameters from
+the ``parameters`` metadata), so a report needs nothing but the file.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from profiles import model
+from profiles.model import Profile
+
+from . import mcaplog
+from .errors import BenchError
+from .metrics import Metrics
+from .simrun import Verdict, judge, metrics_for_signals
+
+TOPICS = {"/ema/telemetry", "/load_sim/telemetry", "/events", "/metrics"}
+
+
+@dataclass
+class RunData:
+    path: Path
+    log: mcaplog.RunLog
+    ema: dict[str, np.ndarray]
+    load: dict[str, np.ndarray]
+    profile: Profile
+    controller: str
+    parameters: dict[str, float]
+
+    @property
+    def label(self) -> str:
+        return f"{self.profile.name} · {self.controller} · {self.path.stem}"
+
+    @property
+    def sample_rate_hz(self) -> float:
+        t = self.ema["t_s"]
+        return 1.0 / float(np.median(np.diff(t))) if t.size > 1 else float("nan")
+
+    @property
+    def gear_ratio(self) -> float:
+        return self.parameters.get("gear_ratio", 30.0)
+
+    @property
+    def alpha_rad(self) -> float:
+        return self.parameters.get("alpha_rad", 0.02)
+
+    def metrics(self) -> tuple[Metrics, list[Verdict]]:
+        """Recomputed from the logged telemetry, judged against the profile's limits."""
+        m = metrics_for_signals(self.profile, self.ema, self.gear_ratio, self.alpha_rad, self.sample_rate_hz)
+        return m, judge(m, self.profile.limits)
+
+
+def load_run(path: str | Path, keep_raw: bool = False) -> RunData:
+    path = Path(path)
+    log = mcaplog.read(path, keep_raw=keep_raw, topics=None if keep_raw else TOPICS)
+    ema = log.telemetry("/ema/telemetry")
+    if not ema or ema["t_s"].size < 2:
+        raise BenchError(f"'{path}' holds no EMA telemetry; was the run refused before it started?")
+    run = log.metadata.get("run", {})
+    profile = _profile(log, run.get("profile", ""), path)
+    params = {k: float(v) for k, v in log.metadata.get("parameters", {}).items()}
+    return RunData(path, log, ema, log.telemetry("/load_sim/telemetry"), profile, run.get("controller", "?"), params)
+
+
+def _profile(log: mcaplog.RunLog, name: str, path: Path) -> Profile:
+    attachment = log.attachments.get(f"{name}.toml")
+    if attachment is None:
+        tomls = [a for n, a in log.attachments.items() if n.endswith(".toml") and n != "bench.toml"]
+        if not tomls:
+            raise BenchError(f"'{path}' has no profile attached; it was not written by bench run")
+        attachment = tomls[0]
+    data = tomllib.loads(bytes(attachment.data).decode())
+    prof = model.from_dict(data, f"{path}:{attachment.name}")
+    duration = float(log.metadata.get("run", {}).get("duration_s", prof.duration_s))
+    return prof.with_duration(duration)
