@@ -23,13 +23,17 @@ class Backlash:
 
 
 def backlash_width(t: np.ndarray, theta_rad: np.ndarray, theta_s_rad: np.ndarray, gear_ratio: float,
-                   reference_rate: np.ndarray, settle_fraction: float = 0.25) -> Backlash:
-    """The gap from slow reversals: while the flap moves up the motor leads by alpha (plus the mesh's
-    elastic wind-up), while it moves down it trails by alpha. Offsets are compared at the same flap
-    angles, so a position-dependent load (a spring) cancels; the first ``settle_fraction`` of each
-    sweep, where the motor crosses the gap, is left out.
+                   reference_rate: np.ndarray, settle_fraction: float = 0.25, load_torque_nm: np.ndarray | None = None,
+                   mesh_stiffness_nm_per_rad: float | None = None) -> Backlash:
+    """The gap from slow reversals under a load that opposes the motion: while the flap moves up the
+    motor leads by alpha, while it moves down it trails by alpha. Offsets are compared at the same
+    flap angles; the first ``settle_fraction`` of each sweep, where the motor crosses the gap, is left
+    out. Given the load torque and the mesh stiffness k_T (motor side), the mesh's elastic wind-up
+    under the load, T/(eta·k_T), is taken off.
     """
     delta = theta_rad - gear_ratio * theta_s_rad
+    if load_torque_nm is not None and mesh_stiffness_nm_per_rad:
+        delta = delta - load_torque_nm / (gear_ratio * mesh_stiffness_nm_per_rad)
     direction = np.sign(reference_rate)
     keep = np.zeros(t.size, dtype=bool)
     edges = np.flatnonzero(np.diff(direction) != 0) + 1

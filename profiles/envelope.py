@@ -86,7 +86,7 @@ def predict(profile: Profile, actuator: Actuator) -> Prediction:
     kind, ref_p = profile.reference_code()
     ref = waveforms.reference_trace(kind, ref_p, t)
     load_kind, load_p = profile.load_code()
-    torque_load = waveforms.load_trace(load_kind, load_p, t, ref[:, 0])
+    torque_load = waveforms.load_trace(load_kind, load_p, t, ref[:, 0], ref[:, 1])
     a = actuator
     omega_s, accel_s = ref[:, 1], ref[:, 2]
     omega_m = a.gear_ratio * omega_s

@@ -12,7 +12,7 @@ from numba import njit
 
 # Kind codes, shared with the profile model (and later the wire protocol). Order is the code.
 REFERENCE_KINDS = ("step", "sinusoid", "multistep", "triangle", "chirp")
-LOAD_KINDS = ("none", "constant", "spring", "sinusoid")
+LOAD_KINDS = ("none", "constant", "spring", "sinusoid", "damper")
 
 # Parameter order per kind (names as in the TOML tables, SI units in the names).
 REFERENCE_PARAMS = {
@@ -31,7 +31,10 @@ LOAD_PARAMS = {
     "constant": ("torque_nm",),
     "spring": ("stiffness_nm_per_rad",),
     "sinusoid": ("amplitude_nm", "frequency_hz", "offset_nm"),
+    # opposes motion like aerodynamic damping: the gear changes flank at every reversal
+    "damper": ("damping_nms_per_rad",),
 }
+STATE_DEPENDENT_LOADS = (2, 4)  # spring and damper: re-evaluated at every integration substep
 MAX_PARAMS = 8
 
 TWO_PI = 2.0 * math.pi
@@ -90,7 +93,7 @@ def reference(kind, p, t_s, out):
 
 
 @njit(cache=True)
-def load_torque(kind, p, t_s, theta_s_rad):
+def load_torque(kind, p, t_s, theta_s_rad, omega_s_rad_s):
     """Torque T_s the load simulator applies to the flap, eq. (2) sign: positive opposes positive motion."""
     if kind == 0:
         return 0.0
@@ -98,6 +101,8 @@ def load_torque(kind, p, t_s, theta_s_rad):
         return p[0]
     if kind == 2:
         return p[0] * theta_s_rad
+    if kind == 4:
+        return p[0] * omega_s_rad_s
     return p[2] + p[0] * math.sin(TWO_PI * p[1] * t_s)
 
 
@@ -111,10 +116,10 @@ def reference_trace(kind, p, t_s):
 
 
 @njit(cache=True)
-def load_trace(kind, p, t_s, theta_s_rad):
+def load_trace(kind, p, t_s, theta_s_rad, omega_s_rad_s):
     out = np.empty(t_s.shape[0])
     for i in range(t_s.shape[0]):
-        out[i] = load_torque(kind, p, t_s[i], theta_s_rad[i])
+        out[i] = load_torque(kind, p, t_s[i], theta_s_rad[i], omega_s_rad_s[i])
     return out
 
 

@@ -76,7 +76,7 @@ def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k0, 
                 iq = pid.update(m, c, d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], ref, t_p)
             dsp.set_current_reference(m, d, iq)
         dsp.current_loop(m, d, t_i)
-        t_load = waveforms.load_torque(load_kind, load_p, t, x[plant.THETA_S])
+        t_load = waveforms.load_torque(load_kind, load_p, t, x[plant.THETA_S], x[plant.OMEGA_S])
         if k % log_every == 0 and row < log.shape[1]:
             r = log[:, row]
             r[0] = t
@@ -107,8 +107,8 @@ def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k0, 
             row += 1
         u_d, u_q = plant.limit_voltage(d[dsp.U_D_APPLIED], d[dsp.U_Q_APPLIED], p.v_dc_v / math.sqrt(3.0))
         for i in range(n_sub):
-            if load_kind == 2 and i > 0:  # the hinge spring follows the flap within the period
-                t_load = waveforms.load_torque(load_kind, load_p, t + i * h, x[plant.THETA_S])
+            if i > 0 and (load_kind == 2 or load_kind == 4):  # spring and damper follow the flap within the period
+                t_load = waveforms.load_torque(load_kind, load_p, t + i * h, x[plant.THETA_S], x[plant.OMEGA_S])
             plant.rk4_step(p, x, u_d, u_q, t_load, True, h)
         dsp.end_period(d)
     return row

@@ -1,0 +1,141 @@
+"""``bench report``, ``bench compare`` and ``bench export``: a recorded run afterwards."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import click
+
+from ..errors import BenchError
+from . import EXIT_FAILED, EXIT_PASSED
+
+
+def _fmt(v) -> str:
+    return "n/a" if v is None else f"{v:.4g}"
+
+
+@click.command()
+@click.argument("path", type=click.Path(dir_okay=False))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Folder for the PNGs and the HTML file (default: beside the log).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def report(path: str, out_dir: str | None, as_json: bool) -> None:
+    """Metrics recomputed from the log with PASS/FAIL, figures (tracking, error, currents, phase plane;
+    a Bode plot and the -3 dB bandwidth for a chirp; the backlash loop and its width for a triangle),
+    and one self-contained HTML file. Exit 1 if a limit fails."""
+    from ..report import build_report, write_report
+    from ..rundata import load_run
+
+    run = load_run(path)
+    rep = build_report(run)
+    pngs, page = write_report(rep, Path(out_dir) if out_dir else Path(path).parent)
+    extra = {}
+    if rep.backlash is not None:
+        extra["backlash_width_motor_rad"] = rep.backlash.width_motor_rad
+        extra["backlash_width_flap_rad"] = rep.backlash.width_flap_rad
+    if rep.response is not None:
+        extra["bandwidth_hz"] = rep.bandwidth_hz
+    if as_json:
+        click.echo(json.dumps({"mcap": path, "html": str(page), "figures": [str(p) for p in pngs],
+                               "metrics": rep.metrics.as_dict(), "passed": rep.passed, **extra,
+                               "limits": {v.metric: {"value": v.value, "passed": v.passed} for v in rep.verdicts}}))
+    else:
+        from rich.console import Console
+
+        from ..console import metrics_table
+
+        console = Console()
+        console.print(metrics_table(run.label, rep.metrics, rep.verdicts))
+        for key, value in extra.items():
+            console.print(f"{key}: {_fmt(value)}")
+        for note in rep.notes:
+            console.print(note)
+        console.print(f"report: {page}")
+    raise SystemExit(EXIT_PASSED if rep.passed else EXIT_FAILED)
+
+
+@click.command()
+@click.argument("paths", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=".", show_default=True)
+@click.option("--json", "as_json", is_flag=True)
+def compare(paths: tuple[str, ...], out_dir: str, as_json: bool) -> None:
+    """Overlaid figures and a metrics table with deltas against the first run (e.g. PID against CNFTSMC)."""
+    from ..report import build_comparison, write_comparison
+    from ..rundata import load_run
+
+    if len(paths) < 2:
+        raise BenchError("expected at least two run logs to compare")
+    cmp = build_comparison([load_run(p) for p in paths])
+    pngs, page = write_comparison(cmp, Path(out_dir))
+    if as_json:
+        click.echo(json.dumps({"runs": list(paths), "html": str(page), "figures": [str(p) for p in pngs],
+                               "metrics": {n: {"values": v, "deltas": d} for n, v, d in cmp.rows()}}))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="comparison (Δ against run 0)")
+    table.add_column("metric")
+    for i, run in enumerate(cmp.runs):
+        table.add_column(f"{i}: {run.profile.name} · {run.controller}", justify="right")
+    for i in range(1, len(cmp.runs)):
+        table.add_column(f"Δ {i}", justify="right")
+    for name, values, deltas in cmp.rows():
+        table.add_row(name, *[_fmt(v) for v in values], *[_fmt(d) for d in deltas[1:]])
+    console = Console()
+    console.print(table)
+    console.print(f"report: {page}")
+
+
+@click.command()
+@click.argument("path", type=click.Path(dir_okay=False))
+@click.option("--format", "fmt", type=click.Choice(["blf", "asc", "csv"]), required=True)
+@click.option("-o", "--output", type=click.Path(dir_okay=False), default=None, help="Default: RUN.<format>.")
+def export(path: str, fmt: str, output: str | None) -> None:
+    """The raw frames for CAN tools (BLF, ASC: python-can's writers), or the telemetry for spreadsheets (CSV)."""
+    from .. import mcaplog
+
+    out = Path(output) if output else Path(path).with_suffix(f".{fmt}")
+    if fmt == "csv":
+        n = _export_csv(mcaplog.read(path, topics={"/ema/telemetry", "/load_sim/telemetry"}), out)
+        click.echo(f"{out}: {n} samples")
+        return
+    import can
+
+    log = mcaplog.read(path, topics={"/frames"})
+    buses: dict[str, int] = {}
+    writer = can.BLFWriter(str(out)) if fmt == "blf" else can.ASCWriter(str(out))
+    n = 0
+    try:
+        for bus, is_rx, fid, data, t_ns in sorted(log.frames(), key=lambda f: f[4]):
+            channel = buses.setdefault(bus, len(buses) + 1)
+            writer.on_message_received(can.Message(timestamp=t_ns / 1e9, arbitration_id=fid, data=data,
+                                                   is_extended_id=False, is_rx=is_rx, channel=channel))
+            n += 1
+    finally:
+        writer.stop()
+    channels = ", ".join(f"{i} = {b}" for b, i in buses.items())
+    click.echo(f"{out}: {n} frames (channels: {channels})")
+
+
+def _export_csv(log, out: Path) -> int:
+    ema = log.telemetry("/ema/telemetry")
+    load = log.telemetry("/load_sim/telemetry")
+    if not ema:
+        raise BenchError(f"'{log.path}' holds no EMA telemetry to export")
+    load_by_counter = {}
+    if load:
+        names = [n for n in load if n not in ("sample_counter", "t_s")]
+        for i, c in enumerate(load["sample_counter"]):
+            load_by_counter[int(c)] = [load[n][i] for n in names]
+    else:
+        names = []
+    with open(out, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(list(ema) + [f"load_{n}" for n in names])
+        for i in range(ema["t_s"].size):
+            extra = load_by_counter.get(int(ema["sample_counter"][i]), [""] * len(names))
+            w.writerow([ema[n][i] for n in ema] + extra)
+    return int(ema["t_s"].size)

@@ -1,0 +1,109 @@
+"""The report's figures, each a matplotlib Figure drawn from a run's logged telemetry (and nothing else)."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .analysis import Backlash, FrequencyResponse  # noqa: E402
+from .rundata import RunData  # noqa: E402
+
+
+def _fig(title: str, rows: int = 1):
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 3.2 * rows), sharex=True, squeeze=False)
+    fig.suptitle(title)
+    return fig, [a[0] for a in axes]
+
+
+def tracking(runs: list[RunData]):
+    fig, (ax,) = _fig("flap angle and its reference")
+    ax.plot(runs[0].ema["t_s"], runs[0].ema["theta_s_ref_rad"], "k--", lw=1, label="θs* (reference)")
+    for run in runs:
+        ax.plot(run.ema["t_s"], run.ema["theta_s_rad"], lw=1.2, label=f"θs {run.label}")
+    ax.set_xlabel("device time, s")
+    ax.set_ylabel("rad")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def error(runs: list[RunData]):
+    fig, (ax,) = _fig("tracking error θs* − θs")
+    for run in runs:
+        ax.plot(run.ema["t_s"], run.ema["theta_s_ref_rad"] - run.ema["theta_s_rad"], lw=1, label=run.label)
+    ax.set_xlabel("device time, s")
+    ax.set_ylabel("rad")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def currents(runs: list[RunData]):
+    fig, (ax_q, ax_d) = _fig("currents", rows=2)
+    for run in runs:
+        e = run.ema
+        ax_q.plot(e["t_s"], e["i_q_a"], lw=1, label=f"i_q {run.label}")
+        ax_q.plot(e["t_s"], e["i_q_ref_a"], lw=1, ls="--", label=f"i_q* {run.label}")
+        ax_d.plot(e["t_s"], e["i_d_a"], lw=1, label=f"i_d {run.label}")
+    ax_q.set_ylabel("A")
+    ax_d.set_ylabel("A")
+    ax_d.set_xlabel("device time, s")
+    for ax in (ax_q, ax_d):
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    return fig
+
+
+def phase_plane(runs: list[RunData]):
+    """Error against error rate, as the paper's Figs. 4-5 (the rate by central differences)."""
+    fig, ax = plt.subplots(figsize=(6, 5))
+    fig.suptitle("phase plane: e = θs* − θs against ė")
+    for run in runs:
+        e = run.ema["theta_s_ref_rad"] - run.ema["theta_s_rad"]
+        ax.plot(e, np.gradient(e, run.ema["t_s"]), lw=0.8, label=run.label)
+    ax.set_xlabel("e, rad")
+    ax.set_ylabel("ė, rad/s")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def hysteresis(run: RunData, estimate: Backlash):
+    """Motor angle referred to the flap, minus the flap angle, against the flap angle: the gap's loop."""
+    fig, ax = plt.subplots(figsize=(7, 5))
+    e = run.ema
+    ax.plot(e["theta_s_rad"], e["theta_rad"] / run.gear_ratio - e["theta_s_rad"], lw=0.8)
+    for level, name in ((estimate.up_offset_rad, "moving up"), (estimate.down_offset_rad, "moving down")):
+        ax.axhline(level / run.gear_ratio, color="grey", ls=":", lw=1)
+        ax.text(e["theta_s_rad"].min(), level / run.gear_ratio, f" {name}", va="bottom", fontsize=8)
+    fig.suptitle(f"backlash loop: estimated gap {estimate.width_motor_rad * 1e3:.2f} mrad at the motor"
+                 f" = {estimate.width_flap_rad * 1e3:.3f} mrad at the flap")
+    ax.set_xlabel("θs (flap), rad")
+    ax.set_ylabel("θ/η − θs, rad")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def bode(response: FrequencyResponse, label: str):
+    fig, (ax_g, ax_p) = _fig(f"frequency response from the chirp · {label}", rows=2)
+    ax_g.semilogx(response.frequency_hz, 20 * np.log10(response.gain), "o-", ms=3)
+    ax_g.axhline(-3.0, color="grey", ls=":", lw=1)
+    bw = response.bandwidth_hz()
+    if bw is not None:
+        ax_g.axvline(bw, color="r", ls="--", lw=1)
+        ax_g.text(bw, -3.0, f" −3 dB at {bw:.2f} Hz", color="r", va="bottom")
+    ax_g.set_ylabel("gain, dB")
+    ax_p.semilogx(response.frequency_hz, response.phase_deg, "o-", ms=3)
+    ax_p.set_ylabel("phase, deg")
+    ax_p.set_xlabel("frequency, Hz")
+    for ax in (ax_g, ax_p):
+        ax.grid(alpha=0.3, which="both")
+    return fig
+
+
+def save(fig, path) -> None:
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
