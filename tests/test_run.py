@@ -9,6 +9,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -54,7 +55,13 @@ def test_every_builtin_profile_runs_through_the_wire(tmp_path, name):
 
 def test_run_metrics_equal_sim_metrics(tmp_path):
     out, _ = _run_json(tmp_path, "step", "--controller", "pid")
-    sim = run_profile(model.load("step"), SimParams(), "pid").metrics.as_dict()
+    sim_out = run_profile(model.load("step"), SimParams(), "pid")
+    sim = sim_out.metrics.as_dict()
+    logged = mcaplog.read(out["mcap"]).telemetry()
+    got, want = logged["theta_s_rad"], sim_out.result["theta_s_rad"]
+    assert got.size == want.size, (got.size, want.size, out["dropped_samples"])
+    diverged = np.flatnonzero(np.abs(got - want) > 1e-6)
+    assert diverged.size == 0, f"the run's flap angle leaves bench sim's at sample {diverged[:5]}: {got[diverged[:5]]} vs {want[diverged[:5]]}"
     for name, value in out["metrics"].items():
         if value is None:
             assert sim[name] is None, name
