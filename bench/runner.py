@@ -118,12 +118,15 @@ class RunResult:
 
 class Runner:
     def __init__(self, devices: Devices, config: BenchConfig, recorder: Recorder, *, force_envelope: bool = False,
-                 on_sample=None):
+                 on_sample=None, sinks=()):
+        """``sinks``: listeners beside the recorder (the Rerun stream) with on_ema, on_load and on_event."""
         self.devices = devices
         self.config = config
         self.recorder = recorder
         self.force_envelope = force_envelope
         self.on_sample = on_sample  # the console's live view: latest sample only
+        self.sinks = list(sinks)
+        self._t_s = 0.0  # device time of the latest sample: where events go on the timeline
         self.state = RunState.IDLE
         self._flag = threading.Event()
         self._cause: tuple[EndCause, str] | None = None
@@ -142,6 +145,9 @@ class Runner:
 
     def _on_ema(self, s: EmaSample) -> None:
         self.recorder.ema_sample(s)
+        for sink in self.sinks:
+            sink.on_ema(s)
+        self._t_s = s.t_s
         self.ema_samples += 1
         self._last_sample = time.monotonic()
         if abs(s.theta_s_rad) > self._travel:
@@ -155,6 +161,8 @@ class Runner:
 
     def _on_load(self, s: LoadSample) -> None:
         self.recorder.load_sample(s)
+        for sink in self.sinks:
+            sink.on_load(s)
         self.load_samples += 1
         if abs(s.torque_meas_nm) > self._torque:
             self._stop_for(EndCause.SOFT_LIMIT, f"|load torque| = {abs(s.torque_meas_nm):.4g} N·m > load_torque_nm"
@@ -162,17 +170,22 @@ class Runner:
 
     def _device_event(self, source: str):
         def handler(event) -> None:
-            self.recorder.event(source, event.kind, event.detail)
+            self._event(source, event.kind, event.detail)
             if event.kind == "fault" and self.state in (RunState.ARMED, RunState.RUNNING):
                 self._stop_for(EndCause.DEVICE_FAULT, f"{source} fault: {event.detail}")
         return handler
+
+    def _event(self, source: str, kind: str, detail: str = "", state: str = "") -> None:
+        self.recorder.event(source, kind, detail, state)
+        for sink in self.sinks:
+            sink.on_event(self._t_s, source, kind, detail or state)
 
     def _set_state(self, state: RunState, detail: str = "") -> None:
         self.state = state
         host_state = HostState[state.name] if state.name in HostState.__members__ else HostState.SAFE
         for link in self.devices.links.values():
             link.host_state = int(host_state)  # carried by the heartbeat
-        self.recorder.event("host", "state", detail, state.value)
+        self._event("host", "state", detail, state.value)
 
     # --- the run
     def run(self, profile: Profile, params: SimParams, controller: str | None = None) -> RunResult:
@@ -217,7 +230,7 @@ class Runner:
                 reraise = err  # nothing moved: a configuration or connection problem, reported as bad input
         except Exception as err:
             cause, detail = EndCause.HOST_ERROR, f"{type(err).__name__}: {err}"
-            self.recorder.event("host", "exception", traceback.format_exc())
+            self._event("host", "exception", traceback.format_exc())
         result = self._finish(cause, detail, profile, controller, expected, t0, readback)
         if reraise is not None:
             raise reraise
@@ -242,9 +255,9 @@ class Runner:
             return
         text = "; ".join(v.message() for v in violations)
         if self.force_envelope and self.config.simulation:
-            self.recorder.event("host", "envelope_forced", text)
+            self._event("host", "envelope_forced", text)
             return
-        self.recorder.event("host", "refused", text)
+        self._event("host", "refused", text)
         hint = " (the simulation backend may be forced past it with --force-envelope)" if self.config.simulation else ""
         raise EnvelopeRefused(f"profile '{profile.name}' is outside the envelope: {text}{hint}")
 
@@ -284,13 +297,13 @@ class Runner:
             self._set_state(RunState.STOPPING, cause.value)
             errors = abort_all([d.ema, d.load], ABORT_REASON[cause])
             for err in errors:
-                self.recorder.event("host", "abort_failed", err)
+                self._event("host", "abort_failed", err)
             states = []
             for label, client in (("ema", d.ema), ("load_sim", d.load)):
                 try:
                     states.append(client.wait_for_state({State.SAFE, State.FAULT, State.IDLE}, SAFE_WAIT_S).state)
                 except DriverError as err:
-                    self.recorder.event("host", "not_safe", f"{label}: {err}")
+                    self._event("host", "not_safe", f"{label}: {err}")
                     states.append(None)
             final = RunState.FAULTED if State.FAULT in states or None in states else RunState.SAFE
             self._set_state(final)
@@ -300,7 +313,7 @@ class Runner:
         dropped = d.ema.dropped_samples
         if cause == EndCause.COMPLETE:  # samples missing at the end of a whole run were lost, too
             dropped += max(expected - received - d.ema.dropped_samples, 0)
-        self.recorder.event("host", "end", cause.value, detail)
+        self._event("host", "end", cause.value, detail)
         metrics, verdicts = None, []
         if cause == EndCause.COMPLETE or received > 10:
             metrics = self._metrics(profile, controller)

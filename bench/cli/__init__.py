@@ -39,7 +39,7 @@ def cli(ctx: click.Context, debug: bool) -> None:
 
 
 def _register() -> None:
-    from . import config_cmd, devices_cmd, logs, profiles_cmd, report_cmd, run, sim, sim_device
+    from . import config_cmd, devices_cmd, logs, profiles_cmd, replay, report_cmd, run, sim, sim_device
 
     cli.add_command(sim.sim)
     cli.add_command(run.run)
@@ -51,6 +51,7 @@ def _register() -> None:
     cli.add_command(report_cmd.report)
     cli.add_command(report_cmd.compare)
     cli.add_command(report_cmd.export)
+    cli.add_command(replay.replay)
     cli.add_command(sim_device.sim_device)
 
 

@@ -87,10 +87,12 @@ def run_path(config: BenchConfig, profile: str, controller: str) -> Path:
 @click.option("--output-dir", type=click.Path(file_okay=False), default=None, help="Override run.output_dir.")
 @click.option("--operator", default=None, help="Override run.operator.")
 @click.option("--force-envelope", is_flag=True, help="Simulation only: run a profile the envelope check refuses.")
+@click.option("--rerun", "rerun_spec", default="off", show_default=True, metavar="MODE",
+              help="Live view: spawn | serve[:PORT] (on 127.0.0.1) | connect:URL | save:FILE.rrd | off.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object (bench sim's, plus mcap and end_cause).")
 def run(profile: str, controller: str | None, assignments: tuple[str, ...], duration: float | None,
         config_path, backend, ema_transport, load_transport, realtime, output_dir, operator,
-        force_envelope: bool, as_json: bool) -> None:
+        force_envelope: bool, rerun_spec: str, as_json: bool) -> None:
     """Run PROFILE (a built-in name or a TOML file): connect, configure with readback, arm, start,
     monitor, stop safe; record everything to one MCAP file and judge the metrics.
 
@@ -110,12 +112,18 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
     if force_envelope and not config.simulation:
         raise BenchError("--force-envelope is for the simulation backend only; on the bench the envelope is the law")
 
+    from ..rerun_sink import parse_mode
+
+    rerun_mode, rerun_target = parse_mode(rerun_spec)
     path = run_path(config, prof.name, controller)
     recorder = Recorder(path, library=f"ema-bench {software_version()}")
     _describe_run(recorder, config, prof, controller)
     devices = None
+    sinks = []
     previous = signal.signal(signal.SIGTERM, _raise_terminated(Terminated))
     try:
+        if rerun_mode != "off":
+            sinks.append(_rerun_sink(rerun_mode, rerun_target, controller, params, f"{prof.name} · {controller}"))
         devices = open_devices(config, rig=params if config.simulation else None)
         console = _console(as_json)
         if console is not None:
@@ -123,20 +131,33 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
 
             with LiveProgress(console, f"{prof.name} · {controller}", prof.duration_s) as live:
                 result = Runner(devices, config, recorder, force_envelope=force_envelope,
-                                on_sample=live.on_sample).run(prof, params, controller)
+                                on_sample=live.on_sample, sinks=sinks).run(prof, params, controller)
         else:
-            result = Runner(devices, config, recorder, force_envelope=force_envelope).run(prof, params, controller)
+            result = Runner(devices, config, recorder, force_envelope=force_envelope,
+                            sinks=sinks).run(prof, params, controller)
     finally:
         signal.signal(signal.SIGTERM, previous)
         try:
             if devices is not None:
                 devices.close()
+            for sink in sinks:
+                sink.close()
         finally:
             recorder.close()
     _report(result, as_json)
     if result.end_cause.value != "complete":
         raise SystemExit(EXIT_ABORTED)
     raise SystemExit(EXIT_PASSED if result.passed else EXIT_FAILED)
+
+
+def _rerun_sink(mode: str, target: str | None, controller: str, params: SimParams, name: str):
+    from ..rerun_sink import RerunSink
+
+    sink = RerunSink(mode, target, controller=controller, gear_ratio=params.gear_ratio, recording_name=name,
+                     warn=lambda text: click.echo(f"warning: {text}", err=True))
+    if sink.url:
+        click.echo(f"Rerun: serving on {sink.url} (rerun --connect {sink.url})", err=True)
+    return sink
 
 
 def _raise_terminated(exc):
