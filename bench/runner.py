@@ -10,6 +10,7 @@ flag; the main thread acts on the first one.
 from __future__ import annotations
 
 import enum
+import gc
 import random
 import threading
 import time
@@ -214,6 +215,10 @@ class Runner:
             d.ema.arm(token)
             d.load.arm(token)
             self._set_state(RunState.ARMED)
+            # Full garbage-collector passes over everything set up so far took 40-70 ms here, long
+            # enough to look like a telemetry timeout: freeze those objects out of its sight.
+            gc.collect()
+            gc.freeze()
             self._last_sample = time.monotonic() + START_GRACE_S
             self._set_state(RunState.RUNNING)
             start_all([d.ema, d.load], token)
@@ -231,6 +236,7 @@ class Runner:
         except Exception as err:
             cause, detail = EndCause.HOST_ERROR, f"{type(err).__name__}: {err}"
             self._event("host", "exception", traceback.format_exc())
+        gc.unfreeze()
         result = self._finish(cause, detail, profile, controller, expected, t0, readback)
         if reraise is not None:
             raise reraise
