@@ -9,6 +9,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 from drivers.ema import TELEMETRY_PARTS
 from drivers.link import default_codec
 from drivers.telemetry import EmaSample, LoadSample, SampleAssembler
@@ -22,32 +24,34 @@ class Recorded:
     name: str
     controller: str
     gear_ratio: float
-    ema: list  # EmaSample values, in sample order
-    load: list
+    ema: dict  # channel-major arrays, EmaSample's fields, in sample order
+    load: dict
     events: list  # (t_s, source, kind, detail)
 
     @property
     def ema_count(self) -> int:
-        return len(self.ema)
+        return len(self.ema["t_s"])
 
     @property
     def load_count(self) -> int:
-        return len(self.load)
+        return len(self.load["t_s"]) if self.load else 0
 
 
 def load(path: str, from_raw: bool = False) -> Recorded:
-    topics = {"/events", "/frames"} if from_raw else {"/events", "/ema/telemetry", "/load_sim/telemetry"}
-    log = mcaplog.read(path, topics=topics)
+    if from_raw:
+        log = mcaplog.read(path, topics={"/events", "/frames"})
+    else:
+        columns = mcaplog.telemetry_columns(path, ["/ema/telemetry", "/load_sim/telemetry"],
+                                            while_reading=lambda: mcaplog.read(path, topics={"/events"}))
+        log = columns[None]
     meta = log.metadata.get("run", {})
     params = log.metadata.get("parameters", {})
     telemetry_hz = float(params.get("telemetry_hz", 1000.0))
     if from_raw:
-        ema, load_samples = _from_frames(log, telemetry_hz)
+        ema, load_samples = (_columns(samples, cls) for samples, cls in zip(_from_frames(log, telemetry_hz),
+                                                                              (EmaSample, LoadSample)))
     else:
-        ema = [EmaSample(*(getattr(m, f) for f in EmaSample._fields)) for _, m in log.messages.get("/ema/telemetry", [])]
-        load_samples = [LoadSample(*(getattr(m, f) for f in LoadSample._fields)) for _, m in log.messages.get("/load_sim/telemetry", [])]
-        ema.sort(key=lambda s: s.sample_counter)
-        load_samples.sort(key=lambda s: s.sample_counter)
+        ema, load_samples = columns["/ema/telemetry"], columns["/load_sim/telemetry"]
     if not ema:
         raise BenchError(f"'{path}' holds no EMA telemetry to replay")
     t_of = _device_time(ema)
@@ -56,17 +60,20 @@ def load(path: str, from_raw: bool = False) -> Recorded:
                     ema, load_samples, events)
 
 
-def _device_time(ema: list):
+def _columns(samples: list, cls) -> dict:
+    if not samples:
+        return {}
+    rows = list(zip(*samples))
+    return {name: np.array(col, dtype=np.int64 if name in ("sample_counter", "host_time_ns") else float)
+            for name, col in zip(cls._fields, rows)}
+
+
+def _device_time(ema: dict):
     """Host time -> device time, from the samples' own pairs (events carry host time only)."""
-    first, last = ema[0], ema[-1]
+    host, t = ema["host_time_ns"], ema["t_s"]
 
     def t_of(host_ns: int) -> float:
-        if host_ns <= first.host_time_ns:
-            return first.t_s
-        if host_ns >= last.host_time_ns:
-            return last.t_s
-        span = last.host_time_ns - first.host_time_ns
-        return first.t_s + (host_ns - first.host_time_ns) / span * (last.t_s - first.t_s) if span else first.t_s
+        return float(np.interp(host_ns, host, t))  # before the first sample: its time; after the last: its time
     return t_of
 
 
@@ -101,28 +108,27 @@ def _from_frames(log: mcaplog.RunLog, telemetry_hz: float) -> tuple[list, list]:
     return ema_out, load_out
 
 
-def feed(data: Recorded, sink, speed: float = 0.0, chunk: int = 100) -> None:
-    """Samples and events to ``sink`` in device-time order; ``speed`` > 0 paces them to the wall clock."""
+def feed(data: Recorded, sink, speed: float = 0.0, block_s: float = 0.1) -> None:
+    """Samples (as column blocks) and events to ``sink`` in device-time order; ``speed`` > 0 paces
+    them to the wall clock, else everything goes at once."""
     t0 = time.perf_counter()
     events = sorted(data.events, key=lambda ev: ev[0])  # stable: same-time events keep the logged order
-    e = 0
-    li = 0
-    for i in range(0, len(data.ema), chunk):
-        block = data.ema[i:i + chunk]
-        t_end = block[-1].t_s
-        while e < len(events) and events[e][0] <= t_end:
+    t = data.ema["t_s"]
+    t_load = data.load["t_s"] if data.load else np.zeros(0)
+    edges = np.arange(t[0], t[-1] + block_s, block_s) if speed > 0 else np.array([t[0]])
+    e = i = li = 0
+    for k in range(len(edges)):
+        t_end = edges[k + 1] if k + 1 < len(edges) else np.inf
+        j, lj = int(np.searchsorted(t, t_end)), int(np.searchsorted(t_load, t_end))
+        while e < len(events) and events[e][0] < t_end:
             sink.on_event(*events[e])
             e += 1
-        for s in block:
-            sink.on_ema(s)
-        while li < len(data.load) and data.load[li].t_s <= t_end:
-            sink.on_load(data.load[li])
-            li += 1
-        if speed > 0:
-            delay = t0 + (t_end - data.ema[0].t_s) / speed - time.perf_counter()
+        if j > i:
+            sink.on_ema_columns({n: v[i:j] for n, v in data.ema.items()})
+        if lj > li:
+            sink.on_load_columns({n: v[li:lj] for n, v in data.load.items()})
+        i, li = j, lj
+        if speed > 0 and np.isfinite(t_end):
+            delay = t0 + (t_end - t[0]) / speed - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
-    for ev in events[e:]:
-        sink.on_event(*ev)
-    for s in data.load[li:]:
-        sink.on_load(s)

@@ -14,8 +14,11 @@ from typing import Callable
 
 import numpy as np
 
+from drivers.telemetry import EmaSample, LoadSample
+
 from .errors import BenchError
 
+EMA_FIELDS, LOAD_FIELDS = EmaSample._fields, LoadSample._fields
 BATCH_S = 0.1
 TIMELINE = "device_time"
 MODES = ("spawn", "serve", "connect", "save", "off")
@@ -93,6 +96,7 @@ class RerunSink:
         self._ema: collections.deque = collections.deque()
         self._load: collections.deque = collections.deque()
         self._events: collections.deque = collections.deque()
+        self._blocks: collections.deque = collections.deque()
         self._last_error = None  # (t, e) of the last sample sent, for the phase plane's rate
         self._stop = threading.Event()
         self._lock = threading.Lock()
@@ -107,6 +111,13 @@ class RerunSink:
     def on_load(self, sample) -> None:
         self._load.append(sample)
 
+    def on_ema_columns(self, columns: dict) -> None:
+        """A block of samples at once, channel-major (bench replay)."""
+        self._blocks.append(("ema", columns))
+
+    def on_load_columns(self, columns: dict) -> None:
+        self._blocks.append(("load", columns))
+
     def on_event(self, t_s: float, source: str, kind: str, detail: str) -> None:
         self._events.append((t_s, source, kind, detail))
 
@@ -118,8 +129,14 @@ class RerunSink:
     def flush(self) -> None:
         with self._lock:
             try:
-                self._send_ema(_take(self._ema))
-                self._send_load(_take(self._load))
+                samples = _take(self._ema)
+                if samples:
+                    self._send_ema(_from_rows(samples, EMA_FIELDS))
+                samples = _take(self._load)
+                if samples:
+                    self._send_load(_from_rows(samples, LOAD_FIELDS))
+                for kind, columns in _take(self._blocks):
+                    (self._send_ema if kind == "ema" else self._send_load)(columns)
                 self._send_events(_take(self._events))
             except Exception as err:  # the viewer went away: the run goes on
                 if not self._warned:
@@ -137,12 +154,11 @@ class RerunSink:
                         columns=rr.Points2D.columns(positions=xy, radii=np.full(len(t), 0.5e-3, dtype=np.float32)),
                         recording=self.rec)
 
-    def _send_ema(self, samples: list) -> None:
-        if not samples:
+    def _send_ema(self, c: dict) -> None:
+        t = np.asarray(c["t_s"], dtype=float)
+        if t.size == 0:
             return
-        a = np.array([s[:16] for s in samples], dtype=float)  # EmaSample fields up to ctrl_b
-        t = a[:, 1]
-        theta_s, ref, theta = a[:, 2], a[:, 3], a[:, 4]
+        theta_s, ref, theta = c["theta_s_rad"], c["theta_s_ref_rad"], c["theta_rad"]
         err = ref - theta_s
         prev_t, prev_e = self._last_error if self._last_error is not None else (t[0], err[0])
         rate = np.diff(np.concatenate([[prev_e], err])) / np.maximum(np.diff(np.concatenate([[prev_t], t])), 1e-9)
@@ -150,20 +166,20 @@ class RerunSink:
         delta = theta / self.gear_ratio - theta_s
         ca, cb = CONTROLLER_TERMS.get(self.controller, ("a", "b"))
         for path, values in (("/flap/theta_s", theta_s), ("/flap/theta_s_ref", ref), ("/error/tracking", err),
-                             ("/backlash/delta", delta), ("/current/i_q", a[:, 7]), ("/current/i_q_ref", a[:, 8]),
-                             ("/current/i_d", a[:, 9]), ("/voltage/u_q", a[:, 12]), ("/voltage/u_d", a[:, 13]),
-                             (f"/controller/{ca}", a[:, 14]), (f"/controller/{cb}", a[:, 15])):
+                             ("/backlash/delta", delta), ("/current/i_q", c["i_q_a"]), ("/current/i_q_ref", c["i_q_ref_a"]),
+                             ("/current/i_d", c["i_d_a"]), ("/voltage/u_q", c["u_q_v"]), ("/voltage/u_d", c["u_d_v"]),
+                             (f"/controller/{ca}", c["ctrl_a"]), (f"/controller/{cb}", c["ctrl_b"])):
             self._columns(path, t, values)
         self._points("/phase_plane", t, np.column_stack([err, rate]))
         self._points("/backlash/loop", t, np.column_stack([theta_s, delta]))
-        self.rows_sent += len(samples)
+        self.rows_sent += t.size
 
-    def _send_load(self, samples: list) -> None:
-        if not samples:
+    def _send_load(self, c: dict) -> None:
+        t = np.asarray(c["t_s"], dtype=float)
+        if t.size == 0:
             return
-        a = np.array([s[:5] for s in samples], dtype=float)
-        self._columns("/load/torque_cmd", a[:, 1], a[:, 2])
-        self._columns("/load/torque_meas", a[:, 1], a[:, 3])
+        self._columns("/load/torque_cmd", t, c["torque_cmd_nm"])
+        self._columns("/load/torque_meas", t, c["torque_meas_nm"])
 
     def _send_events(self, events: list) -> None:
         rr = self.rr
@@ -185,6 +201,11 @@ class RerunSink:
         except Exception as err:
             if not self._warned:
                 self.warn(f"the Rerun stream did not close cleanly: {err}")
+
+
+def _from_rows(samples: list, fields: tuple) -> dict:
+    a = np.array(samples, dtype=float)
+    return {name: a[:, i] for i, name in enumerate(fields)}
 
 
 def _take(queue: collections.deque) -> list:

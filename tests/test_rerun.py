@@ -53,6 +53,12 @@ class Capture:
     def on_event(self, t_s, source, kind, detail):
         self.events.append((source, kind, detail))
 
+    def on_ema_columns(self, c):
+        self.ema += [tuple(row) for row in zip(*c.values())]
+
+    def on_load_columns(self, c):
+        self.load += [tuple(row) for row in zip(*c.values())]
+
 
 @needs_rerun
 def test_a_run_streamed_to_an_rrd_verifies_and_holds_every_entity(tmp_path):
@@ -83,8 +89,8 @@ def test_replay_feeds_the_sinks_what_the_live_run_fed_them(tmp_path):
         data = replay.load(str(tmp_path / "run.mcap"), from_raw=from_raw)
         again = Capture()
         replay.feed(data, again)
-        assert again.ema == live.ema  # every field, host receive time included
-        assert again.load == live.load
+        assert again.ema == [tuple(s) for s in live.ema]  # every field, host receive time included
+        assert again.load == [tuple(s) for s in live.load]
         assert again.events == live.events
 
 
