@@ -19,7 +19,7 @@ from drivers.telemetry import EmaSample, LoadSample
 from .errors import BenchError
 
 EMA_FIELDS, LOAD_FIELDS = EmaSample._fields, LoadSample._fields
-BATCH_S = 0.1
+BATCH_S = 0.25  # a quarter second of samples per send: the viewer stays live, the calls stay few
 TIMELINE = "device_time"
 MODES = ("spawn", "serve", "connect", "save", "off")
 CONTROLLER_TERMS = {"cnftsmc": ("s1", "s2"), "pid": ("omega_ref_rad_s", "speed_int_a")}
