@@ -54,8 +54,9 @@ def blueprint(controller: str):
 
 
 def parse_mode(spec: str) -> tuple[str, str | None]:
-    """``spawn``, ``serve``, ``serve:PORT``, ``connect:URL``, ``save:FILE.rrd``, ``off``."""
-    mode, _, target = spec.partition(":")
+    """``spawn``, ``serve``, ``serve:PORT``, ``connect:URL``, ``save:FILE.rrd``, ``off`` (or a space for the colon)."""
+    mode, _, target = spec.strip().replace(" ", ":", 1).partition(":")
+    target = target.strip()
     if mode not in MODES:
         raise BenchError(f"expected --rerun one of spawn, serve[:PORT], connect:URL, save:FILE.rrd, off, but got '{spec}'")
     if mode in ("connect", "save") and not target:

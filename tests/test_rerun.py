@@ -118,5 +118,16 @@ def test_bad_rerun_options_are_one_line():
         parse_mode("window")
     with pytest.raises(BenchError, match="needs a target"):
         parse_mode("save")
+    assert parse_mode("save run.rrd") == parse_mode("save:run.rrd") == ("save", "run.rrd")
+    assert parse_mode("connect:rerun+http://127.0.0.1:9876/proxy") == ("connect", "rerun+http://127.0.0.1:9876/proxy")
+    assert parse_mode("serve") == ("serve", None)
     res = CliRunner().invoke(cli, ["run", "step", "--rerun", "window"])
     assert res.exit_code == 2 and len(res.output.strip().splitlines()) == 1
+
+
+@needs_rerun
+def test_serve_binds_the_loopback_only(tmp_path):
+    res = CliRunner().invoke(cli, ["run", "step", "--duration", "0.3", "--rerun", "serve:19877", "--json",
+                                   "--output-dir", str(tmp_path)], env={"RERUN_ANALYTICS": "0"})
+    assert res.exit_code in (0, 1), res.output
+    assert "rerun+http://127.0.0.1:19877/proxy" in res.stderr
