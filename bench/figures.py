@@ -1,21 +1,30 @@
-"""The report's figures, each a matplotlib Figure drawn from a run's logged telemetry (and nothing else)."""
+"""The report's figures, each a matplotlib Figure drawn from a run's logged telemetry (and nothing else).
+
+Figures are made with ``matplotlib.figure.Figure`` directly, not through pyplot: nothing global
+holds them, and no display is needed.
+"""
 
 from __future__ import annotations
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from .analysis import Backlash, FrequencyResponse  # noqa: E402
-from .rundata import RunData  # noqa: E402
+from .analysis import Backlash, FrequencyResponse
+from .rundata import RunData
 
 
 def _fig(title: str, rows: int = 1):
-    fig, axes = plt.subplots(rows, 1, figsize=(9, 3.2 * rows), sharex=True, squeeze=False)
+    fig = Figure(figsize=(9, 3.2 * rows))
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)
     fig.suptitle(title)
     return fig, [a[0] for a in axes]
+
+
+def _single(title: str, size: tuple[float, float]):
+    fig = Figure(figsize=size)
+    ax = fig.subplots()
+    fig.suptitle(title)
+    return fig, ax
 
 
 def tracking(runs: list[RunData]):
@@ -59,8 +68,7 @@ def currents(runs: list[RunData]):
 
 def phase_plane(runs: list[RunData]):
     """Error against error rate, as the paper's Figs. 4-5 (the rate by central differences)."""
-    fig, ax = plt.subplots(figsize=(6, 5))
-    fig.suptitle("phase plane: e = θs* − θs against ė")
+    fig, ax = _single("phase plane: e = θs* − θs against ė", (6, 5))
     for run in runs:
         e = run.ema["theta_s_ref_rad"] - run.ema["theta_s_rad"]
         ax.plot(e, np.gradient(e, run.ema["t_s"]), lw=0.8, label=run.label)
@@ -73,7 +81,7 @@ def phase_plane(runs: list[RunData]):
 
 def hysteresis(run: RunData, estimate: Backlash):
     """Motor angle referred to the flap, minus the flap angle, against the flap angle: the gap's loop."""
-    fig, ax = plt.subplots(figsize=(7, 5))
+    fig, ax = _single("backlash loop", (7, 5))
     e = run.ema
     ax.plot(e["theta_s_rad"], e["theta_rad"] / run.gear_ratio - e["theta_s_rad"], lw=0.8)
     for level, name in ((estimate.up_offset_rad, "moving up"), (estimate.down_offset_rad, "moving down")):
@@ -106,4 +114,3 @@ def bode(response: FrequencyResponse, label: str):
 
 def save(fig, path) -> None:
     fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)

@@ -92,7 +92,6 @@ def write_report(rep: Report, out_dir: Path) -> tuple[list[Path], Path]:
         path.write_bytes(data)
         pngs.append(path)
         images.append((name, data))
-        figures.plt.close(fig)
     page = out_dir / f"{stem}.html"
     page.write_text(_html(rep, images))
     return pngs, page
@@ -188,7 +187,6 @@ def write_comparison(cmp: Comparison, out_dir: Path) -> tuple[list[Path], Path]:
     pngs, images = [], []
     for name, fig in figs.items():
         data = _png(fig)
-        figures.plt.close(fig)
         path = out_dir / f"{stem}_{name}.png"
         path.write_bytes(data)
         pngs.append(path)
