@@ -27,15 +27,19 @@ def _single(title: str, size: tuple[float, float]):
     return fig, ax
 
 
+def _finish(ax, ylabel: str) -> None:
+    ax.set_xlabel("device time, s")
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+
+
 def tracking(runs: list[RunData]):
     fig, (ax,) = _fig("flap angle and its reference")
     ax.plot(runs[0].ema["t_s"], runs[0].ema["theta_s_ref_rad"], "k--", lw=1, label="θs* (reference)")
     for run in runs:
         ax.plot(run.ema["t_s"], run.ema["theta_s_rad"], lw=1.2, label=f"θs {run.label}")
-    ax.set_xlabel("device time, s")
-    ax.set_ylabel("rad")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+    _finish(ax, "rad")
     return fig
 
 
@@ -43,10 +47,7 @@ def error(runs: list[RunData]):
     fig, (ax,) = _fig("tracking error θs* − θs")
     for run in runs:
         ax.plot(run.ema["t_s"], run.ema["theta_s_ref_rad"] - run.ema["theta_s_rad"], lw=1, label=run.label)
-    ax.set_xlabel("device time, s")
-    ax.set_ylabel("rad")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+    _finish(ax, "rad")
     return fig
 
 

@@ -68,7 +68,10 @@ class RerunSink:
     def __init__(self, mode: str, target: str | None, *, controller: str, gear_ratio: float = 30.0,
                  recording_name: str = "ema-bench run", bind_ip: str = "127.0.0.1",
                  warn: Callable[[str], None] | None = None):
-        import rerun as rr
+        try:
+            import rerun as rr
+        except ImportError as err:
+            raise BenchError(f"the Rerun SDK is not installed ({err}); install it: pip install rerun-sdk") from err
 
         self.rr = rr
         self.controller = controller

@@ -41,18 +41,10 @@ def cli(ctx: click.Context, debug: bool) -> None:
 def _register() -> None:
     from . import config_cmd, devices_cmd, logs, profiles_cmd, replay, report_cmd, run, sim, sim_device
 
-    cli.add_command(sim.sim)
-    cli.add_command(run.run)
-    cli.add_command(profiles_cmd.profiles)
-    cli.add_command(config_cmd.config)
-    cli.add_command(devices_cmd.devices)
-    cli.add_command(logs.inspect)
-    cli.add_command(logs.recover)
-    cli.add_command(report_cmd.report)
-    cli.add_command(report_cmd.compare)
-    cli.add_command(report_cmd.export)
-    cli.add_command(replay.replay)
-    cli.add_command(sim_device.sim_device)
+    for command in (sim.sim, run.run, profiles_cmd.profiles, config_cmd.config, devices_cmd.devices, logs.inspect,
+                    logs.recover, report_cmd.report, report_cmd.compare, report_cmd.export, replay.replay,
+                    sim_device.sim_device):
+        cli.add_command(command)
 
 
 _register()

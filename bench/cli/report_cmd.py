@@ -12,6 +12,13 @@ from ..errors import BenchError
 from . import EXIT_FAILED, EXIT_PASSED
 
 
+def _need_matplotlib() -> None:
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError as err:
+        raise BenchError(f"reports need matplotlib ({err}); install it: pip install 'ema-bench[figures]'") from err
+
+
 def _fmt(v) -> str:
     return "n/a" if v is None else f"{v:.4g}"
 
@@ -25,6 +32,7 @@ def report(path: str, out_dir: str | None, as_json: bool) -> None:
     """Metrics recomputed from the log with PASS/FAIL, figures (tracking, error, currents, phase plane;
     a Bode plot and the -3 dB bandwidth for a chirp; the backlash loop and its width for a triangle),
     and one self-contained HTML file. Exit 1 if a limit fails."""
+    _need_matplotlib()
     from ..report import build_report, write_report
     from ..rundata import load_run
 
@@ -62,6 +70,7 @@ def report(path: str, out_dir: str | None, as_json: bool) -> None:
 @click.option("--json", "as_json", is_flag=True)
 def compare(paths: tuple[str, ...], out_dir: str, as_json: bool) -> None:
     """Overlaid figures and a metrics table with deltas against the first run (e.g. PID against CNFTSMC)."""
+    _need_matplotlib()
     from ..report import build_comparison, write_comparison
     from ..rundata import load_run
 
