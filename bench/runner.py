@@ -217,7 +217,6 @@ class Runner:
             self._set_state(RunState.ARMED)
             # Full garbage-collector passes over everything set up so far took 40-70 ms here, long
             # enough to look like a telemetry timeout: freeze those objects out of its sight.
-            gc.collect()
             gc.freeze()
             self._last_sample = time.monotonic() + START_GRACE_S
             self._set_state(RunState.RUNNING)
