@@ -374,6 +374,11 @@ class DeviceClient:
         if self._closed:
             return
         self._closed = True
+        if self.status is not None and self.status.state in (State.ARMED, State.RUNNING):
+            try:  # letting go of an armed or running device: stop it first (its watchdog would, later)
+                self.abort(AbortReason.HOST_ERROR)
+            except (DriverError, OSError):
+                pass
         self.stop_heartbeat()
         for message, handler in self._subscriptions:
             self.link.unsubscribe(message, handler)

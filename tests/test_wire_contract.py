@@ -214,3 +214,21 @@ def test_clients_close_twice_and_work_as_context_managers(kind):
         w.ema.close()
     finally:
         w.close()
+
+
+def test_closing_a_client_of_a_running_device_stops_it(kind):
+    w = make_wire(kind, realtime=True)
+    try:
+        w.ema.connect()
+        w.load.connect()
+        _configure(w, duration_s=5.0)
+        w.ema.arm(4)
+        w.ema.start(4)
+        w.ema.wait_for_state({State.RUNNING})
+        w.ema.close()
+        deadline = time.monotonic() + 2.0
+        while w.bench.ema.state != State.SAFE and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert w.bench.ema.state == State.SAFE and w.bench.ema.stop_cause == StopCause.ABORT
+    finally:
+        w.close()
