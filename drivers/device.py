@@ -24,7 +24,7 @@ from .catalogue import (
     AbortReason, AccessStatus, Command, CommandStatus, DeviceType, Fault, HostState, ParamOp, ProfileField, State,
     StopCause,
 )
-from .errors import DeviceError, DeviceTimeoutError, DriverError, ProtocolError, TransportError
+from .errors import DeviceError, DeviceTimeoutError, DriverError, ProtocolError
 from .link import Link
 from .telemetry import SampleAssembler
 from .transport import Frame, Transport

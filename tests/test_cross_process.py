@@ -11,7 +11,6 @@ import subprocess
 import sys
 import threading
 
-import pytest
 
 from bench.upload import upload
 from drivers.catalogue import State

@@ -1,6 +1,5 @@
 """Transports report trouble as events and go on; devices and clients survive random frames."""
 
-import os
 import random
 import time
 

@@ -9,7 +9,6 @@ import click
 from profiles import envelope, model
 from sim_backend.params import SimParams, parse_assignments
 
-from ..errors import BenchError
 from .run import config_options, resolve_config
 
 
