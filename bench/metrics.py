@@ -167,7 +167,8 @@ def compute(
         voltage_saturated_frac=saturated_fraction(signals["voltage_saturated"]),
         current_saturated_frac=saturated_fraction(signals["current_saturated"]),
         chattering_a_per_s=total_variation_per_s(t, signals["i_q_ref_a"]),
-        hf_current_rms_a=hf_rms(iq, sample_rate_hz),
+        # a rate whose Nyquist frequency is not above the cut-off cannot see the band: n/a, not 0
+        hf_current_rms_a=hf_rms(iq, sample_rate_hz) if sample_rate_hz / 2 > HF_CUTOFF_HZ else None,
         gap_crossings_per_s=gap_crossings(delta, alpha_rad) / duration,
     )
     if reference_kind == "step":
