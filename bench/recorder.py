@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import collections
 import multiprocessing
+import os
 import pickle
 import struct
 import tempfile
@@ -145,10 +146,11 @@ class Recorder:
 
     def ema_telemetry(self) -> dict[str, np.ndarray]:
         """Every EMA sample recorded so far, channel-major, in sample order (call :meth:`sync` first)."""
-        self._spool.flush()
-        self._spool.seek(0)
-        rows = np.frombuffer(self._spool.read(), dtype="<f8").reshape(-1, len(EmaSample._fields))
-        self._spool.seek(0, 2)
+        with self._send_lock:  # the sender appends to the spool; read it whole, without moving its position
+            self._spool.flush()
+            size = os.fstat(self._spool.fileno()).st_size
+            data = os.pread(self._spool.fileno(), size, 0)
+        rows = np.frombuffer(data, dtype="<f8").reshape(-1, len(EmaSample._fields))
         if rows.shape[0] > 1 and not np.all(np.diff(rows[:, 0]) > 0):  # arrival order is sample order, as a rule
             rows = rows[np.argsort(rows[:, 0], kind="stable")]
         return {name: rows[:, i] for i, name in enumerate(EmaSample._fields)}
