@@ -112,6 +112,3 @@ def bode(response: FrequencyResponse, label: str):
         ax.grid(alpha=0.3, which="both")
     return fig
 
-
-def save(fig, path) -> None:
-    fig.savefig(path, dpi=110, bbox_inches="tight")

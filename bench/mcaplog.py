@@ -77,7 +77,7 @@ class RunLog:
 
     @property
     def duration_s(self) -> float:
-        times = [t for msgs in self.messages.values() for t, _ in msgs[:1]] + [t for msgs in self.messages.values() for t, _ in msgs[-1:]]
+        times = [t for msgs in self.messages.values() if msgs for t in (msgs[0][0], msgs[-1][0])]
         return (max(times) - min(times)) / 1e9 if times else 0.0
 
 
@@ -102,7 +102,7 @@ def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = Non
         if size < len(MAGIC) or f.read(len(MAGIC)) != MAGIC:
             raise BenchError(f"'{path}' is not an MCAP file (no MCAP magic at its start)")
         buf = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-    state = _ChunkState(log, {}, DecoderFactory(), topics, keep_raw)
+    state = _ChunkState(log, DecoderFactory(), topics, keep_raw)
     collecting = gc.isenabled()
     gc.disable()  # a million decoded messages: the collector's passes over them would cost more than the read
     try:
@@ -177,8 +177,8 @@ class _ChunkState:
     """Parses the records inside chunks directly: the mcap package's generic record reader costs
     about 20 µs a message, this loop about 1 µs (a 10-minute run holds 1.2 million messages)."""
 
-    def __init__(self, log: RunLog, decoders: dict, factory, topics, keep_raw: bool):
-        self.log, self.decoders, self.factory, self.topics, self.keep_raw = log, decoders, factory, topics, keep_raw
+    def __init__(self, log: RunLog, factory, topics, keep_raw: bool):
+        self.log, self.factory, self.topics, self.keep_raw = log, factory, topics, keep_raw
         self.wanted: dict[int, tuple] = {}  # channel id -> (topic, decode, list) for channels to decode
         self.skipped: dict[int, int] = {}  # channel id -> messages not decoded
         self.zstd = zstandard.ZstdDecompressor()
@@ -248,7 +248,6 @@ class _ChunkState:
         self.log.channels[channel.id] = channel
         if self.topics is None or channel.topic in self.topics:
             decode = self.factory.decoder_for(channel.message_encoding, self.log.schemas.get(channel.schema_id))
-            self.decoders[channel.id] = decode
             if decode is not None:
                 self.wanted[channel.id] = (channel.topic, decode, self.log.messages[channel.topic])
 

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.ema import TELEMETRY_PARTS
+from drivers.ema import TELEMETRY_PARTS, ema_sample
+from drivers.loadsim import load_sample
 from drivers.link import default_codec
 from drivers.telemetry import EmaSample, LoadSample, SampleAssembler
 
@@ -82,13 +83,10 @@ def _from_frames(log: mcaplog.RunLog, telemetry_hz: float) -> tuple[list, list]:
     ema_out, load_out = [], []
 
     def emit_ema(counter, parts, host_ns):
-        a, b, c, d = parts
-        ema_out.append(EmaSample(counter, counter / telemetry_hz, a[1], a[2], b[1], b[2], b[3], c[1], c[2], c[3], c[4],
-                                 c[5], d[1], d[2], d[3], d[4], host_ns))
+        ema_out.append(ema_sample(counter, parts, host_ns, telemetry_hz))
 
     def emit_load(counter, parts, host_ns):
-        v = parts[0]
-        load_out.append(LoadSample(counter, counter / telemetry_hz, v[1], v[2], v[3], host_ns))
+        load_out.append(load_sample(counter, parts, host_ns, telemetry_hz))
 
     ema_asm, load_asm = SampleAssembler(4, emit_ema), SampleAssembler(1, emit_load)
     parts = {codec[name].frame_id: index for name, index in TELEMETRY_PARTS.items()}

@@ -22,13 +22,12 @@ EMA_FIELDS, LOAD_FIELDS = EmaSample._fields, LoadSample._fields
 BATCH_S = 0.25  # a quarter second of samples per send: the viewer stays live, the calls stay few
 TIMELINE = "device_time"
 MODES = ("spawn", "serve", "connect", "save", "off")
-CONTROLLER_TERMS = {"cnftsmc": ("s1", "s2"), "pid": ("omega_ref_rad_s", "speed_int_a")}
 
 
 def blueprint(controller: str):
     import rerun.blueprint as rrb
 
-    a, b = CONTROLLER_TERMS.get(controller, ("a", "b"))
+    a, b = _terms(controller)
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
@@ -168,7 +167,7 @@ class RerunSink:
         rate = np.diff(np.concatenate([[prev_e], err])) / np.maximum(np.diff(np.concatenate([[prev_t], t])), 1e-9)
         self._last_error = (t[-1], err[-1])
         delta = theta / self.gear_ratio - theta_s
-        ca, cb = CONTROLLER_TERMS.get(self.controller, ("a", "b"))
+        ca, cb = _terms(self.controller)
         for path, values in (("/flap/theta_s", theta_s), ("/flap/theta_s_ref", ref), ("/error/tracking", err),
                              ("/backlash/delta", delta), ("/current/i_q", c["i_q_a"]), ("/current/i_q_ref", c["i_q_ref_a"]),
                              ("/current/i_d", c["i_d_a"]), ("/voltage/u_q", c["u_q_v"]), ("/voltage/u_d", c["u_d_v"]),
@@ -205,6 +204,12 @@ class RerunSink:
         except Exception as err:
             if not self._warned:
                 self.warn(f"the Rerun stream did not close cleanly: {err}")
+
+
+def _terms(controller: str) -> tuple[str, str]:
+    from drivers.ema import FRAME_D, controller_terms
+
+    return controller_terms(controller) if controller in FRAME_D else ("ctrl_a", "ctrl_b")
 
 
 def _from_rows(samples: list, fields: tuple) -> dict:

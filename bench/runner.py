@@ -30,7 +30,7 @@ from .devices import Devices
 from .errors import BenchError
 from .metrics import Metrics
 from .recorder import Recorder
-from .simrun import Verdict, judge, metrics_for_signals
+from .simrun import Verdict, judge, metrics_for_signals, verdicts_json
 from .upload import upload
 
 
@@ -110,8 +110,7 @@ class RunResult:
         return {
             "profile": self.profile.name, "controller": self.controller, "sim_time_s": self.profile.duration_s,
             "wall_time_s": self.wall_time_s, "metrics": metrics,
-            "limits": {v.metric: {"min": v.limit.min, "max": v.limit.max, "abs": v.limit.abs, "value": v.value,
-                                  "passed": v.passed} for v in self.verdicts},
+            "limits": verdicts_json(self.verdicts),
             "passed": self.passed, "mcap": self.mcap, "end_cause": self.end_cause.value, "detail": self.detail,
             "samples": self.samples, "dropped_samples": self.dropped_samples,
         }

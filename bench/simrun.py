@@ -42,12 +42,14 @@ class SimOutcome:
             "sim_time_s": self.profile.duration_s,
             "wall_time_s": self.wall_time_s,
             "metrics": self.metrics.as_dict(),
-            "limits": {
-                v.metric: {"min": v.limit.min, "max": v.limit.max, "abs": v.limit.abs, "value": v.value, "passed": v.passed}
-                for v in self.verdicts
-            },
+            "limits": verdicts_json(self.verdicts),
             "passed": self.passed,
         }
+
+
+def verdicts_json(verdicts: list[Verdict]) -> dict:
+    return {v.metric: {"min": v.limit.min, "max": v.limit.max, "abs": v.limit.abs, "value": v.value, "passed": v.passed}
+            for v in verdicts}
 
 
 def judge(metrics: Metrics, limits: dict[str, Limit]) -> list[Verdict]:

@@ -13,6 +13,21 @@ from .transport import Frame, Transport
 
 # Frame D exists twice: which one the EMA sends depends on its controller (same slots, own scaling).
 TELEMETRY_PARTS = {"EMA_TLM_A": 0, "EMA_TLM_B": 1, "EMA_TLM_C": 2, "EMA_TLM_D_SMC": 3, "EMA_TLM_D_PID": 3}
+FRAME_D = {"cnftsmc": "EMA_TLM_D_SMC", "pid": "EMA_TLM_D_PID"}  # controller -> its frame D
+
+
+def ema_sample(counter: int, parts: list, host_time_ns: int, telemetry_hz: float) -> EmaSample:
+    """An EMA sample from its four decoded frames (A, B, C, D)."""
+    a, b, c, d = parts
+    return EmaSample(counter, counter / telemetry_hz, a[1], a[2], b[1], b[2], b[3], c[1], c[2], c[3], c[4], c[5],
+                     d[1], d[2], d[3], d[4], host_time_ns)
+
+
+def controller_terms(controller: str) -> tuple[str, str]:
+    """The names of the controller's two telemetry terms (ctrl_a, ctrl_b), as frame D calls them."""
+    from .link import default_codec
+
+    return default_codec()[FRAME_D[controller]].signal_names[3:5]
 
 
 class EmaClient(DeviceClient):
@@ -40,8 +55,4 @@ class EmaClient(DeviceClient):
         return lambda values, frame: part(index, values[0], values)
 
     def _emit_sample(self, counter: int, parts: list, host_time_ns: int) -> None:
-        a, b, c, d = parts
-        self._deliver(EmaSample(
-            counter, counter / self.telemetry_hz, a[1], a[2], b[1], b[2], b[3], c[1], c[2], c[3], c[4], c[5],
-            d[1], d[2], d[3], d[4], host_time_ns,
-        ))
+        self._deliver(ema_sample(counter, parts, host_time_ns, self.telemetry_hz))

@@ -12,6 +12,12 @@ from .telemetry import LoadSample, SampleAssembler
 from .transport import Frame, Transport
 
 
+def load_sample(counter: int, parts: list, host_time_ns: int, telemetry_hz: float) -> LoadSample:
+    """A load-simulator sample from its one decoded frame."""
+    v = parts[0]
+    return LoadSample(counter, counter / telemetry_hz, v[1], v[2], v[3], host_time_ns)
+
+
 class LoadSimClient(DeviceClient):
     NODE = catalogue.NODE_LOAD_SIM
     DEVICE_TYPE = DeviceType.LOAD_SIM
@@ -30,5 +36,4 @@ class LoadSimClient(DeviceClient):
         self.assembler.first(values[0], values, frame.timestamp_ns)
 
     def _emit_sample(self, counter: int, parts: list, host_time_ns: int) -> None:
-        v = parts[0]
-        self._deliver(LoadSample(counter, counter / self.telemetry_hz, v[1], v[2], v[3], host_time_ns))
+        self._deliver(load_sample(counter, parts, host_time_ns, self.telemetry_hz))

@@ -174,7 +174,6 @@ class VirtualDevice:
         try:
             self.check_config()
         except ConfigError as err:
-            self.config_error = str(err)
             self._ack(command, CommandStatus.INVALID_CONFIG, err.index)
             return
         self._ack(command, CommandStatus.OK)

@@ -16,6 +16,7 @@ import numpy as np
 
 from drivers import catalogue
 from drivers.catalogue import DeviceType, Fault, ProfileField, State, StopCause
+from drivers.ema import FRAME_D
 from drivers.errors import TransportError
 from drivers.link import Link
 from drivers.transport import Transport
@@ -57,7 +58,8 @@ class VirtualEma(VirtualDevice):
         self._runner: threading.Thread | None = None
         super().__init__(link, {**self.rig.dsp_values(), **DEVICE_DEFAULTS}, serial_number=serial_number, **kwargs)
         codec = self.link.codec
-        self._tlm = [codec[n] for n in ("EMA_TLM_A", "EMA_TLM_B", "EMA_TLM_C", "EMA_TLM_D_SMC", "EMA_TLM_D_PID")]
+        self._tlm = [codec[n] for n in ("EMA_TLM_A", "EMA_TLM_B", "EMA_TLM_C")]
+        self._frame_d = {controller: codec[name] for controller, name in FRAME_D.items()}
         Simulation(self.rig, "pid", Scenario(0, np.zeros(waveforms.MAX_PARAMS)))  # load the compiled kernel now
 
     # --- configuration
@@ -127,7 +129,7 @@ class VirtualEma(VirtualDevice):
         except Exception:  # firmware never dies silently: report it as a fault
             self.trip(Fault.INTERNAL)
             raise
-        d_codec = self._tlm[3] if sim.controller == "cnftsmc" else self._tlm[4]
+        d_codec = self._frame_d[sim.controller]
         chunk = 1 if self.realtime else FAST_CHUNK_SAMPLES
         period_s = 1.0 / self.params["telemetry_hz"]
         trip_a, travel = self.params["overcurrent_trip_a"], self.params["travel_limit_rad"]

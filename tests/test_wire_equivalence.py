@@ -7,6 +7,7 @@ from bench.simrun import run_profile
 from bench.upload import upload
 from drivers.catalogue import State
 from drivers.device import start_all
+from drivers.ema import FRAME_D, controller_terms
 from drivers.link import default_codec
 from profiles.model import load as load_profile
 from sim_backend.params import SimParams
@@ -28,7 +29,6 @@ FIELDS = {
     "voltage_saturated": ("voltage_saturated", "EMA_TLM_C", "voltage_saturated"),
     "current_saturated": ("current_saturated", "EMA_TLM_C", "current_saturated"),
 }
-CTRL = {"pid": ("EMA_TLM_D_PID", "omega_ref_rad_s", "speed_int_a"), "cnftsmc": ("EMA_TLM_D_SMC", "s1", "s2")}
 
 
 def _scale(message, signal):
@@ -59,7 +59,7 @@ def test_wire_telemetry_equals_bench_sim(kind, controller, profile):
         w.close()
     assert len(samples) == 1000 and w.ema.dropped_samples == 0
     got = {f: np.array([getattr(s, f) for s in samples]) for f in samples[0]._fields}
-    ctrl_msg, ctrl_a, ctrl_b = CTRL[controller]
+    ctrl_msg, (ctrl_a, ctrl_b) = FRAME_D[controller], controller_terms(controller)
     checks = dict(FIELDS)
     checks["ctrl_a"] = ("ctrl_a", ctrl_msg, ctrl_a)
     checks["ctrl_b"] = ("ctrl_b", ctrl_msg, ctrl_b)
