@@ -26,7 +26,9 @@ def _p(default, unit: str, doc: str, group: str, choices: tuple[str, ...] | None
 
 
 # Option values of the string parameters, in the order of their integer code in the kernel.
-DERIVATIVE_SCHEMES = ("model", "command_filter", "difference")
+# New options are appended: the code is what the wire carries (docs/protocol.md).
+DERIVATIVE_SCHEMES = ("model", "command_filter", "difference", "design")
+ACCEL_SOURCES = ("scheme", "design", "model", "difference")
 VIRTUAL_CONTROLS = ("paper", "inverse")
 
 
@@ -89,11 +91,12 @@ class SimParams:
     smc_big_k2: float = _p(35.0, "rad/s²", "K_2 = k_d2 + k_l2 + k_n2", "cnftsmc")
     smc_h: float = _p(200.0, "1/rad", "smooth degree h of the backlash model (4)", "cnftsmc")
     smc_derivatives: str = _p(
-        "model",
+        "design",
         "-",
-        "how sigma-dot and the derivatives of theta* are obtained: 'model' (accelerations from model (7),"
-        " theta*' by the chain rule), 'command_filter' (model accelerations, theta* through a second-order"
-        " filter) or 'difference' (filtered backward differences of the measurements)",
+        "how the derivatives of theta* are obtained: 'design' (a third-order tracking differentiator on the"
+        " gap demand theta* - eta·theta_s; sigma-dot from the design's closed-loop equations), 'model'"
+        " (chain rule, accelerations from model (7)), 'command_filter' (model accelerations, theta* through a"
+        " second-order filter) or 'difference' (filtered backward differences); docs/PAPER.md compares them",
         "cnftsmc",
         DERIVATIVE_SCHEMES,
     )
@@ -117,6 +120,25 @@ class SimParams:
     )
     smc_cmd_filter_hz: float = _p(150.0, "Hz", "natural frequency of the theta* command filter ('command_filter')", "cnftsmc")
     smc_diff_filter_hz: float = _p(150.0, "Hz", "cut-off of the difference filters ('difference')", "cnftsmc")
+    smc_td_bandwidth_rad_s: float = _p(
+        500.0, "rad/s", "triple pole of the tracking differentiator on the gap demand ('design')", "cnftsmc"
+    )
+    smc_sigma1_accel: str = _p(
+        "scheme",
+        "-",
+        "the flap acceleration in sigma1-dot: 'design' (theta_s** + theta_sw), 'model' (eq. (7) at the measured"
+        " gap), 'difference' (of the encoder speed) or 'scheme' (the one smc_derivatives implies); an ablation",
+        "cnftsmc",
+        ACCEL_SOURCES,
+    )
+    smc_ref_accel: str = _p(
+        "scheme",
+        "-",
+        "the flap acceleration in theta*'' = eta·(flap acceleration) + gap demand'' ('design' and 'model'"
+        " derivatives only): same choices as smc_sigma1_accel; an ablation",
+        "cnftsmc",
+        ACCEL_SOURCES,
+    )
     # --- PID baseline: cascaded position (flap) -> speed (motor) -> current
     pid_pos_kp_per_s: float = _p(40.0, "1/s", "position P gain: flap speed demand per rad of flap error", "pid")
     pid_pos_ki_per_s2: float = _p(0.0, "1/s²", "position I gain (0: none; an I here drives a limit cycle)", "pid")
@@ -206,7 +228,7 @@ class SimParams:
             "pole_pairs", "flux_wb", "j_motor_kgm2", "r_ohm", "l_h", "j_flap_kgm2", "gear_ratio",
             "k_t_nm_per_rad", "v_dc_v", "i_max_a", "enc_motor_counts", "enc_flap_counts",
             "current_loop_hz", "position_loop_hz", "substeps", "speed_filter_hz", "smc_lambda1",
-            "smc_lambda2", "smc_h", "smc_cmd_filter_hz", "smc_diff_filter_hz", "smc_beta12", "smc_beta22",
+            "smc_lambda2", "smc_h", "smc_cmd_filter_hz", "smc_diff_filter_hz", "smc_td_bandwidth_rad_s", "smc_beta12", "smc_beta22",
         ]
         for name in positive:
             if getattr(self, name) <= 0:
@@ -218,6 +240,13 @@ class SimParams:
             raise ParameterError(
                 f"position_loop_hz must divide current_loop_hz, but got {self.position_loop_hz!r}"
                 f" for current_loop_hz {self.current_loop_hz!r}"
+            )
+        # the tracking differentiator's semi-implicit Euler step is stable for w·T < 0.52 (docs/PAPER.md)
+        td_step = self.smc_td_bandwidth_rad_s / self.position_loop_hz
+        if td_step > 0.5:
+            raise ParameterError(
+                f"smc_td_bandwidth_rad_s must be at most 0.5·position_loop_hz = {0.5 * self.position_loop_hz:g} rad/s,"
+                f" but got {self.smc_td_bandwidth_rad_s!r}"
             )
         for g in ("smc_gamma12", "smc_gamma22"):
             if not 1.0 < getattr(self, g) < 2.0:

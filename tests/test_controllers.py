@@ -1,11 +1,12 @@
-"""The closed loops: PID reaches its target, CNFTSMC runs the paper's profiles without diverging, chunking
-is exact, and halving the integration step converges."""
+"""The closed loops: PID reaches its target, CNFTSMC runs the paper's profiles inside the bench's limits,
+chunking is exact, and halving the integration step converges (the CNFTSMC's own tests: test_cnftsmc.py)."""
 
 import numpy as np
 import pytest
 
 from bench.simrun import run_profile, scenario_for
 from profiles import model
+from profiles.envelope import BenchLimits
 from sim_backend.engine import Simulation
 from sim_backend.params import SimParams
 
@@ -38,8 +39,10 @@ def test_cnftsmc_runs_the_paper_profiles_without_diverging(name):
     r = out.result
     for channel in ("theta_s_rad", "theta_rad", "i_q_a", "u_q_v", "ctrl_a", "ctrl_b"):
         assert np.all(np.isfinite(r[channel])), channel
-    assert np.max(np.abs(r["theta_s_true_rad"])) < 3.0
-    assert np.max(np.abs(r["i_q_ref_a"])) <= SimParams().i_max_a + 1e-12
+    # inside the bench's soft travel limit, and the measured current (not the clamped command) within
+    # 5 % of the drive's limit: the current loop may overshoot its reference, the clamp cannot
+    assert np.max(np.abs(r["theta_s_true_rad"])) < BenchLimits().travel_rad
+    assert np.max(np.abs(r["i_q_a"])) <= 1.05 * SimParams().i_max_a
 
 
 @pytest.mark.parametrize("controller", ["pid", "cnftsmc"])

@@ -60,8 +60,10 @@ def test_hf_rms_sees_only_what_is_above_500_hz():
 
 def test_total_variation_of_a_square_wave():
     t = np.arange(0, 1, 1 / FS)
-    x = np.where(np.sin(2 * math.pi * 10 * t) >= 0, 1.0, -1.0)  # 20 jumps of 2 A in 1 s
-    assert metrics.total_variation_per_s(t, x) == pytest.approx(20 * 2 / t[-1], rel=0.06)
+    x = np.where(np.sin(2 * math.pi * 10 * t) >= 0, 1.0, -1.0)
+    jumps = np.count_nonzero(np.diff(x))
+    assert jumps == 19  # at 0.05, 0.10, ..., 0.95 s; the wave starts high at t = 0, so no jump there
+    assert metrics.total_variation_per_s(t, x) == pytest.approx(19 * 2 / t[-1], rel=1e-12)
 
 
 def test_gap_crossings_count_changes_of_contact_side():

@@ -5,6 +5,7 @@ import time
 
 import pytest
 
+from drivers import catalogue
 from drivers.catalogue import AbortReason, Fault, ProfileField, State, StopCause
 from drivers.device import abort_all, f32, start_all
 from drivers.errors import DeviceError, DriverError, ProtocolError
@@ -63,7 +64,7 @@ def _run(w, token=7, timeout_s=30.0):
 def test_identify(wire):
     assert wire.ema.identity.device_type.name == "EMA"
     assert wire.load.identity.device_type.name == "LOAD_SIM"
-    assert wire.ema.identity.protocol == (1, 0)
+    assert wire.ema.identity.protocol == catalogue.protocol_version()
     assert wire.ema.status.state == State.IDLE and wire.ema.status.firmware_version == "1.0.0"
     assert wire.ema.telemetry_hz == 1000.0
 
@@ -188,7 +189,7 @@ def test_a_protocol_mismatch_is_a_clear_error(kind):
     w = make_wire(kind)
     try:
         w.bench.ema.protocol_version = (2, 0)
-        with pytest.raises(ProtocolError, match="speaks protocol 2.0, but this host needs 1.0"):
+        with pytest.raises(ProtocolError, match=r"speaks protocol 2\.0, but this host needs 1\.\d+"):
             w.ema.connect()
     finally:
         w.close()
