@@ -1,8 +1,10 @@
-"""Reproduce the paper's two experiments with both controllers: figures like Figs. 4-11 and metric tables.
+"""Reproduce the paper's experiments with both controllers: figures like Figs. 4-11 and the tables of docs/PAPER.md.
 
     python scripts/paper.py [--out docs/figures]
 
-Writes PNGs to --out and prints the markdown tables quoted in docs/PAPER.md.
+Writes PNGs to --out and prints every markdown table quoted in docs/PAPER.md: the paper's two
+experiments, the small-amplitude ones, the ablation of the CNFTSMC's derivative scheme, the tracking
+differentiator's bandwidth, the sensitivity to small perturbations and the convergence over time.
 """
 
 from __future__ import annotations
@@ -11,30 +13,98 @@ import argparse
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from bench.simrun import run_profile  # noqa: E402
+from bench.metrics import gap_crossings  # noqa: E402
+from bench.simrun import metrics_for, run_profile, scenario_for  # noqa: E402
 from profiles import model  # noqa: E402
+from sim_backend.engine import Simulation  # noqa: E402
 from sim_backend.params import SimParams  # noqa: E402
 
 RATE = 10000.0  # every current-loop period: the paper's figures and tables at the DSP's own rate
-STEP_COLS = ["rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_rad", "limit_cycle_rad"]
+TAIL_S = 0.5  # the limit cycle is measured over the last 0.5 s of a run
+STEP_COLS = ["rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_rad"]
+CYCLE_COLS = ["cycle_amplitude_rad", "cycle_frequency_hz", "tail_gap_crossings_per_s"]
 SINE_COLS = ["rms_error_rad", "max_error_rad", "gain", "phase_lag_deg"]
-BOTH_COLS = ["peak_iq_a", "voltage_saturated_frac", "current_saturated_frac", "chattering_a_per_s",
-             "hf_current_rms_a", "gap_crossings_per_s"]
+EFFORT_COLS = ["peak_iq_a", "voltage_saturated_frac", "chattering_a_per_s", "hf_current_rms_a"]
 
-VARIANTS = [  # (label, overrides) for the CNFTSMC derivative-scheme study
-    ("model, paper theta*", {}),
-    ("model, inverse theta*", {"smc_virtual_control": "inverse"}),
-    ("command_filter", {"smc_derivatives": "command_filter"}),
-    ("difference", {"smc_derivatives": "difference"}),
-    ("model, measured i_q in sigma2-dot", {"smc_motor_accel_measured": 1.0}),
-    ("model, no anti-windup (as printed)", {"smc_sw1_limit_rad_s2": 0.0, "smc_sw2_limit_rad_s2": 0.0}),
-    ("model, 50 kHz loops, no backlash", {"alpha_rad": 0.0, "current_loop_hz": 50000.0, "position_loop_hz": 50000.0,
-                                          "substeps": 2.0, "cur_kp_v_per_a": 220.0, "cur_ki_v_per_as": 54350.0}),
+# The controllers compared. The PID's velocity feed-forward acts only where the reference moves, so on
+# a step "PID" and "PID, plain cascade" are the same loop; "PID + position I" is the textbook PID whose
+# integrator around load-side feedback hunts across the gap.
+BASELINES = {
+    "PID (ours: cascade + velocity feed-forward)": ("pid", {}),
+    "PID, plain cascade (no feed-forward)": ("pid", {"pid_vel_ff": 0.0}),
+    "PID + position I (400 s⁻²)": ("pid", {"pid_pos_ki_per_s2": 400.0}),
+    "CNFTSMC, paper's gains": ("cnftsmc", {}),
+}
+STEP_RUNS = ["PID (ours: cascade + velocity feed-forward)", "PID + position I (400 s⁻²)", "CNFTSMC, paper's gains"]
+SINE_RUNS = ["PID (ours: cascade + velocity feed-forward)", "PID, plain cascade (no feed-forward)", "CNFTSMC, paper's gains"]
+
+# One change at a time from the default ('design'), then the old schemes whole.
+ABLATION = [
+    ("design (default)", {}),
+    ("sigma1-dot: model flap acceleration", {"smc_sigma1_accel": "model"}),
+    ("sigma1-dot: differenced flap acceleration", {"smc_sigma1_accel": "difference"}),
+    ("theta*'': model flap acceleration", {"smc_ref_accel": "model"}),
+    ("theta*'': differenced flap acceleration", {"smc_ref_accel": "difference"}),
+    ("theta*', theta*'': chain rule instead of the TD", {"smc_derivatives": "model", "smc_sigma1_accel": "design",
+                                                         "smc_ref_accel": "design"}),
+    ("theta*', theta*'': command filter instead of the TD", {"smc_derivatives": "command_filter",
+                                                              "smc_sigma1_accel": "design"}),
+    ("theta*', theta*'': differences instead of the TD", {"smc_derivatives": "difference",
+                                                           "smc_sigma1_accel": "design"}),
+    ("theta* = eta·theta_s + T_f^-1(T*) (inverse)", {"smc_virtual_control": "inverse"}),
+    ("sigma2-dot from the sampled i_q", {"smc_motor_accel_measured": 1.0}),
+    ("no anti-windup (as printed)", {"smc_sw1_limit_rad_s2": 0.0, "smc_sw2_limit_rad_s2": 0.0}),
+    ("old default: 'model' whole", {"smc_derivatives": "model"}),
+    ("old 'command_filter' whole", {"smc_derivatives": "command_filter"}),
+    ("old 'difference' whole", {"smc_derivatives": "difference"}),
 ]
+TD_BANDWIDTHS = [250.0, 500.0, 1000.0, 2000.0]
+# What the CNFTSMC's residual motion is made of: one cause removed at a time (3 s runs).
+RESIDUAL = [
+    ("design (default)", {}),
+    ("no backlash (alpha = 0)", {"alpha_rad": 0.0}),
+    ("no sgn terms (K1 = K2 = 0)", {"smc_big_k1": 0.0, "smc_big_k2": 0.0}),
+    ("finer encoders (flap 2^20, motor 2^18 counts)", {"enc_flap_counts": 2.0**20, "enc_motor_counts": 2.0**18}),
+    ("position loop at 10 kHz", {"position_loop_hz": 10000.0}),
+]
+
+
+def step_profile(amplitude_rad: float, duration_s: float = 2.0):
+    return model.from_dict({"name": f"step {amplitude_rad:g} rad", "duration_s": duration_s,
+                            "reference": {"kind": "step", "amplitude_rad": amplitude_rad}})
+
+
+def sine_profile(amplitude_rad: float, frequency_hz: float = 2.0):
+    return model.from_dict({"name": f"sinusoid {amplitude_rad:g} rad", "duration_s": 2.0,
+                            "reference": {"kind": "sinusoid", "amplitude_rad": amplitude_rad,
+                                          "frequency_hz": frequency_hz}})
+
+
+def limit_cycle(result) -> dict[str, float]:
+    """The residual motion over the last TAIL_S: flap amplitude, the gap's dominant frequency, gap crossings/s."""
+    t = result["t_s"]
+    tail = t >= t[-1] - TAIL_S
+    p = result.params
+    gap = result["theta_rad"][tail] - p.gear_ratio * result["theta_s_rad"][tail]
+    spectrum = np.abs(np.fft.rfft(gap - gap.mean()))
+    freqs = np.fft.rfftfreq(gap.size, 1.0 / result.sample_rate_hz)
+    return {
+        "cycle_amplitude_rad": float(np.ptp(result["theta_s_rad"][tail]) / 2.0),
+        "cycle_frequency_hz": float(freqs[1:][np.argmax(spectrum[1:])]),
+        "tail_gap_crossings_per_s": gap_crossings(gap, p.alpha_rad) / TAIL_S,
+    }
+
+
+def run(profile, controller: str, overrides: dict | None = None) -> tuple[dict, object]:
+    out = run_profile(profile, SimParams().with_overrides(overrides or {}), controller, RATE)
+    row = out.metrics.as_dict()
+    row.update(limit_cycle(out.result))
+    return row, out.result
 
 
 def fmt(v):
@@ -48,6 +118,10 @@ def table(rows, cols):
     return "\n".join(lines)
 
 
+def compare(profile, labels, cols):
+    return table([(label, run(profile, *BASELINES[label])[0]) for label in labels], cols)
+
+
 def phase_plane(ax, r, title):
     e = r["theta_s_rad"] - r["theta_s_ref_rad"]
     de = r["omega_s_rad_s"] - r["theta_s_ref_rate_rad_s"]
@@ -56,32 +130,28 @@ def phase_plane(ax, r, title):
     ax.grid(True, alpha=0.3)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default="docs/figures")
-    out = Path(ap.parse_args().out)
-    out.mkdir(parents=True, exist_ok=True)
-    runs = {}
-    for prof_name in ("step", "sinusoid"):
-        prof = model.load(prof_name)
-        for ctrl in ("pid", "cnftsmc"):
-            runs[prof_name, ctrl] = run_profile(prof, SimParams(), ctrl, RATE)
-
-    # Figs. 4-5: phase trajectories of the step; Fig. 6-7: tracking and tracking error
-    fig, axs = plt.subplots(1, 3, figsize=(16, 4.5))
-    phase_plane(axs[0], runs["step", "pid"].result, "Fig. 4 analogue: phase trajectory, PID")
-    r = runs["step", "pid"].result
+def second_half(r):
     hold = r["t_s"] >= 0.5 * r["t_s"][-1]
-    phase_plane(axs[1], {k: v[hold] for k, v in r.data.items()}, "PID, second half of the run (zoom): limit cycle")
-    phase_plane(axs[2], runs["step", "cnftsmc"].result, "Fig. 5 analogue: phase trajectory, CNFTSMC")
+    return {k: v[hold] for k, v in r.data.items()}
+
+
+def figures(out: Path) -> None:
+    step, sine = model.load("step"), model.load("sinusoid")
+    res = {(p.name, c): run(p, *BASELINES[label])[1] for p in (step, sine)
+           for c, label in (("pid", STEP_RUNS[0]), ("cnftsmc", STEP_RUNS[2]))}
+    fig, axs = plt.subplots(2, 2, figsize=(13, 9))
+    phase_plane(axs[0, 0], res["step", "pid"], "Fig. 4 analogue: phase trajectory, PID")
+    phase_plane(axs[0, 1], res["step", "cnftsmc"], "Fig. 5 analogue: phase trajectory, CNFTSMC")
+    phase_plane(axs[1, 0], second_half(res["step", "pid"]), "PID, second half (zoom): the limit cycle")
+    phase_plane(axs[1, 1], second_half(res["step", "cnftsmc"]), "CNFTSMC, second half (zoom): the limit cycle")
     fig.tight_layout()
-    fig.savefig(out / "fig4-5_phase_step.png", dpi=110)
+    fig.savefig(out / "fig4-5_phase_step.png", dpi=100)
     for prof_name, figno in (("step", "6-7"), ("sinusoid", "8-11")):
         fig, axs = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
-        r0 = runs[prof_name, "pid"].result
+        r0 = res[prof_name, "pid"]
         axs[0].plot(r0["t_s"], r0["theta_s_ref_rad"], "k--", lw=1, label="θs*")
         for ctrl in ("pid", "cnftsmc"):
-            r = runs[prof_name, ctrl].result
+            r = res[prof_name, ctrl]
             axs[0].plot(r["t_s"], r["theta_s_rad"], lw=1, label=f"θs, {ctrl}")
             axs[1].plot(r["t_s"], r["theta_s_rad"] - r["theta_s_ref_rad"], lw=1, label=ctrl)
         axs[0].set(ylabel="flap angle [rad]", title=f"Figs. {figno} analogue: {prof_name}, tracking")
@@ -90,27 +160,94 @@ def main() -> None:
             ax.grid(True, alpha=0.3)
             ax.legend(loc="best")
         fig.tight_layout()
-        fig.savefig(out / f"fig{figno}_{prof_name}.png", dpi=110)
+        fig.savefig(out / f"fig{figno}_{prof_name}.png", dpi=100)
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    for label, over in ABLATION[:1] + [ABLATION[1], ABLATION[3], ABLATION[11]]:
+        r = run(step, "cnftsmc", over)[1]
+        ax.plot(r["t_s"], r["theta_s_rad"], lw=1, label=label)
+    ax.axhline(1.0, color="k", ls="--", lw=0.8)
+    ax.set(xlabel="t [s]", ylabel="θs [rad]", title="CNFTSMC, 1 rad step: the design scheme and three ablations")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    fig.tight_layout()
+    fig.savefig(out / "ablation_step.png", dpi=100)
     plt.close("all")
 
-    print("### Step (section 4.1)\n")
-    print(table([(c, runs["step", c].metrics.as_dict()) for c in ("pid", "cnftsmc")], STEP_COLS + BOTH_COLS))
-    print("\n### Sinusoid (section 4.2)\n")
-    print(table([(c, runs["sinusoid", c].metrics.as_dict()) for c in ("pid", "cnftsmc")], SINE_COLS + BOTH_COLS))
-    print("\n### CNFTSMC variants, step\n")
+
+def sensitivity() -> str:
+    """How far small perturbations move the CNFTSMC's trajectory, and its settled metrics."""
+    prof = model.load("step")
+    base_params = SimParams()
+
+    def outcome(params, dsp_params=None):
+        sim = Simulation(params, "cnftsmc", scenario_for(prof), log_every=1, dsp_params=dsp_params)
+        result = sim.run(prof.duration_s)
+        row = metrics_for(prof, result).as_dict()
+        row.update(limit_cycle(result))
+        return row, result["theta_s_true_rad"]
+
+    base, base_traj = outcome(base_params)
+    cases = [
+        ("float64 DSP parameters (not float32)", base_params, base_params),
+        ("half the integration step", base_params.with_overrides({"substeps": 10.0}), None),
+        ("k1 × (1 + 1e-7)", base_params.with_overrides({"smc_k1": 120.0 * (1 + 1e-7)}), None),
+        ("current noise 0.02 A", base_params.with_overrides({"current_noise_a": 0.02}), None),
+    ]
+    rows = [("nominal", {**base, "max_trajectory_change_rad": 0.0})]
+    for label, params, dsp in cases:
+        row, traj = outcome(params, dsp)
+        row["max_trajectory_change_rad"] = float(np.max(np.abs(traj - base_traj)))
+        rows.append((label, row))
+    return table(rows, ["max_trajectory_change_rad", "rise_time_s", "overshoot_pct", "steady_state_error_rad",
+                        "cycle_amplitude_rad"])
+
+
+def convergence() -> str:
+    """Does the error keep shrinking (finite-time convergence) or stay at a residual set?"""
     rows = []
-    for label, over in VARIANTS:
-        rows.append((label, run_profile(model.load("step"), SimParams().with_overrides(over), "cnftsmc", RATE).metrics.as_dict()))
-    print(table(rows, STEP_COLS + ["peak_iq_a", "voltage_saturated_frac"]))
-    print("\n### Small step, 0.05 rad (no saturation), both controllers\n")
-    small = model.from_dict({"name": "small", "duration_s": 2.0, "reference": {"kind": "step", "amplitude_rad": 0.05}})
-    print(table([(c, run_profile(small, SimParams(), c, RATE).metrics.as_dict()) for c in ("pid", "cnftsmc")],
-                STEP_COLS + ["voltage_saturated_frac"]))
-    print("\n### Sinusoid within the envelope, 0.3 rad at 2 Hz\n")
-    feasible = model.from_dict({"name": "feasible", "duration_s": 2.0,
-                                "reference": {"kind": "sinusoid", "amplitude_rad": 0.3, "frequency_hz": 2.0}})
-    print(table([(c, run_profile(feasible, SimParams(), c, RATE).metrics.as_dict()) for c in ("pid", "cnftsmc")],
-                SINE_COLS + ["voltage_saturated_frac", "current_saturated_frac"]))
+    for label in STEP_RUNS:
+        ctrl, over = BASELINES[label]
+        r = run(step_profile(1.0, 8.0), ctrl, over)[1]
+        t, e = r["t_s"], r["theta_s_rad"] - 1.0
+        row = {}
+        for end in (1.0, 2.0, 4.0, 8.0):
+            window = (t > end - TAIL_S) & (t <= end)
+            row[f"max_abs_error_to_{end:g}s_rad"] = float(np.max(np.abs(e[window])))
+        rows.append((label, row))
+    return table(rows, [f"max_abs_error_to_{end:g}s_rad" for end in (1.0, 2.0, 4.0, 8.0)])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="docs/figures")
+    out = Path(ap.parse_args().out)
+    out.mkdir(parents=True, exist_ok=True)
+    figures(out)
+    print("### Step, 1 rad (section 4.1)\n")
+    print(compare(model.load("step"), STEP_RUNS, STEP_COLS + CYCLE_COLS + EFFORT_COLS))
+    print("\n### Sinusoid, 1 rad at 2 Hz (section 4.2, beyond the voltage envelope)\n")
+    print(compare(model.load("sinusoid"), SINE_RUNS, SINE_COLS + EFFORT_COLS))
+    for amp in (0.1, 0.05):
+        print(f"\n### Small step, {amp:g} rad (no saturation)\n")
+        print(compare(step_profile(amp), STEP_RUNS, STEP_COLS + CYCLE_COLS + ["peak_iq_a", "chattering_a_per_s"]))
+    for amp in (0.3, 0.1):
+        print(f"\n### Sinusoid within the envelope, {amp:g} rad at 2 Hz\n")
+        print(compare(sine_profile(amp), SINE_RUNS, SINE_COLS + ["tail_gap_crossings_per_s"] + EFFORT_COLS))
+    print("\n### Ablation: the CNFTSMC's derivative scheme, 1 rad step, one change at a time\n")
+    step = model.load("step")
+    print(table([(label, run(step, "cnftsmc", over)[0]) for label, over in ABLATION],
+                STEP_COLS + CYCLE_COLS + ["peak_iq_a", "voltage_saturated_frac"]))
+    print("\n### The tracking differentiator's bandwidth (triple pole), 1 rad step\n")
+    print(table([(f"{w:g} rad/s", run(step, "cnftsmc", {"smc_td_bandwidth_rad_s": w})[0]) for w in TD_BANDWIDTHS],
+                STEP_COLS + CYCLE_COLS))
+    print("\n### What the residual is made of, 1 rad step held for 3 s\n")
+    held = step_profile(1.0, 3.0)
+    print(table([(label, run(held, "cnftsmc", over)[0]) for label, over in RESIDUAL],
+                ["steady_state_error_rad"] + CYCLE_COLS + ["chattering_a_per_s"]))
+    print("\n### Sensitivity of the CNFTSMC (design scheme), 1 rad step\n")
+    print(sensitivity())
+    print("\n### Convergence over time, 1 rad step held for 8 s (largest |e1| in the 0.5 s before each time)\n")
+    print(convergence())
 
 
 if __name__ == "__main__":
