@@ -64,6 +64,13 @@ ABLATION = [
     ("old 'difference' whole", {"smc_derivatives": "difference"}),
 ]
 TD_BANDWIDTHS = [250.0, 500.0, 1000.0, 2000.0]
+# Encoder zero phases: the first draw is the default (0.5, rounding), the others uniform in [0, 1).
+PHASE_DRAWS = 12
+ENCODER_SCHEMES = [
+    ("design (default)", {}),
+    ("design, sigma1-dot from the 'blend' acceleration (5 Hz)", {"smc_sigma1_accel": "blend"}),
+    ("design, blend, inverse theta*", {"smc_sigma1_accel": "blend", "smc_virtual_control": "inverse"}),
+]
 # What the CNFTSMC's residual motion is made of: one cause removed at a time (3 s runs).
 RESIDUAL = [
     ("design (default)", {}),
@@ -174,6 +181,25 @@ def figures(out: Path) -> None:
     plt.close("all")
 
 
+def encoder_phases() -> str:
+    """The design scheme's settled step across encoder zero phases (a real encoder's zero is anywhere in a count)."""
+    rng = np.random.default_rng(1)
+    phases = [(0.5, 0.5)] + [tuple(rng.uniform(0.0, 1.0, 2)) for _ in range(PHASE_DRAWS - 1)]
+    rows = []
+    for label, over in ENCODER_SCHEMES:
+        runs = [run(model.load("step"), "cnftsmc", {**over, "enc_motor_phase_counts": pm, "enc_flap_phase_counts": ps})[0]
+                for pm, ps in phases]
+        ss = np.array([r["steady_state_error_rad"] for r in runs])
+        rise = np.array([np.nan if r["rise_time_s"] is None else r["rise_time_s"] for r in runs])
+        over_pct = np.array([r["overshoot_pct"] for r in runs])
+        rows.append((label, {"steady_state_error_min_rad": float(ss.min()), "steady_state_error_max_rad": float(ss.max()),
+                             "runs_within_5_mrad": float(np.sum(np.abs(ss) < 5e-3)),
+                             "rise_time_max_s": None if np.isnan(rise).any() else float(rise.max()),
+                             "never_rose": float(np.isnan(rise).sum()), "overshoot_max_pct": float(over_pct.max())}))
+    return table(rows, ["steady_state_error_min_rad", "steady_state_error_max_rad", "runs_within_5_mrad", "never_rose",
+                        "rise_time_max_s", "overshoot_max_pct"])
+
+
 def sensitivity() -> str:
     """How far small perturbations move the CNFTSMC's trajectory, and its settled metrics."""
     prof = model.load("step")
@@ -244,6 +270,8 @@ def main() -> None:
     held = step_profile(1.0, 3.0)
     print(table([(label, run(held, "cnftsmc", over)[0]) for label, over in RESIDUAL],
                 ["steady_state_error_rad"] + CYCLE_COLS + ["chattering_a_per_s"]))
+    print(f"\n### Encoder zero phases, 1 rad step, {PHASE_DRAWS} draws\n")
+    print(encoder_phases())
     print("\n### Sensitivity of the CNFTSMC (design scheme), 1 rad step\n")
     print(sensitivity())
     print("\n### Convergence over time, 1 rad step held for 8 s (largest |e1| in the 0.5 s before each time)\n")

@@ -50,8 +50,9 @@ TWO_PI = 2.0 * math.pi
     TD_X,  # tracking differentiator on the gap demand theta* - eta·theta_s ('design'): value, rate, acceleration
     TD_V,
     TD_A,
-) = range(18)
-N_STATE = 18
+    D1_HAT,  # slow estimate of stage 1's disturbance d1 = omega_s' - (theta_s** + theta_sw) ('blend'), rad/s²
+) = range(19)
+N_STATE = 19
 
 # codes of smc_derivatives (the order of params.DERIVATIVE_SCHEMES)
 SCHEME_MODEL = 0
@@ -63,6 +64,7 @@ ACCEL_SCHEME = 0
 ACCEL_DESIGN = 1
 ACCEL_MODEL = 2
 ACCEL_DIFFERENCE = 3
+ACCEL_BLEND = 4
 VC_PAPER = 0
 VC_INVERSE = 1
 
@@ -138,6 +140,10 @@ def flap_accel(source, p, c, t_f, omega_s, ref):
         return ref[2] + c[THETA_SW]  # the design: omega_s' = theta_s** + theta_sw (+ d1, which sgn covers)
     if source == ACCEL_MODEL:
         return (p.gear_ratio * t_f - p.b_flap_nms_per_rad * omega_s) / p.j_flap_kgm2  # eq. (7) without d1
+    if source == ACCEL_BLEND:
+        # complementary: the design's acceleration above smc_blend_hz, the measured one below it, so a flap
+        # that does not follow theta_sw (a false equilibrium) shows in sigma1-dot, the gear mode does not
+        return ref[2] + c[THETA_SW] + c[D1_HAT]
     return c[ACC_S]
 
 
@@ -280,6 +286,9 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     a_diff = 1.0 - math.exp(-TWO_PI * p.smc_diff_filter_hz * period_s)
     c[ACC_S] = first_order(c[ACC_S], (omega_s - c[PREV_OMEGA_S]) / period_s, a_diff)
     c[ACC_M] = first_order(c[ACC_M], (omega - c[PREV_OMEGA]) / period_s, a_diff)
+    # the blend's slow disturbance estimate: the measured acceleration's departure from the design's
+    a_blend = 1.0 - math.exp(-TWO_PI * p.smc_blend_hz * period_s)
+    c[D1_HAT] = first_order(c[D1_HAT], c[ACC_S] - ref[2] - c[THETA_SW], a_blend)
     # both estimates are of this sample, before stage 1 moves theta_sw
     a_sigma = flap_accel(accel_source(int(p.smc_sigma1_accel), scheme), p, c, t_f, omega_s, ref)
     a_ref = flap_accel(accel_source(int(p.smc_ref_accel), scheme), p, c, t_f, omega_s, ref)

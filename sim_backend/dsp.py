@@ -71,8 +71,11 @@ def quantise(value, lsb):
 @njit(cache=True)
 def sample_sensors(p, x, d, rng):
     """Encoders and current ADC as the DSP reads them at the start of a period."""
-    d[THETA_M] = quantise(x[0], TWO_PI / p.enc_motor_counts)
-    d[THETA_S] = quantise(x[2], TWO_PI / p.enc_flap_counts)
+    # an encoder counts whole steps from a zero that sits anywhere within a count: floor(x/lsb + phase)
+    lsb_m = TWO_PI / p.enc_motor_counts
+    lsb_s = TWO_PI / p.enc_flap_counts
+    d[THETA_M] = math.floor(x[0] / lsb_m + p.enc_motor_phase_counts) * lsb_m
+    d[THETA_S] = math.floor(x[2] / lsb_s + p.enc_flap_phase_counts) * lsb_s
     i_d = x[4]
     i_q = x[5]
     if p.current_noise_a > 0.0:

@@ -45,10 +45,27 @@ LOG_CHANNELS = (
 )
 COL = {name: i for i, name in enumerate(LOG_CHANNELS)}
 N_LOG = len(LOG_CHANNELS)
+# A load torque given as samples (a recorded run's measured torque, for bench validate and identify):
+# simulation only, never uploaded, so its code lies outside the wire's load kinds.
+LOAD_TABLE = -1
 
 
 @njit(cache=True)
-def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k0, n_periods, log, log_every):
+def table_torque(table, rate_hz, t_s):
+    """The tabulated torque at t_s, linear between samples (sample k at k / rate_hz), held past the end."""
+    x = t_s * rate_hz
+    k = int(math.floor(x))
+    if k < 0:
+        return table[0]
+    if k >= table.shape[0] - 1:
+        return table[table.shape[0] - 1]
+    f = x - k
+    return table[k] + f * (table[k + 1] - table[k])
+
+
+@njit(cache=True)
+def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, load_table, table_rate_hz, k0, n_periods,
+         log, log_every):
     """Advance ``n_periods`` current-loop periods from period index ``k0``; returns rows logged.
 
     ``p``: the simulated hardware (plant, sensors, inverter); ``m``: the parameters the DSP holds
@@ -76,7 +93,10 @@ def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k0, 
                 iq = pid.update(m, c, d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], ref, t_p)
             dsp.set_current_reference(m, d, iq)
         dsp.current_loop(m, d, t_i)
-        t_load = waveforms.load_torque(load_kind, load_p, t, x[plant.THETA_S], x[plant.OMEGA_S])
+        if load_kind == LOAD_TABLE:
+            t_load = table_torque(load_table, table_rate_hz, t)
+        else:
+            t_load = waveforms.load_torque(load_kind, load_p, t, x[plant.THETA_S], x[plant.OMEGA_S])
         if k % log_every == 0 and row < log.shape[1]:
             r = log[:, row]
             r[0] = t
@@ -109,6 +129,8 @@ def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k0, 
         for i in range(n_sub):
             if i > 0 and (load_kind == 2 or load_kind == 4):  # spring and damper follow the flap within the period
                 t_load = waveforms.load_torque(load_kind, load_p, t + i * h, x[plant.THETA_S], x[plant.OMEGA_S])
+            elif i > 0 and load_kind == LOAD_TABLE:
+                t_load = table_torque(load_table, table_rate_hz, t + i * h)
             plant.rk4_step(p, x, u_d, u_q, t_load, True, h)
         dsp.end_period(d)
     return row
@@ -122,6 +144,19 @@ class Scenario:
     reference_params: np.ndarray
     load_kind: int = 0
     load_params: np.ndarray = field(default_factory=lambda: np.zeros(waveforms.MAX_PARAMS))
+    load_table_nm: np.ndarray = field(default_factory=lambda: np.zeros(1))  # for load_kind LOAD_TABLE
+    load_table_rate_hz: float = 0.0
+
+    @classmethod
+    def with_recorded_load(cls, reference_kind: int, reference_params: np.ndarray, torque_nm: np.ndarray,
+                           rate_hz: float) -> "Scenario":
+        """A scenario whose load is a recorded torque, sample k at k / rate_hz."""
+        table = np.ascontiguousarray(torque_nm, dtype=float)
+        if table.size == 0 or not rate_hz > 0:
+            from .errors import ParameterError
+
+            raise ParameterError("expected a recorded load of at least one sample and a rate > 0")
+        return cls(reference_kind, reference_params, LOAD_TABLE, np.zeros(waveforms.MAX_PARAMS), table, float(rate_hz))
 
 
 @dataclass(frozen=True)
@@ -186,7 +221,7 @@ class Simulation:
         rows = _run(
             self._p, self._m, self._x, self._d, self._c, self._rng, self._ctrl_kind,
             s.reference_kind, s.reference_params, self.load_kind, self.load_params,
-            first, n_periods, log, self.log_every,
+            s.load_table_nm, s.load_table_rate_hz, first, n_periods, log, self.log_every,
         )
         self.period_index += n_periods
         return log[:, :rows]

@@ -28,7 +28,7 @@ def _p(default, unit: str, doc: str, group: str, choices: tuple[str, ...] | None
 # Option values of the string parameters, in the order of their integer code in the kernel.
 # New options are appended: the code is what the wire carries (docs/protocol.md).
 DERIVATIVE_SCHEMES = ("model", "command_filter", "difference", "design")
-ACCEL_SOURCES = ("scheme", "design", "model", "difference")
+ACCEL_SOURCES = ("scheme", "design", "model", "difference", "blend")
 VIRTUAL_CONTROLS = ("paper", "inverse")
 
 
@@ -53,6 +53,14 @@ class SimParams:
         0.0, "N·m·s/rad", "contact damping of the gear mesh (not in the paper; 0 = the paper's eq. (3))", "plant",
         dsp=False,
     )
+    friction_coulomb_nm: float = _p(
+        0.0, "N·m", "Coulomb friction of motor and gear at the motor shaft (not in the paper; 0 = none);"
+        " bench identify can fit it", "plant", dsp=False,
+    )
+    friction_smoothing_rad_s: float = _p(
+        1.0, "rad/s", "motor speed over which the Coulomb friction reaches 76 % (tanh smoothing at rest)", "plant",
+        dsp=False,
+    )
     # --- inverter and drive limits
     v_dc_v: float = _p(270.0, "V", "DC-link voltage; the averaged inverter limits |u_dq| to V_dc/sqrt(3)", "inverter")
     i_max_a: float = _p(
@@ -61,6 +69,14 @@ class SimParams:
     # --- sensors as the DSP sees them
     enc_motor_counts: float = _p(16384.0, "counts/rev", "motor encoder: 4096 lines x4 on the DSP's eQEP", "sensors", dsp=False)
     enc_flap_counts: float = _p(131072.0, "counts/rev", "flap encoder: 17-bit absolute", "sensors", dsp=False)
+    enc_motor_phase_counts: float = _p(
+        0.5, "counts", "where the motor encoder's zero sits within a count: reading = floor(angle/lsb + phase)·lsb"
+        " (0.5: rounding, an unbiased reading; a real encoder's zero is anywhere in [0, 1))", "sensors", dsp=False,
+    )
+    enc_flap_phase_counts: float = _p(
+        0.5, "counts", "where the flap encoder's zero sits within a count: reading = floor(angle/lsb + phase)·lsb"
+        " (0.5: rounding, an unbiased reading; a real encoder's zero is anywhere in [0, 1))", "sensors", dsp=False,
+    )
     current_lsb_a: float = _p(0.01, "A", "current ADC resolution (12 bit over ±20 A)", "sensors", dsp=False)
     current_noise_a: float = _p(0.0, "A", "standard deviation of white noise on the sampled currents", "sensors", dsp=False)
     noise_seed: float = _p(1.0, "-", "seed of the sensor-noise generator (runs are deterministic)", "sensors", dsp=False)
@@ -123,11 +139,15 @@ class SimParams:
     smc_td_bandwidth_rad_s: float = _p(
         500.0, "rad/s", "triple pole of the tracking differentiator on the gap demand ('design')", "cnftsmc"
     )
+    smc_blend_hz: float = _p(
+        5.0, "Hz", "'blend' flap acceleration: below this the measured (differenced) one, above it the design's", "cnftsmc"
+    )
     smc_sigma1_accel: str = _p(
         "scheme",
         "-",
         "the flap acceleration in sigma1-dot: 'design' (theta_s** + theta_sw), 'model' (eq. (7) at the measured"
-        " gap), 'difference' (of the encoder speed) or 'scheme' (the one smc_derivatives implies); an ablation",
+        " gap), 'difference' (of the encoder speed), 'blend' (the design's above smc_blend_hz, the measured below)"
+        " or 'scheme' (the one smc_derivatives implies); docs/PAPER.md compares them",
         "cnftsmc",
         ACCEL_SOURCES,
     )
@@ -228,11 +248,13 @@ class SimParams:
             "pole_pairs", "flux_wb", "j_motor_kgm2", "r_ohm", "l_h", "j_flap_kgm2", "gear_ratio",
             "k_t_nm_per_rad", "v_dc_v", "i_max_a", "enc_motor_counts", "enc_flap_counts",
             "current_loop_hz", "position_loop_hz", "substeps", "speed_filter_hz", "smc_lambda1",
-            "smc_lambda2", "smc_h", "smc_cmd_filter_hz", "smc_diff_filter_hz", "smc_td_bandwidth_rad_s", "smc_beta12", "smc_beta22",
+            "smc_lambda2", "smc_h", "smc_cmd_filter_hz", "smc_diff_filter_hz", "smc_td_bandwidth_rad_s", "friction_smoothing_rad_s", "smc_beta12", "smc_beta22",
         ]
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ParameterError(f"parameter '{name}' must be > 0, but got {getattr(self, name)!r}")
+        if self.friction_coulomb_nm < 0:
+            raise ParameterError(f"parameter 'friction_coulomb_nm' must be >= 0, but got {self.friction_coulomb_nm!r}")
         if self.alpha_rad < 0:
             raise ParameterError(f"parameter 'alpha_rad' must be >= 0, but got {self.alpha_rad!r}")
         ratio = self.current_loop_hz / self.position_loop_hz

@@ -36,7 +36,10 @@ def _rhs(p, th, w, ths, ws, i_d, i_q, u_d, u_q, t_s_nm, inverter_on):
     """dx/dt of eqs. (1)-(2) on scalars (kept in registers by the compiler)."""
     t_l = _gear_torque(p, th, w, ths, ws)
     we = p.pole_pairs * w
-    dw = (1.5 * p.pole_pairs * p.flux_wb * i_q - p.b_motor_nms_per_rad * w - t_l) / p.j_motor_kgm2
+    t_m = 1.5 * p.pole_pairs * p.flux_wb * i_q - p.b_motor_nms_per_rad * w - t_l
+    if p.friction_coulomb_nm != 0.0:  # not in the paper: Coulomb friction of motor and gear, smoothed at rest
+        t_m -= p.friction_coulomb_nm * math.tanh(w / p.friction_smoothing_rad_s)
+    dw = t_m / p.j_motor_kgm2
     dws = (p.gear_ratio * t_l - p.b_flap_nms_per_rad * ws - t_s_nm) / p.j_flap_kgm2
     if inverter_on:
         did = (u_d - p.r_ohm * i_d + we * p.l_h * i_q) / p.l_h

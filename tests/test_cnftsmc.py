@@ -174,3 +174,23 @@ def test_the_chain_rule_scheme_has_no_first_sample_spike():
     cnftsmc.update(p.kernel_tuple(), c, 0.0, 0.0, 0.0, 0.0, 0.0, ref, 1.0 / p.position_loop_hz)
     assert c[cnftsmc.PREV_D_THETA_STAR] != 0.0
     assert c[cnftsmc.DD_THETA_STAR] == 0.0
+
+
+def _final_errors(overrides: dict, phases) -> np.ndarray:
+    step = model.load("step")
+    return np.array([
+        run_profile(step, SimParams().with_overrides({**overrides, "enc_motor_phase_counts": pm,
+                                                       "enc_flap_phase_counts": ps}), "cnftsmc").metrics.steady_state_error_rad
+        for pm, ps in phases
+    ])
+
+
+def test_where_the_encoder_zero_sits_moves_the_design_scheme_s_end_point_and_blend_narrows_it():
+    """docs/PAPER.md, "Encoder zero phases": with the paper's theta* (tau at the measured gap) stage 2 cannot see
+    the motor inside the gap, and stage 1 with the commanded acceleration has false equilibria; a reading biased
+    by a fraction of a count picks one. The measured acceleration below 5 Hz ('blend') narrows the band."""
+    phases = [(0.144, 0.949), (0.550, 0.028), (0.330, 0.788), (0.750, 0.280)]  # four of the page's draws
+    design = _final_errors({}, phases)
+    blend = _final_errors({"smc_sigma1_accel": "blend"}, phases)
+    assert np.max(np.abs(design)) > 0.1
+    assert np.max(np.abs(blend)) < np.max(np.abs(design)) / 3
