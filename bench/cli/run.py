@@ -20,6 +20,7 @@ from sim_backend.params import SimParams, parse_assignments
 
 from ..config import BenchConfig, load_config
 from ..errors import BenchError
+from ..paramfile import overrides
 from . import EXIT_ABORTED, EXIT_FAILED, EXIT_PASSED
 from .options import transport_options
 
@@ -81,6 +82,11 @@ def run_path(config: BenchConfig, profile: str, controller: str) -> Path:
 @click.option("--controller", type=click.Choice(CONTROLLERS), help="Override the profile's controller.")
 @click.option("--set", "assignments", multiple=True, metavar="NAME=VALUE",
               help="Override a parameter (repeatable): uploaded to the DSP; in simulation also the simulated hardware.")
+@click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
+              help="A parameter file (TOML [set] table, as bench identify writes), applied as --set; --set wins.")
+@click.option("--rig", "rig_assignments", multiple=True, metavar="NAME=VALUE",
+              help="Simulation only: the simulated hardware differs from what the DSP is told (repeatable), to"
+                   " rehearse a model that is wrong, as on a real bench.")
 @click.option("--duration", type=float, help="Run length in seconds (default: the profile's).")
 @config_options
 @click.option("--realtime/--fast", default=None, help="Simulation: pace the virtual devices to the wall clock, or not.")
@@ -90,7 +96,8 @@ def run_path(config: BenchConfig, profile: str, controller: str) -> Path:
 @click.option("--rerun", "rerun_spec", default="off", show_default=True, metavar="MODE",
               help="Live view: spawn | serve[:PORT] (on 127.0.0.1) | connect:URL | save:FILE.rrd | off.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object (bench sim's, plus mcap and end_cause).")
-def run(profile: str, controller: str | None, assignments: tuple[str, ...], duration: float | None,
+def run(profile: str, controller: str | None, assignments: tuple[str, ...], params_file: str | None,
+        rig_assignments: tuple[str, ...], duration: float | None,
         config_path, backend, ema_transport, load_transport, realtime, output_dir, operator,
         force_envelope: bool, rerun_spec: str, as_json: bool) -> None:
     """Run PROFILE (a built-in name or a TOML file): connect, configure with readback, arm, start,
@@ -108,7 +115,10 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
     if duration is not None:
         prof = prof.with_duration(duration)
     controller = controller or prof.controller
-    params = SimParams().with_overrides(parse_assignments(assignments))
+    params = SimParams().with_overrides(overrides(params_file, parse_assignments(assignments)))
+    rig = params.with_overrides(parse_assignments(rig_assignments))
+    if rig_assignments and not config.simulation:
+        raise BenchError("--rig is for the simulation backend only: on the bench the hardware is what it is")
     if force_envelope and not config.simulation:
         raise BenchError("--force-envelope is for the simulation backend only; on the bench the envelope is the law")
 
@@ -124,7 +134,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
     try:
         if rerun_mode != "off":
             sinks.append(_rerun_sink(rerun_mode, rerun_target, controller, params, f"{prof.name} · {controller}"))
-        devices = open_devices(config, rig=params if config.simulation else None)
+        devices = open_devices(config, rig=rig if config.simulation else None)
         console = _console(as_json)
         if console is not None:
             from ..console import LiveProgress

@@ -11,6 +11,7 @@ from sim_backend.engine import CONTROLLERS
 from sim_backend.params import SimParams, parse_assignments
 
 from ..errors import BenchError
+from ..paramfile import overrides
 from ..simrun import DEFAULT_SAMPLE_RATE_HZ, SimOutcome, run_profile
 
 
@@ -30,18 +31,20 @@ def print_table(outcome: SimOutcome) -> None:
 @click.argument("profile")
 @click.option("--controller", type=click.Choice(CONTROLLERS), help="Override the profile's controller.")
 @click.option("--set", "assignments", multiple=True, metavar="NAME=VALUE", help="Override a parameter (repeatable).")
+@click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
+              help="A parameter file (TOML [set] table, as bench identify writes); --set wins over it.")
 @click.option("--duration", type=float, help="Simulated time in seconds (default: the profile's).")
 @click.option("--sample-rate-hz", type=float, default=DEFAULT_SAMPLE_RATE_HZ, show_default=True,
               help="Logged samples per second (the bench's telemetry rate; up to the 10 kHz current loop).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of the table.")
 @click.option("--save", type=click.Path(dir_okay=False, writable=True), help="Save the logged signals to FILE.npz.")
-def sim(profile: str, controller: str | None, assignments: tuple[str, ...], duration: float | None,
-        sample_rate_hz: float, as_json: bool, save: str | None) -> None:
+def sim(profile: str, controller: str | None, assignments: tuple[str, ...], params_file: str | None,
+        duration: float | None, sample_rate_hz: float, as_json: bool, save: str | None) -> None:
     """Simulate PROFILE (a built-in name or a TOML file) and print its metrics with PASS/FAIL."""
     prof = model.load(profile)
     if duration is not None:
         prof = prof.with_duration(duration)
-    params = SimParams().with_overrides(parse_assignments(assignments))
+    params = SimParams().with_overrides(overrides(params_file, parse_assignments(assignments)))
     outcome = run_profile(prof, params, controller, sample_rate_hz)
     if save:
         save = save if save.endswith(".npz") else save + ".npz"  # numpy would append it silently

@@ -1,0 +1,36 @@
+"""Parameter files: a TOML ``[set]`` table of ``NAME = VALUE``, as ``bench identify`` writes them.
+
+``bench sim``, ``bench run`` and ``bench validate`` take one with ``--params FILE``; ``--set`` given beside it
+wins. Names and values are checked where they are applied (SimParams.with_overrides), as ``--set``'s are.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from .errors import BenchError
+
+
+def read(path: str | Path) -> dict[str, object]:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except OSError as err:
+        raise BenchError(f"cannot read parameter file '{path}': {err.strerror or err}") from err
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise BenchError(f"parameter file '{path}' is not valid TOML: {err}") from err
+    table = data.get("set")
+    if not isinstance(table, dict):
+        raise BenchError(f"parameter file '{path}' has no [set] table; expected [set] with NAME = VALUE lines")
+    out: dict[str, object] = {}
+    for name, value in table.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+            raise BenchError(f"parameter file '{path}': expected a number or an option name for '{name}', but got {value!r}")
+        out[name] = value
+    return out
+
+
+def overrides(params_file: str | None, assignments: dict[str, str]) -> dict[str, object]:
+    """A parameter file's values, then ``--set``'s on top."""
+    return {**(read(params_file) if params_file else {}), **assignments}
