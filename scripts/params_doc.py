@@ -17,13 +17,18 @@ def render() -> str:
         "Column *DSP*: the DSP holds the value (float32, as the F28335 does), and the host writes and reads it",
         "over the wire (docs/protocol.md has the indices). The others describe the simulated hardware.",
         "",
-        "| name | default | unit | group | DSP | meaning |",
-        "|---|---|---|---|---|---|",
+        "Column *range*: the values accepted; anything else is refused before a run starts (`bench sim`, `bench run`,",
+        "`--set`, and the virtual DSP's parameter writes).",
+        "",
+        "| name | default | unit | range | group | DSP | meaning |",
+        "|---|---|---|---|---|---|---|",
     ]
     dsp = set(SimParams.dsp_names())
     for name, default, unit, group, doc in SimParams.describe():
         value = f"`{default}`" if isinstance(default, str) else f"{default:g}"
-        lines.append(f"| `{name}` | {value} | {unit} | {group} | {'yes' if name in dsp else 'no'} | {doc} |")
+        bounds = SimParams.bounds(name)
+        accepted = bounds.describe() if bounds is not None else "one of the options"
+        lines.append(f"| `{name}` | {value} | {unit} | {accepted} | {group} | {'yes' if name in dsp else 'no'} | {doc} |")
     return "\n".join(lines) + "\n"
 
 

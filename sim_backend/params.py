@@ -17,11 +17,49 @@ import numpy as np
 from .errors import ParameterError
 
 
-def _p(default, unit: str, doc: str, group: str, choices: tuple[str, ...] | None = None, dsp: bool = True):
+@dataclass(frozen=True)
+class Range:
+    """The values a numeric parameter may take: a closed interval, optionally of whole numbers only.
+
+    Bounded on purpose: a value outside is refused before anything runs, so that no parameter can
+    overflow the wire's float32, put a NaN into the plant, or make one compiled call last for hours.
+    """
+
+    lo: float
+    hi: float
+    integer: bool = False
+
+    def contains(self, value: float) -> bool:
+        if not math.isfinite(value):
+            return False
+        # the ends as the DSP's float32 holds them count as inside: a value at an end survives the rounding
+        lo, hi = min(self.lo, _f32(self.lo)), max(self.hi, _f32(self.hi))
+        if not lo <= value <= hi:
+            return False
+        return not self.integer or value == math.floor(value)
+
+    def describe(self, unit: str = "") -> str:
+        """``in [0, 1e+06] 1/s`` or ``a whole number in [1, 100]``."""
+        text = f"in [{self.lo:g}, {self.hi:g}]"
+        if unit and unit != "-":
+            text += f" {unit}"
+        return ("a whole number " if self.integer else "") + text
+
+
+def _r(lo: float, hi: float, *, integer: bool = False) -> Range:
+    # closed intervals only: an open end at 0 or 1 would round onto the end itself in the DSP's float32
+    return Range(float(lo), float(hi), integer)
+
+
+def _p(default, unit: str, doc: str, group: str, choices: tuple[str, ...] | None = None, dsp: bool = True,
+       bounds: Range | None = None):
     # dsp: the DSP holds this value (a wire parameter, float32); False: a property of the simulated hardware.
+    # bounds: every numeric parameter declares one (tests/test_bounds.py checks that none is missing).
     meta = {"unit": unit, "doc": doc, "group": group, "dsp": dsp}
     if choices is not None:
         meta["choices"] = choices
+    if bounds is not None:
+        meta["bounds"] = bounds
     return field(default=default, metadata=meta)
 
 
@@ -33,61 +71,61 @@ VIRTUAL_CONTROLS = ("paper", "inverse")
 @dataclass(frozen=True)
 class SimParams:
     # --- PMSM, eq. (1), Table 1
-    pole_pairs: float = _p(5.0, "-", "number of pole pairs p", "plant")
-    flux_wb: float = _p(0.143, "Wb", "permanent-magnet flux linkage phi_f", "plant")
-    j_motor_kgm2: float = _p(2.8e-4, "kg·m²", "rotor inertia J", "plant")
-    b_motor_nms_per_rad: float = _p(1.0e-4, "N·m·s/rad", "rotor viscous friction B", "plant")
-    r_ohm: float = _p(1.73, "Ω", "stator resistance R", "plant")
-    l_h: float = _p(7.0e-3, "H", "stator inductance L (L_d = L_q)", "plant")
+    pole_pairs: float = _p(5.0, "-", "number of pole pairs p", "plant", bounds=_r(1, 64, integer=True))
+    flux_wb: float = _p(0.143, "Wb", "permanent-magnet flux linkage phi_f", "plant", bounds=_r(1e-4, 10))
+    j_motor_kgm2: float = _p(2.8e-4, "kg·m²", "rotor inertia J", "plant", bounds=_r(1e-9, 10))
+    b_motor_nms_per_rad: float = _p(1.0e-4, "N·m·s/rad", "rotor viscous friction B", "plant", bounds=_r(0, 100))
+    r_ohm: float = _p(1.73, "Ω", "stator resistance R", "plant", bounds=_r(1e-4, 1e3))
+    l_h: float = _p(7.0e-3, "H", "stator inductance L (L_d = L_q)", "plant", bounds=_r(1e-7, 10))
     # --- flap and gear, eqs. (2)-(3)
-    j_flap_kgm2: float = _p(0.4, "kg·m²", "flap inertia J_s", "plant")
-    b_flap_nms_per_rad: float = _p(0.12, "N·m·s/rad", "flap viscous friction B_s", "plant")
-    gear_ratio: float = _p(30.0, "-", "gear reduction ratio eta", "plant")
+    j_flap_kgm2: float = _p(0.4, "kg·m²", "flap inertia J_s", "plant", bounds=_r(1e-6, 1e4))
+    b_flap_nms_per_rad: float = _p(0.12, "N·m·s/rad", "flap viscous friction B_s", "plant", bounds=_r(0, 1e5))
+    gear_ratio: float = _p(30.0, "-", "gear reduction ratio eta", "plant", bounds=_r(1, 1000))
     k_t_nm_per_rad: float = _p(
-        160.0, "N·m/rad", "gear stiffness k_T at the motor side (Table 1 prints N·m/rad/s: a typo)", "plant"
+        160.0, "N·m/rad", "gear stiffness k_T at the motor side (Table 1 prints N·m/rad/s: a typo)", "plant", bounds=_r(1e-3, 1e7),
     )
-    alpha_rad: float = _p(0.02, "rad", "half backlash width alpha at the motor side (2·alpha = 0.04 rad)", "plant")
+    alpha_rad: float = _p(0.02, "rad", "half backlash width alpha at the motor side (2·alpha = 0.04 rad)", "plant", bounds=_r(0, 1))
     gear_damping_nms_per_rad: float = _p(
         0.0, "N·m·s/rad", "contact damping of the gear mesh (not in the paper; 0 = the paper's eq. (3))", "plant",
-        dsp=False,
+        dsp=False, bounds=_r(0, 1e4),
     )
     # --- inverter and drive limits
-    v_dc_v: float = _p(270.0, "V", "DC-link voltage; the averaged inverter limits |u_dq| to V_dc/sqrt(3)", "inverter")
+    v_dc_v: float = _p(270.0, "V", "DC-link voltage; the averaged inverter limits |u_dq| to V_dc/sqrt(3)", "inverter", bounds=_r(1, 2000))
     i_max_a: float = _p(
-        13.0, "A", "current limit on i_q*: 3x the rated current 4.38 A (4.7 N·m / 1.5·p·phi_f)", "inverter"
+        13.0, "A", "current limit on i_q*: 3x the rated current 4.38 A (4.7 N·m / 1.5·p·phi_f)", "inverter", bounds=_r(0.01, 1000),
     )
     # --- sensors as the DSP sees them
-    enc_motor_counts: float = _p(16384.0, "counts/rev", "motor encoder: 4096 lines x4 on the DSP's eQEP", "sensors", dsp=False)
-    enc_flap_counts: float = _p(131072.0, "counts/rev", "flap encoder: 17-bit absolute", "sensors", dsp=False)
-    current_lsb_a: float = _p(0.01, "A", "current ADC resolution (12 bit over ±20 A)", "sensors", dsp=False)
-    current_noise_a: float = _p(0.0, "A", "standard deviation of white noise on the sampled currents", "sensors", dsp=False)
-    noise_seed: float = _p(1.0, "-", "seed of the sensor-noise generator (runs are deterministic)", "sensors", dsp=False)
+    enc_motor_counts: float = _p(16384.0, "counts/rev", "motor encoder: 4096 lines x4 on the DSP's eQEP", "sensors", dsp=False, bounds=_r(4, 2**31, integer=True))
+    enc_flap_counts: float = _p(131072.0, "counts/rev", "flap encoder: 17-bit absolute", "sensors", dsp=False, bounds=_r(4, 2**31, integer=True))
+    current_lsb_a: float = _p(0.01, "A", "current ADC resolution (12 bit over ±20 A)", "sensors", dsp=False, bounds=_r(1e-6, 10))
+    current_noise_a: float = _p(0.0, "A", "standard deviation of white noise on the sampled currents", "sensors", dsp=False, bounds=_r(0, 100))
+    noise_seed: float = _p(1.0, "-", "seed of the sensor-noise generator (runs are deterministic)", "sensors", dsp=False, bounds=_r(0, 2**32 - 1, integer=True))
     speed_filter_hz: float = _p(
-        800.0, "Hz", "first-order filter on the encoder-difference speed estimates", "sensors"
+        800.0, "Hz", "first-order filter on the encoder-difference speed estimates", "sensors", bounds=_r(0.01, 1e5),
     )
     # --- DSP timing
-    current_loop_hz: float = _p(10000.0, "Hz", "current-loop (PWM) rate", "timing")
-    position_loop_hz: float = _p(5000.0, "Hz", "position-loop rate; a divisor of current_loop_hz", "timing")
-    substeps: float = _p(5.0, "-", "plant RK4 steps per current-loop period (20 µs at 10 kHz)", "timing", dsp=False)
+    current_loop_hz: float = _p(10000.0, "Hz", "current-loop (PWM) rate", "timing", bounds=_r(1000, 100_000))
+    position_loop_hz: float = _p(5000.0, "Hz", "position-loop rate; a divisor of current_loop_hz", "timing", bounds=_r(100, 100_000))
+    substeps: float = _p(5.0, "-", "plant RK4 steps per current-loop period (20 µs at 10 kHz)", "timing", dsp=False, bounds=_r(1, 100, integer=True))
     # --- current loops (PI with decoupling), tuned for 1 kHz bandwidth: kp = L·w_c, ki = R·w_c
-    cur_kp_v_per_a: float = _p(43.98, "V/A", "current PI proportional gain", "current_loop")
-    cur_ki_v_per_as: float = _p(10870.0, "V/(A·s)", "current PI integral gain", "current_loop")
+    cur_kp_v_per_a: float = _p(43.98, "V/A", "current PI proportional gain", "current_loop", bounds=_r(0, 1e5))
+    cur_ki_v_per_as: float = _p(10870.0, "V/(A·s)", "current PI integral gain", "current_loop", bounds=_r(0, 1e8))
     # --- CNFTSMC, eqs. (8)-(14) corrected, paper section 4 values
-    smc_lambda1: float = _p(0.1, "s", "surface constant lambda_1 and time constant of the v1 filter", "cnftsmc")
-    smc_lambda2: float = _p(0.1, "s", "surface constant lambda_2 and time constant of the v2 filter", "cnftsmc")
-    smc_beta11: float = _p(10.0, "-", "beta_11", "cnftsmc")
-    smc_beta12: float = _p(0.4, "-", "beta_12", "cnftsmc")
-    smc_gamma11: float = _p(2.0, "-", "gamma_11", "cnftsmc")
-    smc_gamma12: float = _p(1.5, "-", "gamma_12 (1 < gamma_12 < 2)", "cnftsmc")
-    smc_beta21: float = _p(10.0, "-", "beta_21", "cnftsmc")
-    smc_beta22: float = _p(0.4, "-", "beta_22", "cnftsmc")
-    smc_gamma21: float = _p(2.0, "-", "gamma_21", "cnftsmc")
-    smc_gamma22: float = _p(1.5, "-", "gamma_22 (1 < gamma_22 < 2)", "cnftsmc")
-    smc_k1: float = _p(120.0, "1/s²", "k_1", "cnftsmc")
-    smc_k2: float = _p(400.0, "1/s²", "k_2", "cnftsmc")
-    smc_big_k1: float = _p(20.0, "rad/s²", "K_1 = k_d1 + k_l1 + k_n1", "cnftsmc")
-    smc_big_k2: float = _p(35.0, "rad/s²", "K_2 = k_d2 + k_l2 + k_n2", "cnftsmc")
-    smc_h: float = _p(200.0, "1/rad", "smooth degree h of the backlash model (4)", "cnftsmc")
+    smc_lambda1: float = _p(0.1, "s", "surface constant lambda_1 and time constant of the v1 filter", "cnftsmc", bounds=_r(1e-6, 1e3))
+    smc_lambda2: float = _p(0.1, "s", "surface constant lambda_2 and time constant of the v2 filter", "cnftsmc", bounds=_r(1e-6, 1e3))
+    smc_beta11: float = _p(10.0, "-", "beta_11", "cnftsmc", bounds=_r(0, 1e6))
+    smc_beta12: float = _p(0.4, "-", "beta_12", "cnftsmc", bounds=_r(1e-6, 1e6))
+    smc_gamma11: float = _p(2.0, "-", "gamma_11", "cnftsmc", bounds=_r(0, 10))
+    smc_gamma12: float = _p(1.5, "-", "gamma_12 (1 < gamma_12 < 2)", "cnftsmc", bounds=_r(1.001, 1.999))
+    smc_beta21: float = _p(10.0, "-", "beta_21", "cnftsmc", bounds=_r(0, 1e6))
+    smc_beta22: float = _p(0.4, "-", "beta_22", "cnftsmc", bounds=_r(1e-6, 1e6))
+    smc_gamma21: float = _p(2.0, "-", "gamma_21", "cnftsmc", bounds=_r(0, 10))
+    smc_gamma22: float = _p(1.5, "-", "gamma_22 (1 < gamma_22 < 2)", "cnftsmc", bounds=_r(1.001, 1.999))
+    smc_k1: float = _p(120.0, "1/s²", "k_1", "cnftsmc", bounds=_r(0, 1e8))
+    smc_k2: float = _p(400.0, "1/s²", "k_2", "cnftsmc", bounds=_r(0, 1e8))
+    smc_big_k1: float = _p(20.0, "rad/s²", "K_1 = k_d1 + k_l1 + k_n1", "cnftsmc", bounds=_r(0, 1e8))
+    smc_big_k2: float = _p(35.0, "rad/s²", "K_2 = k_d2 + k_l2 + k_n2", "cnftsmc", bounds=_r(0, 1e8))
+    smc_h: float = _p(200.0, "1/rad", "smooth degree h of the backlash model (4)", "cnftsmc", bounds=_r(1e-3, 1e6))
     smc_derivatives: str = _p(
         "model",
         "-",
@@ -106,25 +144,25 @@ class SimParams:
     )
     smc_sw1_limit_rad_s2: float = _p(
         640.0, "rad/s²", "anti-windup: |theta_sw| limit, the flap acceleration the drive can reach at i_max"
-        " (eta·K_t·i_max/(J_s + eta²·J)); 0 = none, as printed in the paper", "cnftsmc"
+        " (eta·K_t·i_max/(J_s + eta²·J)); 0 = none, as printed in the paper", "cnftsmc", bounds=_r(0, 1e9),
     )
     smc_sw2_limit_rad_s2: float = _p(
-        50000.0, "rad/s²", "anti-windup: |i_qsw| limit, the motor acceleration K_t·i_max/J; 0 = none", "cnftsmc"
+        50000.0, "rad/s²", "anti-windup: |i_qsw| limit, the motor acceleration K_t·i_max/J; 0 = none", "cnftsmc", bounds=_r(0, 1e9),
     )
     smc_motor_accel_measured: float = _p(
         0.0, "-", "1: stage 2's motor acceleration from the sampled i_q through model (7); 0: from i_q* (the"
-        " design's i_q = i_q* assumption), which keeps the current loop's lag out of sigma2-dot", "cnftsmc"
+        " design's i_q = i_q* assumption), which keeps the current loop's lag out of sigma2-dot", "cnftsmc", bounds=_r(0, 1, integer=True),
     )
-    smc_cmd_filter_hz: float = _p(150.0, "Hz", "natural frequency of the theta* command filter ('command_filter')", "cnftsmc")
-    smc_diff_filter_hz: float = _p(150.0, "Hz", "cut-off of the difference filters ('difference')", "cnftsmc")
+    smc_cmd_filter_hz: float = _p(150.0, "Hz", "natural frequency of the theta* command filter ('command_filter')", "cnftsmc", bounds=_r(0.01, 1e5))
+    smc_diff_filter_hz: float = _p(150.0, "Hz", "cut-off of the difference filters ('difference')", "cnftsmc", bounds=_r(0.01, 1e5))
     # --- PID baseline: cascaded position (flap) -> speed (motor) -> current
-    pid_pos_kp_per_s: float = _p(40.0, "1/s", "position P gain: flap speed demand per rad of flap error", "pid")
-    pid_pos_ki_per_s2: float = _p(0.0, "1/s²", "position I gain (0: none; an I here drives a limit cycle)", "pid")
-    pid_pos_kd: float = _p(0.0, "-", "position D gain on the flap speed error", "pid")
-    pid_vel_ff: float = _p(1.0, "-", "velocity feed-forward of the reference rate (0..1)", "pid")
-    pid_speed_kp_as_per_rad: float = _p(0.15, "A·s/rad", "speed PI proportional gain (motor side)", "pid")
-    pid_speed_ki_a_per_rad: float = _p(6.0, "A/rad", "speed PI integral gain", "pid")
-    pid_speed_limit_rad_s: float = _p(200.0, "rad/s", "motor speed-demand limit (back-EMF reaches V_dc/sqrt(3) at 218 rad/s)", "pid")
+    pid_pos_kp_per_s: float = _p(40.0, "1/s", "position P gain: flap speed demand per rad of flap error", "pid", bounds=_r(0, 1e6))
+    pid_pos_ki_per_s2: float = _p(0.0, "1/s²", "position I gain (0: none; an I here drives a limit cycle)", "pid", bounds=_r(0, 1e8))
+    pid_pos_kd: float = _p(0.0, "-", "position D gain on the flap speed error", "pid", bounds=_r(0, 1e4))
+    pid_vel_ff: float = _p(1.0, "-", "velocity feed-forward of the reference rate (0..1)", "pid", bounds=_r(0, 2))
+    pid_speed_kp_as_per_rad: float = _p(0.15, "A·s/rad", "speed PI proportional gain (motor side)", "pid", bounds=_r(0, 1e4))
+    pid_speed_ki_a_per_rad: float = _p(6.0, "A/rad", "speed PI integral gain", "pid", bounds=_r(0, 1e7))
+    pid_speed_limit_rad_s: float = _p(200.0, "rad/s", "motor speed-demand limit (back-EMF reaches V_dc/sqrt(3) at 218 rad/s)", "pid", bounds=_r(0, 1e5))
 
     # ---- derived quantities, in SI, used by several layers
     @property
@@ -196,32 +234,32 @@ class SimParams:
         return self.with_dsp_values({n: _f32(v) for n, v in self.dsp_values().items()})
 
     def validate(self) -> None:
+        """Every value within its declared range (and float32-representable where the DSP holds it)."""
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if isinstance(value, str):
                 continue
+            bounds = f.metadata.get("bounds")
             if not math.isfinite(value):
                 raise ParameterError(f"parameter '{f.name}' must be finite, but got {value!r}")
-        positive = [
-            "pole_pairs", "flux_wb", "j_motor_kgm2", "r_ohm", "l_h", "j_flap_kgm2", "gear_ratio",
-            "k_t_nm_per_rad", "v_dc_v", "i_max_a", "enc_motor_counts", "enc_flap_counts",
-            "current_loop_hz", "position_loop_hz", "substeps", "speed_filter_hz", "smc_lambda1",
-            "smc_lambda2", "smc_h", "smc_cmd_filter_hz", "smc_diff_filter_hz", "smc_beta12", "smc_beta22",
-        ]
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise ParameterError(f"parameter '{name}' must be > 0, but got {getattr(self, name)!r}")
-        if self.alpha_rad < 0:
-            raise ParameterError(f"parameter 'alpha_rad' must be >= 0, but got {self.alpha_rad!r}")
+            if bounds is not None and not bounds.contains(value):
+                raise ParameterError(
+                    f"parameter '{f.name}' must be {bounds.describe(f.metadata['unit'])}, but got {value!r}"
+                )
         ratio = self.current_loop_hz / self.position_loop_hz
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ParameterError(
                 f"position_loop_hz must divide current_loop_hz, but got {self.position_loop_hz!r}"
                 f" for current_loop_hz {self.current_loop_hz!r}"
             )
-        for g in ("smc_gamma12", "smc_gamma22"):
-            if not 1.0 < getattr(self, g) < 2.0:
-                raise ParameterError(f"parameter '{g}' must be in (1, 2), but got {getattr(self, g)!r}")
+
+    @classmethod
+    def bounds(cls, name: str) -> Range | None:
+        """The declared range of a numeric parameter (None for an option, which has its choices)."""
+        for f in dataclasses.fields(cls):
+            if f.name == name:
+                return f.metadata.get("bounds")
+        raise ParameterError(f"unknown parameter '{name}'")
 
     def kernel_tuple(self) -> "KernelParams":
         """The flat numeric tuple the compiled kernel reads; string options become integer codes."""
