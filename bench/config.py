@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import getpass
 import os
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
 from drivers.resources import TransportSpec
 from profiles.envelope import BenchLimits
+from profiles.model import read_toml
 
 from .errors import BenchError
 
@@ -51,6 +51,14 @@ SCHEMA: dict[str, tuple[type, Any, str]] = {
     "run.operator": (str, "", "who runs the test (default: the login name)"),
 }
 ENV_PREFIX = "EMA_BENCH_"
+# Declared ranges of the numeric keys (min, max), checked with the rest before anything is opened.
+RANGES: dict[str, tuple[float, float]] = {
+    "ema.bitrate": (10_000, 8_000_000), "load_sim.bitrate": (10_000, 8_000_000),
+    "ema.baudrate": (300, 20_000_000), "load_sim.baudrate": (300, 20_000_000),
+    "limits.travel_rad": (1e-3, 10.0), "limits.current_a": (1e-3, 1000.0), "limits.load_torque_nm": (1e-3, 1e4),
+    "run.telemetry_timeout_s": (1e-3, 60.0), "run.dropped_sample_budget": (0, 1_000_000_000),
+}
+MAX_TEXT_CHARS = 1024  # a path, a channel or a name
 
 
 @dataclass(frozen=True)
@@ -166,14 +174,9 @@ def load_config(path: str | os.PathLike | None = None, env: Mapping[str, str] | 
 
 
 def _read_toml(file: Path) -> dict[str, Any]:
-    try:
-        data = tomllib.loads(file.read_text())
-    except FileNotFoundError:
-        raise BenchError(f"{file}: no such configuration file; give an existing bench.toml to --config") from None
-    except tomllib.TOMLDecodeError as err:
-        raise BenchError(f"{file}: not valid TOML: {err}") from err
-    except OSError as err:
-        raise BenchError(f"{file}: cannot read: {err.strerror}") from err
+    if not file.exists():
+        raise BenchError(f"{file}: no such configuration file; give an existing bench.toml to --config")
+    data = read_toml(file, BenchError)
     flat = {}
     sections = sorted({k.split(".")[0] for k in SCHEMA})
     for section, table in data.items():
@@ -208,8 +211,10 @@ def _validate(config: BenchConfig) -> None:
                     " (for bench sim-device in another process too)")
         elif v[key] == "serial" and v[f"{device}.port"] == PTY:
             raise BenchError(f"'{device}.port' = 'pty' needs the simulation backend; give the device's serial port")
-    for key in ("limits.travel_rad", "limits.current_a", "limits.load_torque_nm", "run.telemetry_timeout_s"):
-        if not v[key] > 0:
-            raise BenchError(f"{s[key]}: '{key}' must be > 0, but got {v[key]!r}")
-    if v["run.dropped_sample_budget"] < 0:
-        raise BenchError(f"{s['run.dropped_sample_budget']}: 'run.dropped_sample_budget' must be >= 0")
+    for key, (lo, hi) in RANGES.items():
+        if not lo <= v[key] <= hi:  # also refuses nan
+            raise BenchError(f"{s[key]}: '{key}' must be in [{lo:g}, {hi:g}], but got {v[key]!r}")
+    for key, value in v.items():
+        if isinstance(value, str) and (len(value) > MAX_TEXT_CHARS or not value.isprintable()):
+            raise BenchError(f"{s[key]}: '{key}' must be printable text of at most {MAX_TEXT_CHARS} characters,"
+                             f" but got {value[:40]!r}{'...' if len(value) > 40 else ''}")

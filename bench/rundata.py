@@ -6,7 +6,6 @@ the ``parameters`` metadata), so a report needs nothing but the file.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,7 +74,7 @@ def _profile(log: mcaplog.RunLog, name: str, path: Path) -> Profile:
         if not tomls:
             raise BenchError(f"'{path}' has no profile attached; it was not written by bench run")
         attachment = tomls[0]
-    data = tomllib.loads(bytes(attachment.data).decode())
-    prof = model.from_dict(data, f"{path}:{attachment.name}")
+    where = f"{path}:{attachment.name}"
+    prof = model.from_dict(model.parse_toml(bytes(attachment.data), where, BenchError), where)
     duration = float(log.metadata.get("run", {}).get("duration_s", prof.duration_s))
     return prof.with_duration(duration)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +20,33 @@ from . import waveforms
 from .errors import ProfileError
 
 BUILTIN_DIR = Path(__file__).resolve().parent / "builtin"
+MAX_FILE_BYTES = 1 << 20  # a profile is a few hundred bytes; anything this large is not one
+MAX_NAME_CHARS = 64
+MAX_DESCRIPTION_CHARS = 500
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9 ._+-]*")
+NAME_CHARACTERS = "letters, digits, space and . _ + - (starting with a letter or digit)"
+
+# Declared ranges, checked at load (min, max, unit). Bounded so that a profile can neither overflow
+# the float32 the devices hold it in nor make the envelope check or a run unbounded in cost; the
+# bench's own limits (travel, current, torque) are the envelope check's business, not these.
+DURATION_RANGE_S = (0.01, 86_400.0)  # at least 10 telemetry samples; at most one day
+PARAM_RANGES: dict[str, tuple[float, float, str]] = {
+    "amplitude_rad": (-10.0, 10.0, "rad"),
+    "offset_rad": (-10.0, 10.0, "rad"),
+    "phase_rad": (-2 * math.pi, 2 * math.pi, "rad"),
+    "start_s": (0.0, DURATION_RANGE_S[1], "s"),
+    "frequency_hz": (1e-3, 1000.0, "Hz"),  # up to the telemetry rate: a faster reference cannot be judged
+    "dwell_s": (1e-3, DURATION_RANGE_S[1], "s"),
+    "f0_hz": (1e-3, 1000.0, "Hz"),
+    "f1_hz": (1e-3, 1000.0, "Hz"),
+    "sweep_s": (1e-3, DURATION_RANGE_S[1], "s"),
+    "torque_nm": (-1e4, 1e4, "N·m"),
+    "stiffness_nm_per_rad": (-1e6, 1e6, "N·m/rad"),
+    "amplitude_nm": (-1e4, 1e4, "N·m"),
+    "offset_nm": (-1e4, 1e4, "N·m"),
+    "damping_nms_per_rad": (0.0, 1e5, "N·m·s/rad"),
+}
+LIMIT_MAGNITUDE = 1e30  # a pass/fail bound beyond this is a typo, not a requirement
 CONTROLLERS = ("cnftsmc", "pid")  # the position controllers the DSP (and sim_backend) implement; order is the code
 
 # Metric names a profile may put limits on (bench/metrics.py computes them).
@@ -85,9 +113,29 @@ class Profile:
         return waveforms.LOAD_KINDS.index(kind), waveforms.pack(waveforms.LOAD_PARAMS[kind], self.load.params)
 
     def with_duration(self, duration_s: float) -> "Profile":
-        if not (duration_s > 0 and math.isfinite(duration_s)):
-            raise ProfileError(f"expected a duration > 0 s, but got {duration_s!r}")
+        check_duration(duration_s, "the duration")
         return dataclasses.replace(self, duration_s=duration_s)
+
+
+def check_duration(duration_s: float, what: str) -> None:
+    lo, hi = DURATION_RANGE_S
+    if not (isinstance(duration_s, (int, float)) and lo <= duration_s <= hi):
+        raise ProfileError(f"{what} must be in [{lo:g}, {hi:g}] s, but got {duration_s!r}")
+
+
+def check_name(name: str, what: str) -> None:
+    """A profile name: short, printable, and safe to put in a file name (a log is named after it)."""
+    if not 1 <= len(name) <= MAX_NAME_CHARS:
+        raise ProfileError(f"{what} must have 1 to {MAX_NAME_CHARS} characters, but got {len(name)}")
+    if not NAME_PATTERN.fullmatch(name):
+        bad = next((c for c in name if not NAME_PATTERN.fullmatch("a" + c)), name[0])
+        raise ProfileError(f"{what} may hold only {NAME_CHARACTERS}, but got {name!r} (with {bad!r})")
+
+
+def file_stem(name: str) -> str:
+    """``name`` as a piece of a file name: only ``[A-Za-z0-9._+-]``, never a path, never empty."""
+    stem = re.sub(r"[^A-Za-z0-9._+-]", "_", name)[:MAX_NAME_CHARS].lstrip(".")
+    return stem or "profile"
 
 
 # Optional parameters per kind and their defaults; every other listed parameter is required.
@@ -120,13 +168,33 @@ def resolve(name_or_path: str) -> Path:
 
 def load(name_or_path: str) -> Profile:
     path = resolve(name_or_path)
+    return from_dict(read_toml(path), str(path))
+
+
+def read_toml(path: Path, error: type[Exception] = ProfileError, max_bytes: int = MAX_FILE_BYTES) -> dict:
+    """A small TOML file as a dict; every way it can be unreadable is ``error`` with one line."""
     try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as err:
-        raise ProfileError(f"{path}: not valid TOML: {err}") from err
+        with open(path, "rb") as file:
+            data = file.read(max_bytes + 1)
     except OSError as err:
-        raise ProfileError(f"{path}: cannot read: {err.strerror}") from err
-    return from_dict(data, str(path))
+        raise error(f"{path}: cannot read: {err.strerror or err}") from err
+    if len(data) > max_bytes:
+        raise error(f"{path}: larger than {max_bytes // 1024} KiB; expected a small TOML file")
+    return parse_toml(data, str(path), error)
+
+
+def parse_toml(data: bytes, where: str, error: type[Exception] = ProfileError) -> dict:
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise error(f"{where}: not UTF-8 text (byte 0x{data[err.start]:02X} at offset {err.start});"
+                    " save the file as UTF-8") from err
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise error(f"{where}: not valid TOML: {err}") from err
+    except RecursionError as err:  # tomllib recurses once per nesting level
+        raise error(f"{where}: tables or arrays nested too deeply to be a profile or a configuration") from err
 
 
 class _Reader:
@@ -154,6 +222,15 @@ class _Reader:
             )
         if kind is float and not math.isfinite(value):
             raise ProfileError(f"{self.where}: key '{self._key(key)}' must be finite, but got {value!r}")
+        if kind is str and not value.isprintable():
+            raise ProfileError(f"{self.where}: key '{self._key(key)}' holds a control character: {value!r}")
+        return value
+
+    def in_range(self, key: str, value: float, lo: float, hi: float, unit: str) -> float:
+        if not lo <= value <= hi:
+            raise ProfileError(
+                f"{self.where}: key '{self._key(key)}' must be in [{lo:g}, {hi:g}] {unit}, but got {value!r}"
+            )
         return value
 
     def finish(self) -> None:
@@ -177,21 +254,19 @@ def _waveform(table: dict, where: str, section: str, params: dict, defaults: dic
     r.finish()  # a misspelt key is reported as unknown before it is reported as missing
     values = {}
     for name in params[kind]:
-        values[name] = r.get(name, float, defaults.get(kind, {}).get(name, ...))
+        values[name] = r.in_range(name, r.get(name, float, defaults.get(kind, {}).get(name, ...)), *PARAM_RANGES[name])
     r.finish()
-    for key in ("frequency_hz", "dwell_s", "f0_hz", "f1_hz", "sweep_s"):
-        if key in values and values[key] <= 0:
-            raise ProfileError(f"{where}: key '{section}.{key}' must be > 0, but got {values[key]!r}")
     return Waveform(kind, values)
 
 
 def from_dict(data: dict, where: str = "<profile>") -> Profile:
     r = _Reader(data, where)
     name = r.get("name", str)
+    check_name(name, f"{where}: key 'name'")
     description = r.get("description", str, "")
-    duration = r.get("duration_s", float)
-    if duration <= 0:
-        raise ProfileError(f"{where}: key 'duration_s' must be > 0, but got {duration!r}")
+    if len(description) > MAX_DESCRIPTION_CHARS:
+        raise ProfileError(f"{where}: key 'description' has {len(description)} characters; at most {MAX_DESCRIPTION_CHARS}")
+    duration = r.in_range("duration_s", r.get("duration_s", float), *DURATION_RANGE_S, "s")
     controller = r.get("controller", str, "cnftsmc")
     if controller not in CONTROLLERS:
         raise ProfileError(f"{where}: key 'controller' expects one of {', '.join(CONTROLLERS)}, but got '{controller}'")
@@ -205,7 +280,10 @@ def from_dict(data: dict, where: str = "<profile>") -> Profile:
         if not isinstance(spec, dict):
             raise ProfileError(f"{where}: key 'limits.{metric}' expects a table like {{ max = 1.0 }}, but got {spec!r}")
         lr = _Reader(spec, where, f"limits.{metric}.")
-        lim = Limit(lr.get("min", float, None), lr.get("max", float, None), lr.get("abs", bool, False))
+        bound = (-LIMIT_MAGNITUDE, LIMIT_MAGNITUDE, "")
+        lo, hi = (lr.get(k, float, None) for k in ("min", "max"))
+        lim = Limit(None if lo is None else lr.in_range("min", lo, *bound),
+                    None if hi is None else lr.in_range("max", hi, *bound), lr.get("abs", bool, False))
         lr.finish()
         if lim.min is None and lim.max is None:
             raise ProfileError(f"{where}: key 'limits.{metric}' needs 'min' or 'max'")

@@ -72,8 +72,13 @@ def resolve_config(config_path, backend, ema_transport, load_transport, **more) 
 
 
 def run_path(config: BenchConfig, profile: str, controller: str) -> Path:
+    """The run's log: always a file directly in run.output_dir, whatever the profile is called."""
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")[:-3]
-    return Path(config["run.output_dir"]) / f"{stamp}_{profile}_{controller}.mcap"
+    folder = Path(config["run.output_dir"])
+    path = folder / f"{stamp}_{model.file_stem(profile)}_{model.file_stem(controller)}.mcap"
+    if path.parent != folder:  # file_stem makes one path component; this keeps it so
+        raise BenchError(f"the log path {str(path)!r} would leave {str(folder)!r}")
+    return path
 
 
 @click.command()
