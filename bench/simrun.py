@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from profiles.model import Limit, Profile
-from sim_backend.engine import Scenario, SimResult, Simulation
+from sim_backend.engine import N_LOG, Scenario, SimResult, Simulation
+from sim_backend.errors import ParameterError
 from sim_backend.params import SimParams
 
 from .metrics import Metrics, compute
@@ -80,19 +83,63 @@ DEFAULT_SAMPLE_RATE_HZ = 1000.0  # the bench's telemetry rate: bench sim and ben
 
 def log_every_for(params: SimParams, sample_rate_hz: float) -> int:
     """Current-loop periods per logged sample; the rate must divide the current-loop rate."""
-    ratio = params.current_loop_hz / sample_rate_hz
-    if sample_rate_hz <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        from sim_backend.errors import ParameterError
-
+    ratio = params.current_loop_hz / sample_rate_hz if 0 < sample_rate_hz < math.inf else math.nan
+    if not math.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise ParameterError(
-            f"expected a sample rate that divides current_loop_hz {params.current_loop_hz:g}, but got {sample_rate_hz:g}"
+            f"expected a sample rate that divides current_loop_hz {params.current_loop_hz:g}"
+            f" (e.g. 1000, or {params.current_loop_hz:g} itself), but got {sample_rate_hz:g}"
         )
     return int(round(ratio))
 
 
+# What one `bench sim` may cost: the log it holds in memory and the plant steps it computes.
+MAX_LOG_BYTES = 10**9
+MAX_RK4_STEPS = 10**10  # about a quarter of an hour at the 88 ns per step of docs/PERFORMANCE.md
+ANNOUNCE_RK4_STEPS = 10**8  # about ten seconds: worth a line saying what is coming
+
+
+@dataclass(frozen=True)
+class SimCost:
+    periods: int
+    rk4_steps: int
+    samples: int
+    log_bytes: int
+
+    def describe(self) -> str:
+        return (f"{self.rk4_steps:.3g} plant steps and {self.samples:.3g} logged samples"
+                f" ({self.log_bytes / 1e6:.3g} MB)")
+
+
+def cost_of(profile: Profile, params: SimParams, sample_rate_hz: float) -> SimCost:
+    log_every = log_every_for(params, sample_rate_hz)
+    periods = int(round(profile.duration_s * params.current_loop_hz))
+    samples = -(-periods // log_every)
+    return SimCost(periods, periods * int(params.substeps), samples, samples * N_LOG * 8)
+
+
+def check_cost(cost: SimCost) -> None:
+    """Refuse, with what to change, a simulation whose memory or compute is beyond the bounds above."""
+    if cost.log_bytes > MAX_LOG_BYTES:
+        raise ParameterError(
+            f"this simulation would hold {cost.log_bytes / 1e9:.3g} GB of logged samples, more than the"
+            f" {MAX_LOG_BYTES / 1e9:.3g} GB bound; lower --duration or --sample-rate-hz"
+        )
+    if cost.rk4_steps > MAX_RK4_STEPS:
+        raise ParameterError(
+            f"this simulation would take {cost.rk4_steps:.3g} plant steps, more than the {MAX_RK4_STEPS:.0e} bound;"
+            " lower --duration, current_loop_hz or substeps"
+        )
+
+
 def run_profile(profile: Profile, params: SimParams, controller: str | None = None,
-                sample_rate_hz: float = DEFAULT_SAMPLE_RATE_HZ) -> SimOutcome:
+                sample_rate_hz: float = DEFAULT_SAMPLE_RATE_HZ,
+                announce: Callable[[str], None] | None = None) -> SimOutcome:
+    """Simulate and judge; ``announce`` hears one line first when the run will take a while."""
     controller = controller or profile.controller
+    cost = cost_of(profile, params, sample_rate_hz)
+    check_cost(cost)
+    if announce is not None and cost.rk4_steps >= ANNOUNCE_RK4_STEPS:
+        announce(f"simulating {profile.duration_s:g} s: {cost.describe()}")
     sim = Simulation(params, controller, scenario_for(profile), log_every=log_every_for(params, sample_rate_hz))
     start = time.perf_counter()
     result = sim.run(profile.duration_s)

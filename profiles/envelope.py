@@ -74,19 +74,72 @@ class Violation:
 STEP_LIKE = ("step", "multistep")
 
 
-def _grid(profile: Profile) -> np.ndarray:
+MAX_GRID_POINTS = 1_000_000  # the whole run on the fine grid up to here; beyond, the windows below
+WINDOW_POINTS = 100_000
+SAMPLES_PER_PERIOD = 200
+
+
+def grid(profile: Profile) -> tuple[np.ndarray, bool]:
+    """The instants the envelope is evaluated at, and whether they are windows rather than the whole run.
+
+    A short profile is evaluated on a grid of 1/(200 f) over the whole run. A long one (a 1000 Hz
+    sinusoid for a day would be 1.7e10 points) is evaluated only where its peaks can be: the first
+    two periods of a periodic reference, both ends of a chirp's sweep (its rate and acceleration
+    grow with the frequency), each level of a staircase, the step; so the cost is bounded.
+    """
     p = profile.reference.params
     f = max(p.get("frequency_hz", 0.0), p.get("f1_hz", 0.0), p.get("f0_hz", 0.0), 1.0)
-    dt = min(1e-3, 1.0 / (200.0 * f))
-    return np.arange(0.0, profile.duration_s + dt / 2, dt)
+    dt = min(1e-3, 1.0 / (SAMPLES_PER_PERIOD * f))
+    duration = profile.duration_s
+    if duration / dt < MAX_GRID_POINTS:
+        return np.arange(0.0, duration + dt / 2, dt), False
+    pieces = [_window(duration, a, b, period) for a, b, period in _windows(profile)]
+    return np.unique(np.concatenate(pieces)), True
+
+
+def _windows(profile: Profile) -> list[tuple[float, float, float]]:
+    """(start, end, period there) of each stretch where the reference can peak."""
+    p, kind, end = profile.reference.params, profile.reference.kind, profile.duration_s
+    edge = 0.01  # s around an instant where a step-like reference jumps
+    if kind == "step":
+        return [(0.0, edge, edge), (p["start_s"] - edge, p["start_s"] + edge, edge), (end - edge, end, edge)]
+    if kind == "multistep":
+        d = p["dwell_s"]
+        return [(k * d, k * d + edge, edge) for k in range(len(waveforms.MULTISTEP_LEVELS))] + [(end - edge, end, edge)]
+    if kind in ("sinusoid", "triangle"):
+        period = 1.0 / p["frequency_hz"]
+        return [(0.0, 2 * period, period)]
+    f0, f1, sweep = p["f0_hz"], p["f1_hz"], p["sweep_s"]
+    t_end = min(sweep, end)
+    f_end = f0 + (f1 - f0) * t_end / sweep
+    return [(0.0, 2 / f0, 1 / f0), (t_end - 2 / f_end, t_end + 2 / f1, 1 / max(f_end, f1)),
+            (end - 2 / f1, end, 1 / f1)]
+
+
+def _window(duration: float, start: float, stop: float, period: float) -> np.ndarray:
+    start, stop = max(0.0, start), min(duration, stop)
+    dt = max(min(1e-3, period / SAMPLES_PER_PERIOD), (stop - start) / WINDOW_POINTS)
+    return np.arange(start, stop + dt / 2, dt) if stop > start else np.array([start])
 
 
 def predict(profile: Profile, actuator: Actuator) -> Prediction:
-    t = _grid(profile)
+    t, windowed = grid(profile)
     kind, ref_p = profile.reference_code()
     ref = waveforms.reference_trace(kind, ref_p, t)
     load_kind, load_p = profile.load_code()
-    torque_load = waveforms.load_trace(load_kind, load_p, t, ref[:, 0], ref[:, 1])
+    if windowed and profile.load.kind == "sinusoid":
+        # the windows follow the reference, not the load's own clock: take the load at both its extremes
+        lp = profile.load.params
+        return _worst(*(_predict(t, ref, np.full(t.shape, lp["offset_nm"] + s * abs(lp["amplitude_nm"])), actuator)
+                        for s in (1.0, -1.0)))
+    return _predict(t, ref, waveforms.load_trace(load_kind, load_p, t, ref[:, 0], ref[:, 1]), actuator)
+
+
+def _worst(a: Prediction, b: Prediction) -> Prediction:
+    return Prediction(*(max(x, y) for x, y in zip(dataclasses.astuple(a), dataclasses.astuple(b))))
+
+
+def _predict(t: np.ndarray, ref: np.ndarray, torque_load: np.ndarray, actuator: Actuator) -> Prediction:
     a = actuator
     omega_s, accel_s = ref[:, 1], ref[:, 2]
     omega_m = a.gear_ratio * omega_s

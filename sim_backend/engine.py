@@ -45,6 +45,10 @@ LOG_CHANNELS = (
 )
 COL = {name: i for i, name in enumerate(LOG_CHANNELS)}
 N_LOG = len(LOG_CHANNELS)
+# Plant RK4 steps per compiled call: about 10 ms of work here (88 ns a step plus the loops, docs/
+# PERFORMANCE.md), so that a signal waits about that long, well within 100 ms on a loaded machine too
+# (benchmarks/signal_latency.py measures it); the call itself costs microseconds, so chunks are free.
+CHUNK_RK4_STEPS = 100_000
 
 
 @njit(cache=True)
@@ -178,18 +182,39 @@ class Simulation:
         return int(round(duration_s * self.dsp_params.current_loop_hz))
 
     def advance(self, n_periods: int) -> np.ndarray:
-        """Run ``n_periods`` current-loop periods; returns the log, shape (N_LOG, rows), one row per channel."""
+        """Run ``n_periods`` current-loop periods; returns the log, shape (N_LOG, rows), one row per channel.
+
+        The work goes to the compiled kernel in calls of at most CHUNK_RK4_STEPS plant steps, because
+        Python runs signal handlers (Ctrl-C, SIGTERM) and switches threads only between calls.
+        """
         first = self.period_index
         n_rows = len(range(-first % self.log_every, n_periods, self.log_every))
         log = np.empty((N_LOG, n_rows))
-        s = self.scenario
-        rows = _run(
-            self._p, self._m, self._x, self._d, self._c, self._rng, self._ctrl_kind,
-            s.reference_kind, s.reference_params, self.load_kind, self.load_params,
-            first, n_periods, log, self.log_every,
-        )
+        if n_periods <= self.periods_per_call:  # the common case: one call, straight into the log
+            rows = self._call(first, n_periods, log)
+        else:
+            rows = done = 0
+            while done < n_periods:
+                n = min(self.periods_per_call, n_periods - done)
+                part = np.empty((N_LOG, len(range(-(first + done) % self.log_every, n, self.log_every))))
+                got = self._call(first + done, n, part)
+                log[:, rows:rows + got] = part[:, :got]
+                rows += got
+                done += n
         self.period_index += n_periods
         return log[:, :rows]
+
+    @property
+    def periods_per_call(self) -> int:
+        return max(1, CHUNK_RK4_STEPS // int(self.params.substeps))
+
+    def _call(self, k0: int, n_periods: int, log: np.ndarray) -> int:
+        s = self.scenario
+        return _run(
+            self._p, self._m, self._x, self._d, self._c, self._rng, self._ctrl_kind,
+            s.reference_kind, s.reference_params, self.load_kind, self.load_params,
+            k0, n_periods, log, self.log_every,
+        )
 
     def set_load(self, kind: int, params: np.ndarray) -> None:
         """Change the load torque from the next period on (a load simulator that stops or faults)."""

@@ -45,11 +45,15 @@ def check(file: str, config_path, backend, ema_transport, load_transport, assign
     cfg = resolve_config(config_path, backend, ema_transport, load_transport)
     params = SimParams().with_overrides(parse_assignments(assignments))
     prediction, violations = envelope.check(prof, actuator_of(params), cfg.limits)
+    instants, windowed = envelope.grid(prof)
+    where = "windows where the reference can peak" if windowed else "the whole run"
     if as_json:
         click.echo(json.dumps({"profile": prof.name, "prediction": envelope.describe(prediction),
-                               "violations": [v.message() for v in violations], "ok": not violations}))
+                               "violations": [v.message() for v in violations], "ok": not violations,
+                               "grid_points": int(instants.size), "windowed": windowed}))
     else:
         click.echo(f"{prof.name}: valid profile ({prof.duration_s:g} s, {prof.reference.kind}, load {prof.load.kind})")
+        click.echo(f"  envelope evaluated at {instants.size} instants over {where}")
         for key, value in envelope.describe(prediction).items():
             click.echo(f"  predicted {key} = {value:.4g}")
         for v in violations:

@@ -42,7 +42,7 @@ def sim(profile: str, controller: str | None, assignments: tuple[str, ...], dura
     if duration is not None:
         prof = prof.with_duration(duration)
     params = SimParams().with_overrides(parse_assignments(assignments))
-    outcome = run_profile(prof, params, controller, sample_rate_hz)
+    outcome = run_profile(prof, params, controller, sample_rate_hz, announce=lambda text: click.echo(text, err=True))
     if save:
         save = save if save.endswith(".npz") else save + ".npz"  # numpy would append it silently
         try:
