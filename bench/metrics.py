@@ -102,6 +102,8 @@ def fit_sine(t: np.ndarray, y: np.ndarray, frequency_hz: float) -> SineFit:
 def gain_and_phase_lag(t, y, ref, frequency_hz) -> tuple[float, float]:
     """Gain |Y|/|R| and phase lag arg(R) - arg(Y) in degrees, wrapped to (-180, 180]."""
     fy, fr = fit_sine(t, y, frequency_hz), fit_sine(t, ref, frequency_hz)
+    if not fr.amplitude > 0:  # a reference of amplitude 0 (or -0.0) has neither gain nor phase
+        return math.nan, math.nan
     lag = math.degrees(fr.phase_rad - fy.phase_rad)
     lag = (lag + 180.0) % 360.0 - 180.0
     if lag == -180.0:
@@ -155,6 +157,8 @@ def compute(
 ) -> Metrics:
     """All metrics from logged channels (names as sim_backend.engine.LOG_CHANNELS)."""
     t = signals["t_s"]
+    if t.size < 2:
+        raise ValueError(f"expected at least 2 samples to compute metrics, but got {t.size}")
     y = signals["theta_s_rad"]
     ref = signals["theta_s_ref_rad"]
     iq = signals["i_q_a"]
@@ -175,7 +179,8 @@ def compute(
         t_step = reference_params.get("start_s", 0.0)
         y0 = reference_params.get("offset_rad", 0.0)
         target = y0 + reference_params["amplitude_rad"]
-        info = step_info(t, y, y0, target, t_step)
+        # a step of amplitude 0 is a hold: it has no rise, overshoot or settling, but it has a steady state
+        info = step_info(t, y, y0, target, t_step) if target != y0 else StepInfo(math.nan, math.nan, math.nan)
         hold = t >= t[-1] - HOLD_FRACTION * duration
         err = y[hold] - target
         return Metrics(

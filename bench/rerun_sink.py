@@ -60,6 +60,8 @@ def parse_mode(spec: str) -> tuple[str, str | None]:
         raise BenchError(f"expected --rerun one of spawn, serve[:PORT], connect:URL, save:FILE.rrd, off, but got '{spec}'")
     if mode in ("connect", "save") and not target:
         raise BenchError(f"--rerun {mode} needs a target: {mode}:{'URL' if mode == 'connect' else 'FILE.rrd'}")
+    if mode == "serve" and target and not (target.isascii() and target.isdigit() and 1 <= int(target) <= 65535):
+        raise BenchError(f"expected --rerun serve:PORT with a port in 1..65535, but got '{target}'")
     return mode, target or None
 
 

@@ -119,6 +119,11 @@ def cost_of(profile: Profile, params: SimParams, sample_rate_hz: float) -> SimCo
 
 def check_cost(cost: SimCost) -> None:
     """Refuse, with what to change, a simulation whose memory or compute is beyond the bounds above."""
+    if cost.samples < 2:  # nothing to judge: a run without samples must not pass
+        raise ParameterError(
+            f"this simulation would log {cost.samples} sample(s), and the metrics need at least 2;"
+            " raise --duration or --sample-rate-hz"
+        )
     if cost.log_bytes > MAX_LOG_BYTES:
         raise ParameterError(
             f"this simulation would hold {cost.log_bytes / 1e9:.3g} GB of logged samples, more than the"

@@ -145,3 +145,32 @@ def test_export_csv_holds_the_telemetry(step_pid, tmp_path):
     assert len(rows) == run.ema["t_s"].size
     np.testing.assert_allclose([float(r["theta_s_rad"]) for r in rows], run.ema["theta_s_rad"])
     assert "load_torque_meas_nm" in rows[0]
+
+
+def _one_line(res, *words):
+    assert res.exit_code == 2, (res.exit_code, res.output)
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), res.output
+    for word in words:
+        assert word in lines[0], lines[0]
+
+
+@pytest.mark.parametrize("fmt", ["csv", "blf", "asc"])
+def test_export_to_a_full_disk_is_one_line(step_pid, fmt):
+    # /dev/full answers every write with ENOSPC, as a full disk does
+    res = CliRunner().invoke(cli, ["export", step_pid, "--format", fmt, "-o", "/dev/full"], env=ENV)
+    _one_line(res, "cannot write '/dev/full'", "No space left on device", "-o")
+
+
+def test_report_and_compare_to_a_place_that_cannot_be_written_are_one_line(step_pid, step_smc, tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    res = CliRunner().invoke(cli, ["report", step_pid, "--out", str(blocker / "sub")], env=ENV)
+    _one_line(res, "cannot write", "--out")
+    res = CliRunner().invoke(cli, ["compare", step_pid, step_smc, "--out", str(blocker / "sub")], env=ENV)
+    _one_line(res, "cannot write", "--out")
+
+
+def test_recover_to_a_full_disk_is_one_line(step_pid):
+    res = CliRunner().invoke(cli, ["recover", step_pid, "-o", "/dev/full"], env=ENV)
+    _one_line(res, "No space left on device")

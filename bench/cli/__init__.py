@@ -27,6 +27,14 @@ class BenchGroup(click.Group):
                 raise
             click.echo(f"error: {err}", err=True)
             ctx.exit(EXIT_BAD_INPUT)
+        except OSError as err:
+            # the last net: a file the operating system would not read or write (a read-only folder, a
+            # full disk) is the OS's reason in one line, never a traceback; commands say more where they can
+            if ctx.obj is not None and ctx.obj.debug:
+                raise
+            where = f"'{err.filename}': " if err.filename else ""
+            click.echo(f"error: {where}{err.strerror or err}", err=True)
+            ctx.exit(EXIT_BAD_INPUT)
 
 
 @click.group(cls=BenchGroup, context_settings={"help_option_names": ["-h", "--help"]})

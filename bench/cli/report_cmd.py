@@ -23,6 +23,12 @@ def _fmt(v) -> str:
     return "n/a" if v is None else f"{v:.4g}"
 
 
+def _cannot_write(err: OSError, where: Path | str, option: str) -> BenchError:
+    """A write that failed (read-only folder, full disk, ...) as one line saying what to do."""
+    name = err.filename or where
+    return BenchError(f"cannot write '{name}': {err.strerror or err}; give a writable place with {option}")
+
+
 @click.command()
 @click.argument("path", type=click.Path(dir_okay=False))
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
@@ -38,7 +44,11 @@ def report(path: str, out_dir: str | None, as_json: bool) -> None:
 
     run = load_run(path)
     rep = build_report(run)
-    pngs, page = write_report(rep, Path(out_dir) if out_dir else Path(path).parent)
+    folder = Path(out_dir) if out_dir else Path(path).parent
+    try:
+        pngs, page = write_report(rep, folder)
+    except OSError as err:
+        raise _cannot_write(err, folder, "--out") from err
     extra = {}
     if rep.backlash is not None:
         extra["backlash_width_motor_rad"] = rep.backlash.width_motor_rad
@@ -77,7 +87,10 @@ def compare(paths: tuple[str, ...], out_dir: str, as_json: bool) -> None:
     if len(paths) < 2:
         raise BenchError("expected at least two run logs to compare")
     cmp = build_comparison([load_run(p) for p in paths])
-    pngs, page = write_comparison(cmp, Path(out_dir))
+    try:
+        pngs, page = write_comparison(cmp, Path(out_dir))
+    except OSError as err:
+        raise _cannot_write(err, out_dir, "--out") from err
     if as_json:
         click.echo(json.dumps({"runs": list(paths), "html": str(page), "figures": [str(p) for p in pngs],
                                "metrics": {n: {"values": v, "deltas": d} for n, v, d in cmp.rows()}}))
@@ -108,12 +121,25 @@ def export(path: str, fmt: str, output: str | None) -> None:
 
     out = Path(output) if output else Path(path).with_suffix(f".{fmt}")
     if fmt == "csv":
-        n = _export_csv(mcaplog.read(path, topics={"/ema/telemetry", "/load_sim/telemetry"}), out)
+        log = mcaplog.read(path, topics={"/ema/telemetry", "/load_sim/telemetry"})
+        try:
+            n = _export_csv(log, out)
+        except OSError as err:
+            raise _cannot_write(err, out, "-o") from err
         click.echo(f"{out}: {n} samples")
         return
+    log = mcaplog.read(path, topics={"/frames"})
+    try:
+        n, buses = _export_frames(log, out, fmt)
+    except OSError as err:
+        raise _cannot_write(err, out, "-o") from err
+    channels = ", ".join(f"{i} = {b}" for b, i in buses.items())
+    click.echo(f"{out}: {n} frames (channels: {channels})")
+
+
+def _export_frames(log, out: Path, fmt: str) -> tuple[int, dict[str, int]]:
     import can
 
-    log = mcaplog.read(path, topics={"/frames"})
     buses: dict[str, int] = {}
     writer = can.BLFWriter(str(out)) if fmt == "blf" else can.ASCWriter(str(out))
     n = 0
@@ -125,8 +151,7 @@ def export(path: str, fmt: str, output: str | None) -> None:
             n += 1
     finally:
         writer.stop()
-    channels = ", ".join(f"{i} = {b}" for b, i in buses.items())
-    click.echo(f"{out}: {n} frames (channels: {channels})")
+    return n, buses
 
 
 def _export_csv(log, out: Path) -> int:
