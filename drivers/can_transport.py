@@ -2,7 +2,8 @@
 
 The interface, channel, bitrate and FD mode come from configuration and are passed to ``can.Bus``
 untouched, so every interface python-can supports works. Error frames and bus-state changes become
-transport events.
+transport events. A frame with a 29-bit ID the catalogue does not define is another node's business
+(a 29-bit 0x190 is not EMA_STATUS): it is counted in ``ignored_frames`` and never passed on.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from typing import Any
 
 import can
 
+from . import catalogue
 from .errors import TransportError
 from .transport import Frame, Transport
 
@@ -84,6 +86,8 @@ class CanTransport(Transport):
         self.bus = bus
         self._state = None
         self._next_state_poll = 0.0
+        self._extended_ids = catalogue.extended_ids()
+        self.ignored_frames = 0  # extended-ID frames the catalogue does not define
 
     def _send(self, arbitration_id: int, data: bytes) -> None:
         msg = _new_message(_WireMessage)  # the fields, without Message.__init__'s checks (the codec made them)
@@ -120,6 +124,9 @@ class CanTransport(Transport):
             self._report("error_frame", f"id 0x{msg.arbitration_id:X} data {bytes(msg.data).hex()}")
             return None
         if msg.is_remote_frame:
+            return None
+        if msg.is_extended_id and msg.arbitration_id not in self._extended_ids:
+            self.ignored_frames += 1
             return None
         return Frame(msg.arbitration_id, bytes(msg.data), int(msg.timestamp * 1e9), True)
 

@@ -71,3 +71,15 @@ def message_name(node: int, suffix: str) -> str:
 
 def frame_id(name: str) -> int:
     return database().get_message_by_name(name).frame_id
+
+
+@functools.cache
+def frame_lengths() -> dict[int, int]:
+    """11-bit frame ID -> the data length its message defines: what a receiver accepts, and nothing else."""
+    return {m.frame_id: m.length for m in database().messages if not m.is_extended_frame}
+
+
+@functools.cache
+def extended_ids() -> frozenset[int]:
+    """The 29-bit frame IDs the catalogue defines (none today): a CAN receiver ignores every other one."""
+    return frozenset(m.frame_id for m in database().messages if m.is_extended_frame)

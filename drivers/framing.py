@@ -3,19 +3,26 @@
 Inside the envelope: the 11-bit frame ID (2 bytes, little-endian), the 0-8 data bytes of the CAN
 message of the same ID, and a CRC-16/CCITT-FALSE (``binascii.crc_hqx``, initial value 0xFFFF)
 of those bytes, little-endian. The zero byte never occurs inside a COBS-encoded frame, so a
-receiver that joins mid-stream, or meets garbage, resynchronises at the next zero.
+receiver that joins mid-stream, or meets garbage, resynchronises at the next zero. A receiver
+passes on only frames whose ID and length the message catalogue defines: a packet that is not
+one of them is a framing error, even when its CRC holds.
 """
 
 from __future__ import annotations
 
 import binascii
+import collections
+from collections.abc import Mapping
 
 from cobs import cobs
+
+from . import catalogue
 
 DELIMITER = b"\x00"
 MAX_DATA = 8
 CRC_INIT = 0xFFFF
 _MAX_ENCODED = 2 + MAX_DATA + 2 + 2  # id, data, crc, and COBS's overhead byte (plus slack)
+MAX_ERROR_RECORDS = 256  # kept between two ``take_errors``; every error is counted, however many
 
 
 def crc16(payload: bytes) -> int:
@@ -29,13 +36,18 @@ def encode_frame(arbitration_id: int, data: bytes) -> bytes:
 
 
 class Deframer:
-    """Bytes in, (id, data) frames out; counts what it had to throw away."""
+    """Bytes in, (id, data) frames out; counts what it had to throw away.
 
-    def __init__(self) -> None:
+    ``lengths``: frame ID -> data length of every frame to accept (default: the message catalogue's).
+    """
+
+    def __init__(self, lengths: Mapping[int, int] | None = None) -> None:
         self._buffer = bytearray()
+        self._lengths = catalogue.frame_lengths() if lengths is None else dict(lengths)
         self.crc_errors = 0
         self.framing_errors = 0
-        self.errors: list[tuple[str, str]] = []  # (kind, detail) since the last ``take_errors``
+        # (kind, detail) since the last ``take_errors``: the latest MAX_ERROR_RECORDS (the counts hold all)
+        self.errors: collections.deque[tuple[str, str]] = collections.deque(maxlen=MAX_ERROR_RECORDS)
 
     def feed(self, chunk: bytes) -> list[tuple[int, bytes]]:
         self._buffer += chunk
@@ -47,23 +59,26 @@ class Deframer:
         *packets, rest = self._buffer.split(DELIMITER)
         self._buffer = bytearray(rest)
         frames = []
-        decode, crc_of, append = cobs.decode, binascii.crc_hqx, frames.append
+        decode, crc_of, append, length_of = cobs.decode, binascii.crc_hqx, frames.append, self._lengths.get
         for packet in packets:
             if not packet:
                 continue  # back-to-back delimiters: an idle line or a resync marker
-            try:  # the fast path: a whole, good frame
+            try:  # the fast path: a whole, good frame of an ID and length the catalogue defines
                 body = decode(packet)
-                if len(body) >= 4 and crc_of(body[:-2], CRC_INIT) == int.from_bytes(body[-2:], "little") \
-                        and body[1] < 8 and len(packet) <= _MAX_ENCODED:
+                if len(packet) <= _MAX_ENCODED and len(body) >= 4 and length_of(body[0] | body[1] << 8) == len(body) - 4 \
+                        and crc_of(body[:-2], CRC_INIT) == int.from_bytes(body[-2:], "little"):
                     append((body[0] | body[1] << 8, body[2:-2]))
                     continue
             except cobs.DecodeError:
                 pass
-            self._unpack(bytes(packet))  # says what was wrong with it
+            frame = self._unpack(bytes(packet))  # says what was wrong with it
+            if frame is not None:  # the slow path's checks are the fast path's: not reached, but never lost
+                append(frame)
         return frames
 
     def take_errors(self) -> list[tuple[str, str]]:
-        errors, self.errors = self.errors, []
+        errors = list(self.errors)
+        self.errors.clear()
         return errors
 
     def _unpack(self, packet: bytes) -> tuple[int, bytes] | None:
@@ -83,6 +98,12 @@ class Deframer:
         arbitration_id = int.from_bytes(payload[:2], "little")
         if arbitration_id > 0x7FF:
             return self._error("framing_error", f"frame ID 0x{arbitration_id:X} is not an 11-bit ID")
+        expected = self._lengths.get(arbitration_id)
+        if expected is None:
+            return self._error("framing_error", f"frame ID 0x{arbitration_id:X} is not in the message catalogue")
+        if expected != len(payload) - 2:
+            return self._error("framing_error", f"frame 0x{arbitration_id:X} with {len(payload) - 2} data bytes;"
+                                                f" the catalogue defines {expected}")
         return arbitration_id, payload[2:]
 
     def _error(self, kind: str, detail: str) -> None:

@@ -90,7 +90,11 @@ def test_parameter_tables_cover_every_dsp_parameter():
 
 # --- the serial envelope
 
-@given(st.lists(st.tuples(st.integers(0, 0x7FF), st.binary(max_size=8)), max_size=20), st.integers(1, 40))
+CATALOGUE_FRAMES = st.sampled_from(sorted(catalogue.frame_lengths().items())).flatmap(
+    lambda item: st.tuples(st.just(item[0]), st.binary(min_size=item[1], max_size=item[1])))
+
+
+@given(st.lists(CATALOGUE_FRAMES, max_size=20), st.integers(1, 40))
 def test_frames_survive_any_chunking(frames, chunk):
     stream = b"".join(encode_frame(i, d) for i, d in frames)
     deframer = Deframer()
@@ -106,8 +110,8 @@ def test_garbage_never_raises_and_the_link_resynchronises(garbage):
     deframer = Deframer()
     deframer.feed(garbage)
     # after garbage, the first delimiter ends the damaged packet; the frame after it is whole
-    out = deframer.feed(b"\x00" + encode_frame(0x110, b"\x01\x02"))
-    assert out == [(0x110, b"\x01\x02")]
+    out = deframer.feed(b"\x00" + encode_frame(0x110, bytes(range(8))))
+    assert out == [(0x110, bytes(range(8)))]
 
 
 def test_a_flipped_bit_is_a_crc_error_and_costs_one_frame():
@@ -122,7 +126,11 @@ def test_a_flipped_bit_is_a_crc_error_and_costs_one_frame():
 
 def test_random_corruption_is_counted_not_crashed():
     rng = random.Random(7)
-    frames = [encode_frame(rng.randrange(0x800), bytes(rng.randrange(256) for _ in range(8))) for _ in range(2000)]
+    ids = sorted(catalogue.frame_lengths())
+    frames = []
+    for _ in range(2000):
+        fid = rng.choice(ids)
+        frames.append(encode_frame(fid, bytes(rng.randrange(256) for _ in range(catalogue.frame_lengths()[fid]))))
     stream = bytearray(b"".join(frames))
     for _ in range(100):
         stream[rng.randrange(len(stream))] ^= 1 << rng.randrange(8)
@@ -131,6 +139,31 @@ def test_random_corruption_is_counted_not_crashed():
     lost = len(frames) - len(out)
     assert 0 < lost <= 200  # each flipped bit costs at most two frames (a flipped delimiter joins two)
     assert deframer.crc_errors + deframer.framing_errors >= lost // 2
+
+
+@pytest.mark.parametrize("fid, n, why", [
+    (0x190, 9, "with 9 data bytes; the catalogue defines 8"),  # 14 encoded bytes: under the packet bound
+    (0x110, 2, "with 2 data bytes; the catalogue defines 8"),
+    (0x020, 0, "with 0 data bytes; the catalogue defines 2"),
+    (0x333, 8, "0x333 is not in the message catalogue"),
+])
+def test_a_frame_the_catalogue_does_not_define_is_a_framing_error_though_its_crc_holds(fid, n, why):
+    deframer = Deframer()
+    good = encode_frame(0x190, bytes(8))
+    assert deframer.feed(encode_frame(fid, bytes(range(n))) + good) == [(0x190, bytes(8))]
+    assert (deframer.crc_errors, deframer.framing_errors) == (0, 1)
+    ((kind, detail),) = deframer.take_errors()
+    assert kind == "framing_error" and why in detail
+
+
+def test_error_records_are_bounded_and_every_error_counted():
+    from drivers.framing import MAX_ERROR_RECORDS
+
+    deframer = Deframer()
+    bad = encode_frame(0x110, bytes(3))
+    deframer.feed(bad * (3 * MAX_ERROR_RECORDS))
+    assert deframer.framing_errors == 3 * MAX_ERROR_RECORDS
+    assert len(deframer.take_errors()) == MAX_ERROR_RECORDS and deframer.take_errors() == []
 
 
 # --- the sample assembler

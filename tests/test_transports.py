@@ -63,6 +63,39 @@ def test_error_frames_and_bus_off_are_events_not_crashes():
     t.shutdown()
 
 
+class ScriptedBus(can.BusABC):
+    """A python-can bus that delivers the given messages, then stays quiet."""
+
+    def __init__(self, messages, **kwargs):
+        super().__init__(channel="scripted", **kwargs)
+        self.queue = list(messages)
+
+    def _recv_internal(self, timeout):
+        if self.queue:
+            return self.queue.pop(0), False
+        time.sleep(min(timeout or 0.0, 0.01))
+        return None, False
+
+    def send(self, msg, timeout=None):
+        pass
+
+
+def test_extended_ids_the_catalogue_does_not_define_are_ignored_and_counted():
+    status = default_codec()["EMA_STATUS"]
+    data = bytes(8)
+    t = CanTransport(bus=ScriptedBus([
+        can.Message(arbitration_id=status.frame_id, data=data, is_extended_id=True),  # a 29-bit 0x190
+        can.Message(arbitration_id=0x1ABCDEF, data=data, is_extended_id=True),
+        can.Message(arbitration_id=status.frame_id, data=data, is_extended_id=False),  # the real EMA_STATUS
+    ]))
+    try:
+        frames = [t.recv(0.3), t.recv(0.2)]
+        assert frames[0].arbitration_id == status.frame_id and frames[1] is None
+        assert t.ignored_frames == 2 and not t.event_counts
+    finally:
+        t.shutdown()
+
+
 def test_serial_transport_counts_garbage_and_keeps_good_frames():
     port = open_pty()
     host = SerialTransport(port.slave_path)
