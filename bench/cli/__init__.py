@@ -11,6 +11,11 @@ from ..errors import USER_ERRORS
 EXIT_PASSED, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_ABORTED = 0, 1, 2, 3
 
 
+def one_line(text: str) -> str:
+    """``text`` with every character that could break or reorder the line escaped (a user's bytes echoed back)."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 class Context:
     def __init__(self, debug: bool):
         self.debug = debug
@@ -25,7 +30,12 @@ class BenchGroup(click.Group):
         except USER_ERRORS as err:
             if ctx.obj is not None and ctx.obj.debug:
                 raise
-            click.echo(f"error: {err}", err=True)
+            click.echo(f"error: {one_line(str(err))}", err=True)
+            ctx.exit(EXIT_BAD_INPUT)
+        except click.UsageError as err:  # click's own four-line usage message, as one line
+            where = err.ctx.command_path if err.ctx is not None else ctx.command_path
+            message = " ".join(err.format_message().split())
+            click.echo(f"error: {one_line(message)} (see '{where} --help')", err=True)
             ctx.exit(EXIT_BAD_INPUT)
         except OSError as err:
             # the last net: a file the operating system would not read or write (a read-only folder, a
@@ -33,7 +43,7 @@ class BenchGroup(click.Group):
             if ctx.obj is not None and ctx.obj.debug:
                 raise
             where = f"'{err.filename}': " if err.filename else ""
-            click.echo(f"error: {where}{err.strerror or err}", err=True)
+            click.echo(f"error: {one_line(where + str(err.strerror or err))}", err=True)
             ctx.exit(EXIT_BAD_INPUT)
 
 
