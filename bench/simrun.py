@@ -136,6 +136,25 @@ def check_cost(cost: SimCost) -> None:
         )
 
 
+LOAD_STEP_STABLE = 1.0  # |λ·h| for a spring or damper load, held over each plant step rather than inside RK4
+
+
+def check_load_step(profile: Profile, params: SimParams) -> None:
+    """Refuse a spring or damper load too stiff for the plant step: it would make the simulation diverge."""
+    p = profile.load.params
+    rate = 0.0
+    if profile.load.kind == "spring":
+        rate = math.sqrt(abs(p["stiffness_nm_per_rad"]) / params.j_flap_kgm2)
+    elif profile.load.kind == "damper":
+        rate = p["damping_nms_per_rad"] / params.j_flap_kgm2
+    if rate * params.plant_step_s > LOAD_STEP_STABLE:
+        raise ParameterError(
+            f"the {profile.load.kind} load is too stiff for the plant step {params.plant_step_s * 1e6:.3g} µs on a flap"
+            f" of {params.j_flap_kgm2:g} kg·m² (|λ|·h = {rate * params.plant_step_s:.3g} > {LOAD_STEP_STABLE});"
+            f" raise substeps or current_loop_hz, or soften the load"
+        )
+
+
 def run_profile(profile: Profile, params: SimParams, controller: str | None = None,
                 sample_rate_hz: float = DEFAULT_SAMPLE_RATE_HZ,
                 announce: Callable[[str], None] | None = None) -> SimOutcome:
@@ -143,6 +162,7 @@ def run_profile(profile: Profile, params: SimParams, controller: str | None = No
     controller = controller or profile.controller
     cost = cost_of(profile, params, sample_rate_hz)
     check_cost(cost)
+    check_load_step(profile, params)
     if announce is not None and cost.rk4_steps >= ANNOUNCE_RK4_STEPS:
         announce(f"simulating {profile.duration_s:g} s: {cost.describe()}")
     sim = Simulation(params, controller, scenario_for(profile), log_every=log_every_for(params, sample_rate_hz))

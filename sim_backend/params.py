@@ -63,6 +63,8 @@ def _p(default, unit: str, doc: str, group: str, choices: tuple[str, ...] | None
     return field(default=default, metadata=meta)
 
 
+RK4_STABLE = 2.5  # |λ·h| the plant's RK4 step may reach: its stability region ends at 2.78 (real axis)
+
 # Option values of the string parameters, in the order of their integer code in the kernel.
 DERIVATIVE_SCHEMES = ("model", "command_filter", "difference")
 VIRTUAL_CONTROLS = ("paper", "inverse")
@@ -87,7 +89,7 @@ class SimParams:
     alpha_rad: float = _p(0.02, "rad", "half backlash width alpha at the motor side (2·alpha = 0.04 rad)", "plant", bounds=_r(0, 1))
     gear_damping_nms_per_rad: float = _p(
         0.0, "N·m·s/rad", "contact damping of the gear mesh (not in the paper; 0 = the paper's eq. (3))", "plant",
-        dsp=False, bounds=_r(0, 1e4),
+        dsp=False, bounds=_r(0, 1000),
     )
     # --- inverter and drive limits
     v_dc_v: float = _p(270.0, "V", "DC-link voltage; the averaged inverter limits |u_dq| to V_dc/sqrt(3)", "inverter", bounds=_r(1, 2000))
@@ -252,6 +254,30 @@ class SimParams:
                 f"position_loop_hz must divide current_loop_hz, but got {self.position_loop_hz!r}"
                 f" for current_loop_hz {self.current_loop_hz!r}"
             )
+
+        self._check_integration_step()
+
+    @property
+    def plant_step_s(self) -> float:
+        return 1.0 / (self.current_loop_hz * self.substeps)
+
+    def _check_integration_step(self) -> None:
+        """Refuse a plant the fixed RK4 step cannot integrate: it would blow up to inf and NaN.
+
+        Each value may be within its range and the combination still too stiff (k_T = 1e7 N·m/rad at
+        20 µs): the largest eigenvalue of the plant's linear part times the step must stay inside
+        RK4's stability region (|λh| < 2.78 on the real axis, 2.83 on the imaginary), with a margin.
+        """
+        inv = 1.0 / self.j_motor_kgm2 + self.gear_ratio**2 / self.j_flap_kgm2  # 1/inertia of the gear mode
+        mechanical = (math.sqrt(self.k_t_nm_per_rad * inv) + self.gear_damping_nms_per_rad * inv
+                      + self.b_motor_nms_per_rad / self.j_motor_kgm2 + self.b_flap_nms_per_rad / self.j_flap_kgm2)
+        for what, rate in (("the gear mesh (k_t, damping, inertias)", mechanical), ("the winding (R/L)", self.r_ohm / self.l_h)):
+            if rate * self.plant_step_s > RK4_STABLE:
+                raise ParameterError(
+                    f"the plant step {self.plant_step_s * 1e6:.3g} µs is too long for {what}:"
+                    f" |λ|·h = {rate * self.plant_step_s:.3g} > {RK4_STABLE} (RK4 would diverge); it needs"
+                    f" current_loop_hz × substeps >= {math.ceil(rate / RK4_STABLE):.3g} steps/s (at most 1e+07)"
+                )
 
     @classmethod
     def bounds(cls, name: str) -> Range | None:

@@ -69,6 +69,9 @@ def test_the_issue_s_values_are_refused(text):
                 SimParams().with_overrides({name: text})
 
 
+FASTEST = {"current_loop_hz": 100_000.0, "position_loop_hz": 10_000.0, "substeps": 100.0}
+
+
 def _with(name: str, value: float) -> SimParams:
     # the loop rates constrain each other: move the partner so that the edge value alone is tested
     changes = {name: value}
@@ -76,4 +79,30 @@ def _with(name: str, value: float) -> SimParams:
         changes["position_loop_hz"] = value / 10 if value >= 1000 else value
     elif name == "position_loop_hz":
         changes["current_loop_hz"] = value * 10 if value * 10 <= 100_000 else value
-    return SimParams().with_overrides(changes)
+    try:
+        return SimParams().with_overrides(changes)
+    except ParameterError as err:
+        if "plant step" not in str(err):
+            raise
+    # a stiff edge needs a finer plant step: every range's edge must be integrable at the finest one
+    return SimParams().with_overrides({**FASTEST, **changes})
+
+
+@pytest.mark.parametrize("changes", [{"k_t_nm_per_rad": 1e7}, {"r_ohm": 1000, "l_h": 1e-7},
+                                     {"gear_damping_nms_per_rad": 1000}, {"j_flap_kgm2": 1e-6}])
+def test_a_plant_too_stiff_for_the_step_is_refused_and_a_finer_step_accepts_it(changes):
+    with pytest.raises(ParameterError, match=r"plant step 20 µs is too long .*RK4 would diverge"):
+        SimParams().with_overrides(changes)
+    if "l_h" not in changes:  # R/L = 1e10 /s is beyond any step the ranges allow
+        SimParams().with_overrides({**FASTEST, **changes})
+
+
+def test_a_stiff_plant_that_is_accepted_stays_finite():
+    import numpy as np
+
+    from bench.simrun import run_profile
+    from profiles import model
+
+    params = SimParams().with_overrides({"k_t_nm_per_rad": 1e6})  # |λ|·h = 1.5: inside the region
+    result = run_profile(model.load("step").with_duration(0.2), params).result
+    assert all(np.isfinite(v).all() for v in result.data.values())

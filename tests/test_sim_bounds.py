@@ -89,3 +89,16 @@ def test_a_long_simulation_is_announced():
     with pytest.raises(KeyboardInterrupt):  # announced first, then stopped: the announcement is what is tested
         run_profile(profile, params, announce=lambda text: (heard.append(text), signal.raise_signal(signal.SIGINT)))
     assert len(heard) == 1 and "1e+08 plant steps" in heard[0]
+
+
+@pytest.mark.parametrize("load, j_flap", [({"kind": "damper", "damping_nms_per_rad": 1e4}, "0.01"),
+                                          ({"kind": "spring", "stiffness_nm_per_rad": -1e6}, "1e-4")])
+def test_a_load_too_stiff_for_the_plant_step_is_refused(load, j_flap):
+    from bench.simrun import check_load_step
+
+    profile = model.from_dict({"name": "stiff", "duration_s": 0.1, "load": load,
+                               "reference": {"kind": "step", "amplitude_rad": 0.1}})
+    with pytest.raises(ParameterError, match="load is too stiff for the plant step"):
+        run_profile(profile, SimParams().with_overrides({"j_flap_kgm2": j_flap}))
+    check_load_step(profile, SimParams().with_overrides({"j_flap_kgm2": j_flap, "substeps": "100",
+                                                         "current_loop_hz": "100000", "position_loop_hz": "10000"}))

@@ -20,6 +20,7 @@ from sim_backend.params import SimParams, parse_assignments
 
 from ..config import BenchConfig, load_config
 from ..errors import BenchError
+from ..simrun import check_load_step
 from . import EXIT_ABORTED, EXIT_FAILED, EXIT_PASSED
 from .options import transport_options
 
@@ -116,6 +117,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
     params = SimParams().with_overrides(parse_assignments(assignments))
     if force_envelope and not config.simulation:
         raise BenchError("--force-envelope is for the simulation backend only; on the bench the envelope is the law")
+    if config.simulation:
+        check_load_step(prof, params)
 
     from ..rerun_sink import parse_mode
 
