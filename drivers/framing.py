@@ -44,6 +44,11 @@ class Deframer:
     def __init__(self, lengths: Mapping[int, int] | None = None) -> None:
         self._buffer = bytearray()
         self._lengths = catalogue.frame_lengths() if lengths is None else dict(lengths)
+        # the fast path's check: a list indexed by the 11-bit ID holding id + data + crc bytes (0: unknown)
+        self._body_length = [0] * 0x800
+        for frame_id, n in self._lengths.items():
+            if 0 <= frame_id < 0x800:
+                self._body_length[frame_id] = n + 4
         self.crc_errors = 0
         self.framing_errors = 0
         # (kind, detail) since the last ``take_errors``: the latest MAX_ERROR_RECORDS (the counts hold all)
@@ -59,13 +64,14 @@ class Deframer:
         *packets, rest = self._buffer.split(DELIMITER)
         self._buffer = bytearray(rest)
         frames = []
-        decode, crc_of, append, length_of = cobs.decode, binascii.crc_hqx, frames.append, self._lengths.get
+        decode, crc_of, append, body_length = cobs.decode, binascii.crc_hqx, frames.append, self._body_length
         for packet in packets:
             if not packet:
                 continue  # back-to-back delimiters: an idle line or a resync marker
             try:  # the fast path: a whole, good frame of an ID and length the catalogue defines
                 body = decode(packet)
-                if len(packet) <= _MAX_ENCODED and len(body) >= 4 and length_of(body[0] | body[1] << 8) == len(body) - 4 \
+                if len(packet) <= _MAX_ENCODED and len(body) >= 4 and body[1] < 8 \
+                        and body_length[body[0] | body[1] << 8] == len(body) \
                         and crc_of(body[:-2], CRC_INIT) == int.from_bytes(body[-2:], "little"):
                     append((body[0] | body[1] << 8, body[2:-2]))
                     continue
