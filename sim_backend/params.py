@@ -12,43 +12,8 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
-import numpy as np
-
+from .bounds import Range, f32 as _f32, closed as _r
 from .errors import ParameterError
-
-
-@dataclass(frozen=True)
-class Range:
-    """The values a numeric parameter may take: a closed interval, optionally of whole numbers only.
-
-    Bounded on purpose: a value outside is refused before anything runs, so that no parameter can
-    overflow the wire's float32, put a NaN into the plant, or make one compiled call last for hours.
-    """
-
-    lo: float
-    hi: float
-    integer: bool = False
-
-    def contains(self, value: float) -> bool:
-        if not math.isfinite(value):
-            return False
-        # the ends as the DSP's float32 holds them count as inside: a value at an end survives the rounding
-        lo, hi = min(self.lo, _f32(self.lo)), max(self.hi, _f32(self.hi))
-        if not lo <= value <= hi:
-            return False
-        return not self.integer or value == math.floor(value)
-
-    def describe(self, unit: str = "") -> str:
-        """``in [0, 1e+06] 1/s`` or ``a whole number in [1, 100]``."""
-        text = f"in [{self.lo:g}, {self.hi:g}]"
-        if unit and unit != "-":
-            text += f" {unit}"
-        return ("a whole number " if self.integer else "") + text
-
-
-def _r(lo: float, hi: float, *, integer: bool = False) -> Range:
-    # closed intervals only: an open end at 0 or 1 would round onto the end itself in the DSP's float32
-    return Range(float(lo), float(hi), integer)
 
 
 def _p(default, unit: str, doc: str, group: str, choices: tuple[str, ...] | None = None, dsp: bool = True,
@@ -84,37 +49,72 @@ class SimParams:
     b_flap_nms_per_rad: float = _p(0.12, "N·m·s/rad", "flap viscous friction B_s", "plant", bounds=_r(0, 1e5))
     gear_ratio: float = _p(30.0, "-", "gear reduction ratio eta", "plant", bounds=_r(1, 1000))
     k_t_nm_per_rad: float = _p(
-        160.0, "N·m/rad", "gear stiffness k_T at the motor side (Table 1 prints N·m/rad/s: a typo)", "plant", bounds=_r(1e-3, 1e7),
+        160.0, "N·m/rad", "gear stiffness k_T at the motor side (Table 1 prints N·m/rad/s: a typo)", "plant",
+        bounds=_r(1e-3, 1e7),
     )
-    alpha_rad: float = _p(0.02, "rad", "half backlash width alpha at the motor side (2·alpha = 0.04 rad)", "plant", bounds=_r(0, 1))
+    alpha_rad: float = _p(
+        0.02, "rad", "half backlash width alpha at the motor side (2·alpha = 0.04 rad)", "plant",
+        bounds=_r(0, 1),
+    )
     gear_damping_nms_per_rad: float = _p(
         0.0, "N·m·s/rad", "contact damping of the gear mesh (not in the paper; 0 = the paper's eq. (3))", "plant",
         dsp=False, bounds=_r(0, 1000),
     )
     # --- inverter and drive limits
-    v_dc_v: float = _p(270.0, "V", "DC-link voltage; the averaged inverter limits |u_dq| to V_dc/sqrt(3)", "inverter", bounds=_r(1, 2000))
+    v_dc_v: float = _p(
+        270.0, "V", "DC-link voltage; the averaged inverter limits |u_dq| to V_dc/sqrt(3)", "inverter",
+        bounds=_r(1, 2000),
+    )
     i_max_a: float = _p(
-        13.0, "A", "current limit on i_q*: 3x the rated current 4.38 A (4.7 N·m / 1.5·p·phi_f)", "inverter", bounds=_r(0.01, 1000),
+        13.0, "A", "current limit on i_q*: 3x the rated current 4.38 A (4.7 N·m / 1.5·p·phi_f)", "inverter",
+        bounds=_r(0.01, 1000),
     )
     # --- sensors as the DSP sees them
-    enc_motor_counts: float = _p(16384.0, "counts/rev", "motor encoder: 4096 lines x4 on the DSP's eQEP", "sensors", dsp=False, bounds=_r(4, 2**31, integer=True))
-    enc_flap_counts: float = _p(131072.0, "counts/rev", "flap encoder: 17-bit absolute", "sensors", dsp=False, bounds=_r(4, 2**31, integer=True))
-    current_lsb_a: float = _p(0.01, "A", "current ADC resolution (12 bit over ±20 A)", "sensors", dsp=False, bounds=_r(1e-6, 10))
-    current_noise_a: float = _p(0.0, "A", "standard deviation of white noise on the sampled currents", "sensors", dsp=False, bounds=_r(0, 100))
-    noise_seed: float = _p(1.0, "-", "seed of the sensor-noise generator (runs are deterministic)", "sensors", dsp=False, bounds=_r(0, 2**32 - 1, integer=True))
+    enc_motor_counts: float = _p(
+        16384.0, "counts/rev", "motor encoder: 4096 lines x4 on the DSP's eQEP", "sensors", dsp=False,
+        bounds=_r(4, 2**31, integer=True),
+    )
+    enc_flap_counts: float = _p(
+        131072.0, "counts/rev", "flap encoder: 17-bit absolute", "sensors", dsp=False,
+        bounds=_r(4, 2**31, integer=True),
+    )
+    current_lsb_a: float = _p(
+        0.01, "A", "current ADC resolution (12 bit over ±20 A)", "sensors", dsp=False,
+        bounds=_r(1e-6, 10),
+    )
+    current_noise_a: float = _p(
+        0.0, "A", "standard deviation of white noise on the sampled currents", "sensors", dsp=False,
+        bounds=_r(0, 100),
+    )
+    noise_seed: float = _p(
+        1.0, "-", "seed of the sensor-noise generator (runs are deterministic)", "sensors", dsp=False,
+        bounds=_r(0, 2**32 - 1, integer=True),
+    )
     speed_filter_hz: float = _p(
         800.0, "Hz", "first-order filter on the encoder-difference speed estimates", "sensors", bounds=_r(0.01, 1e5),
     )
     # --- DSP timing
     current_loop_hz: float = _p(10000.0, "Hz", "current-loop (PWM) rate", "timing", bounds=_r(1000, 100_000))
-    position_loop_hz: float = _p(5000.0, "Hz", "position-loop rate; a divisor of current_loop_hz", "timing", bounds=_r(100, 100_000))
-    substeps: float = _p(5.0, "-", "plant RK4 steps per current-loop period (20 µs at 10 kHz)", "timing", dsp=False, bounds=_r(1, 100, integer=True))
+    position_loop_hz: float = _p(
+        5000.0, "Hz", "position-loop rate; a divisor of current_loop_hz", "timing",
+        bounds=_r(100, 100_000),
+    )
+    substeps: float = _p(
+        5.0, "-", "plant RK4 steps per current-loop period (20 µs at 10 kHz)", "timing", dsp=False,
+        bounds=_r(1, 100, integer=True),
+    )
     # --- current loops (PI with decoupling), tuned for 1 kHz bandwidth: kp = L·w_c, ki = R·w_c
     cur_kp_v_per_a: float = _p(43.98, "V/A", "current PI proportional gain", "current_loop", bounds=_r(0, 1e5))
     cur_ki_v_per_as: float = _p(10870.0, "V/(A·s)", "current PI integral gain", "current_loop", bounds=_r(0, 1e8))
     # --- CNFTSMC, eqs. (8)-(14) corrected, paper section 4 values
-    smc_lambda1: float = _p(0.1, "s", "surface constant lambda_1 and time constant of the v1 filter", "cnftsmc", bounds=_r(1e-6, 1e3))
-    smc_lambda2: float = _p(0.1, "s", "surface constant lambda_2 and time constant of the v2 filter", "cnftsmc", bounds=_r(1e-6, 1e3))
+    smc_lambda1: float = _p(
+        0.1, "s", "surface constant lambda_1 and time constant of the v1 filter", "cnftsmc",
+        bounds=_r(1e-6, 1e3),
+    )
+    smc_lambda2: float = _p(
+        0.1, "s", "surface constant lambda_2 and time constant of the v2 filter", "cnftsmc",
+        bounds=_r(1e-6, 1e3),
+    )
     smc_beta11: float = _p(10.0, "-", "beta_11", "cnftsmc", bounds=_r(0, 1e6))
     smc_beta12: float = _p(0.4, "-", "beta_12", "cnftsmc", bounds=_r(1e-6, 1e6))
     smc_gamma11: float = _p(2.0, "-", "gamma_11", "cnftsmc", bounds=_r(0, 10))
@@ -149,22 +149,42 @@ class SimParams:
         " (eta·K_t·i_max/(J_s + eta²·J)); 0 = none, as printed in the paper", "cnftsmc", bounds=_r(0, 1e9),
     )
     smc_sw2_limit_rad_s2: float = _p(
-        50000.0, "rad/s²", "anti-windup: |i_qsw| limit, the motor acceleration K_t·i_max/J; 0 = none", "cnftsmc", bounds=_r(0, 1e9),
+        50000.0, "rad/s²", "anti-windup: |i_qsw| limit, the motor acceleration K_t·i_max/J; 0 = none", "cnftsmc",
+        bounds=_r(0, 1e9),
     )
     smc_motor_accel_measured: float = _p(
         0.0, "-", "1: stage 2's motor acceleration from the sampled i_q through model (7); 0: from i_q* (the"
-        " design's i_q = i_q* assumption), which keeps the current loop's lag out of sigma2-dot", "cnftsmc", bounds=_r(0, 1, integer=True),
+        " design's i_q = i_q* assumption), which keeps the current loop's lag out of sigma2-dot", "cnftsmc",
+        bounds=_r(0, 1, integer=True),
     )
-    smc_cmd_filter_hz: float = _p(150.0, "Hz", "natural frequency of the theta* command filter ('command_filter')", "cnftsmc", bounds=_r(0.01, 1e5))
-    smc_diff_filter_hz: float = _p(150.0, "Hz", "cut-off of the difference filters ('difference')", "cnftsmc", bounds=_r(0.01, 1e5))
+    smc_cmd_filter_hz: float = _p(
+        150.0, "Hz", "natural frequency of the theta* command filter ('command_filter')", "cnftsmc",
+        bounds=_r(0.01, 1e5),
+    )
+    smc_diff_filter_hz: float = _p(
+        150.0, "Hz", "cut-off of the difference filters ('difference')", "cnftsmc",
+        bounds=_r(0.01, 1e5),
+    )
     # --- PID baseline: cascaded position (flap) -> speed (motor) -> current
-    pid_pos_kp_per_s: float = _p(40.0, "1/s", "position P gain: flap speed demand per rad of flap error", "pid", bounds=_r(0, 1e6))
-    pid_pos_ki_per_s2: float = _p(0.0, "1/s²", "position I gain (0: none; an I here drives a limit cycle)", "pid", bounds=_r(0, 1e8))
+    pid_pos_kp_per_s: float = _p(
+        40.0, "1/s", "position P gain: flap speed demand per rad of flap error", "pid",
+        bounds=_r(0, 1e6),
+    )
+    pid_pos_ki_per_s2: float = _p(
+        0.0, "1/s²", "position I gain (0: none; an I here drives a limit cycle)", "pid",
+        bounds=_r(0, 1e8),
+    )
     pid_pos_kd: float = _p(0.0, "-", "position D gain on the flap speed error", "pid", bounds=_r(0, 1e4))
     pid_vel_ff: float = _p(1.0, "-", "velocity feed-forward of the reference rate (0..1)", "pid", bounds=_r(0, 2))
-    pid_speed_kp_as_per_rad: float = _p(0.15, "A·s/rad", "speed PI proportional gain (motor side)", "pid", bounds=_r(0, 1e4))
+    pid_speed_kp_as_per_rad: float = _p(
+        0.15, "A·s/rad", "speed PI proportional gain (motor side)", "pid",
+        bounds=_r(0, 1e4),
+    )
     pid_speed_ki_a_per_rad: float = _p(6.0, "A/rad", "speed PI integral gain", "pid", bounds=_r(0, 1e7))
-    pid_speed_limit_rad_s: float = _p(200.0, "rad/s", "motor speed-demand limit (back-EMF reaches V_dc/sqrt(3) at 218 rad/s)", "pid", bounds=_r(0, 1e5))
+    pid_speed_limit_rad_s: float = _p(
+        200.0, "rad/s", "motor speed-demand limit (back-EMF reaches V_dc/sqrt(3) at 218 rad/s)", "pid",
+        bounds=_r(0, 1e5),
+    )
 
     # ---- derived quantities, in SI, used by several layers
     @property
@@ -254,7 +274,6 @@ class SimParams:
                 f"position_loop_hz must divide current_loop_hz, but got {self.position_loop_hz!r}"
                 f" for current_loop_hz {self.current_loop_hz!r}"
             )
-
         self._check_integration_step()
 
     @property
@@ -271,7 +290,8 @@ class SimParams:
         inv = 1.0 / self.j_motor_kgm2 + self.gear_ratio**2 / self.j_flap_kgm2  # 1/inertia of the gear mode
         mechanical = (math.sqrt(self.k_t_nm_per_rad * inv) + self.gear_damping_nms_per_rad * inv
                       + self.b_motor_nms_per_rad / self.j_motor_kgm2 + self.b_flap_nms_per_rad / self.j_flap_kgm2)
-        for what, rate in (("the gear mesh (k_t, damping, inertias)", mechanical), ("the winding (R/L)", self.r_ohm / self.l_h)):
+        electrical = self.r_ohm / self.l_h
+        for what, rate in (("the gear mesh (k_t, damping, inertias)", mechanical), ("the winding (R/L)", electrical)):
             if rate * self.plant_step_s > RK4_STABLE:
                 raise ParameterError(
                     f"the plant step {self.plant_step_s * 1e6:.3g} µs is too long for {what}:"
@@ -304,10 +324,6 @@ class SimParams:
             (f.name, f.default, f.metadata["unit"], f.metadata["group"], f.metadata["doc"])
             for f in dataclasses.fields(cls)
         ]
-
-
-def _f32(value: float) -> float:
-    return float(np.float32(value))
 
 
 def _coerce(f: dataclasses.Field, value: object) -> object:
