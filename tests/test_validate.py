@@ -24,7 +24,10 @@ TOLERANCE = {"k_t_nm_per_rad": 0.03, "j_flap_kgm2": 0.03, "alpha_rad": 0.10}  # 
 
 
 def _record(out_dir, profile: str, *extra: str) -> str:
-    result = CliRunner().invoke(cli, ["run", profile, "--fast", "--output-dir", str(out_dir), "--json", *extra])
+    # these runs are the validation's data, not a test of the monitors: a starved CI machine must not cut
+    # a fast run short with a telemetry timeout (tests/test_run.py tests that monitor)
+    result = CliRunner().invoke(cli, ["run", profile, "--fast", "--output-dir", str(out_dir), "--json", *extra],
+                                env={"EMA_BENCH_RUN_TELEMETRY_TIMEOUT_S": "5"})
     assert result.exit_code in (0, 1), result.output
     return json.loads(result.output.strip().splitlines()[-1])["mcap"]
 

@@ -21,6 +21,7 @@ from sim_backend.params import SimParams, parse_assignments
 from ..config import BenchConfig, load_config
 from ..errors import BenchError
 from ..paramfile import overrides
+from ..simrun import check_load_step
 from . import EXIT_ABORTED, EXIT_FAILED, EXIT_PASSED
 from .options import transport_options
 
@@ -73,8 +74,13 @@ def resolve_config(config_path, backend, ema_transport, load_transport, **more) 
 
 
 def run_path(config: BenchConfig, profile: str, controller: str) -> Path:
+    """The run's log: always a file directly in run.output_dir, whatever the profile is called."""
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")[:-3]
-    return Path(config["run.output_dir"]) / f"{stamp}_{profile}_{controller}.mcap"
+    folder = Path(config["run.output_dir"])
+    path = folder / f"{stamp}_{model.file_stem(profile)}_{model.file_stem(controller)}.mcap"
+    if path.parent != folder:  # file_stem makes one path component; this keeps it so
+        raise BenchError(f"the log path {str(path)!r} would leave {str(folder)!r}")
+    return path
 
 
 @click.command()
@@ -121,6 +127,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
         raise BenchError("--rig is for the simulation backend only: on the bench the hardware is what it is")
     if force_envelope and not config.simulation:
         raise BenchError("--force-envelope is for the simulation backend only; on the bench the envelope is the law")
+    if config.simulation:
+        check_load_step(prof, rig)
 
     from ..rerun_sink import parse_mode
 
