@@ -100,13 +100,17 @@ def compare(paths: tuple[str, ...], out_dir: str, as_json: bool) -> None:
 
 @click.command()
 @click.argument("path", type=click.Path(dir_okay=False))
-@click.option("--format", "fmt", type=click.Choice(["blf", "asc", "csv"]), required=True)
+@click.option("--format", "fmt", type=click.Choice(["blf", "asc", "csv", "mf4"]), required=True)
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None, help="Default: RUN.<format>.")
 def export(path: str, fmt: str, output: str | None) -> None:
-    """The raw frames for CAN tools (BLF, ASC: python-can's writers), or the telemetry for spreadsheets (CSV)."""
+    """The raw frames for CAN tools (BLF, ASC: python-can's writers), the telemetry for spreadsheets (CSV), or both
+    for measurement tools (MF4: ASAM MDF4 channel groups with units and a CAN bus log, with asammdf)."""
     from .. import mcaplog
 
     out = Path(output) if output else Path(path).with_suffix(f".{fmt}")
+    if fmt == "mf4":
+        _export_mf4(path, out)
+        return
     if fmt == "csv":
         n = _export_csv(mcaplog.read(path, topics={"/ema/telemetry", "/load_sim/telemetry"}), out)
         click.echo(f"{out}: {n} samples")
@@ -148,3 +152,12 @@ def _export_csv(log, out: Path) -> int:
             extra = load_by_counter.get(int(ema["sample_counter"][i]), [""] * len(names))
             w.writerow([ema[n][i] for n in ema] + extra)
     return int(ema["t_s"].size)
+
+
+def _export_mf4(path: str, out: Path) -> None:
+    from ..mdf4 import export as export_mf4
+
+    done = export_mf4(path, out)
+    groups = ", ".join(f"{name} {n} samples" for name, n in done.samples.items())
+    buses = ", ".join(f"{bus} {n}" for bus, n in done.frames.items())
+    click.echo(f"{done.path}: {groups or 'no telemetry'}; frames: {buses or 'none'}")

@@ -1,0 +1,175 @@
+"""A run's MCAP file as ASAM MDF4, for measurement tools (asammdf's viewer, CANape, INCA, MATLAB's mdfRead).
+
+One channel group per telemetry topic, each channel with its unit from the DBC and the device's time
+since START as its time base (the log's integer-nanosecond device time, in seconds); and the raw frames
+as an MDF4 bus log, one CAN bus-logging group per bus in ASAM's ``CAN_DataFrame`` layout, which
+tools decode with the DBC. Frames carry host receive and send times: their time base is the host
+clock less the host time at which START was sent, so t = 0 is the synchronous start in both.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from drivers import catalogue
+from drivers.ema import FRAME_D
+
+from . import mcaplog
+from .errors import BenchError
+
+TELEMETRY = {"/ema/telemetry": ("EMA telemetry", ("EMA_TLM_A", "EMA_TLM_B", "EMA_TLM_C")),
+             "/load_sim/telemetry": ("load simulator telemetry", ("LOAD_TLM",))}
+MAX_DATA_BYTES = 8  # classic CAN
+# Fields of the telemetry samples that are no DBC signal: (unit, comment).
+HOST_FIELDS = {"host_time_ns": ("ns", "host clock (ns since the epoch) when the sample's first frame arrived")}
+FLAGS = {"voltage_saturated", "current_saturated"}
+
+
+@dataclass(frozen=True)
+class Mdf4Export:
+    path: Path
+    samples: dict[str, int]  # channel group -> samples
+    frames: dict[str, int]  # bus -> frames
+    start_ns: int  # host time (ns since the epoch) of the START frame: the file's start time
+
+
+def export(src: str | Path, dst: str | Path) -> Mdf4Export:
+    """Write ``src``'s telemetry and raw frames to ``dst`` (which must end in .mf4)."""
+    dst = Path(dst)
+    if dst.suffix.lower() != ".mf4":
+        raise BenchError(f"expected an output file ending in .mf4, but got '{dst}'; asammdf writes MDF4 under"
+                         " that name only")
+    try:
+        from asammdf import MDF
+    except ImportError as err:
+        raise BenchError(f"MDF4 export needs asammdf ({err}); install it: pip install asammdf") from err
+    log = mcaplog.read(src, topics={"/frames", *TELEMETRY})
+    frames = sorted(log.frames(), key=lambda f: f[4])
+    if not frames and not any(log.messages.get(t) for t in TELEMETRY):
+        raise BenchError(f"'{src}' holds no telemetry and no frames to export")
+    start_ns = start_time_ns(frames)
+    controller = log.metadata.get("run", {}).get("controller", "")
+    mdf = MDF(version="4.10")
+    mdf.header.comment = f"EMA Bench run {Path(src).name}; t = 0 s is the synchronous START"
+    samples = {}
+    for topic, (label, messages) in TELEMETRY.items():
+        columns = log.telemetry(topic)
+        if columns:
+            mdf.append(telemetry_signals(columns, messages, controller), acq_name=label,
+                       comment=f"{label} from {topic}; time: device time since START")
+            samples[label] = int(columns["t_s"].size)
+    counts = {}
+    for channel, (bus, rows) in enumerate(_by_bus(frames).items(), start=1):
+        mdf.append([can_signal(rows, channel, bus, start_ns)], acq_name=bus, acq_source=_bus_source(bus),
+                   comment=f"raw frames of '{bus}' (BusChannel {channel}); time: host clock less START's send time")
+        counts[bus] = len(rows)
+    mdf.header.abs_time = start_ns  # ns since the epoch, UTC (start_time's setter keeps microseconds only)
+    mdf.header.tz_offset = mdf.header.daylight_save_time = 0
+    try:
+        mdf.save(dst, overwrite=True)
+    except OSError as err:
+        raise BenchError(f"cannot write '{dst}': {err.strerror or err}") from err
+    finally:
+        mdf.close()
+    return Mdf4Export(dst, samples, counts, start_ns)
+
+
+def start_time_ns(frames: list) -> int:
+    """Host time at which the first START frame was sent; the first frame's if no START was sent."""
+    start_id = catalogue.frame_id("START")
+    sent = [f[4] for f in frames if f[2] == start_id and not f[1]]
+    if sent:
+        return int(min(sent))
+    return int(frames[0][4]) if frames else 0
+
+
+def channel_units(messages: tuple[str, ...], controller: str) -> dict[str, tuple[str, str]]:
+    """Telemetry field -> (unit, comment), from the DBC signals that carry the field."""
+    db = catalogue.database()
+    units = {}
+    for name in messages:
+        for s in db.get_message_by_name(name).signals:
+            units[s.name] = (s.unit or "", f"{name}.{s.name}")
+    if messages[0] == "EMA_TLM_A":
+        frame_d = db.get_message_by_name(FRAME_D.get(controller, "EMA_TLM_D_SMC"))
+        for s in frame_d.signals[1:3]:
+            units[s.name] = (s.unit or "", f"{frame_d.name}.{s.name}")
+        for field, s in zip(("ctrl_a", "ctrl_b"), frame_d.signals[3:5]):
+            known = controller in FRAME_D
+            units[field] = ((s.unit or "") if known else "", f"{frame_d.name}.{s.name}" if known else "controller term")
+    return units
+
+
+def channel_name(field: str, controller: str) -> str:
+    """ctrl_a and ctrl_b under the names frame D gives them for the run's controller (s1, omega_ref_rad_s, ...)."""
+    if field in ("ctrl_a", "ctrl_b") and controller in FRAME_D:
+        from drivers.ema import controller_terms
+
+        return controller_terms(controller)[field == "ctrl_b"]
+    return field
+
+
+def telemetry_signals(columns: dict[str, np.ndarray], messages: tuple[str, ...], controller: str) -> list:
+    from asammdf import Signal
+
+    t = device_time_ns(columns["t_s"]) / 1e9
+    units = {**channel_units(messages, controller), **HOST_FIELDS}
+    signals = []
+    for field, values in columns.items():
+        if field == "t_s":
+            continue
+        unit, comment = units.get(field, ("", ""))
+        if field in FLAGS:
+            values = values.astype(np.uint8)
+        signals.append(Signal(values, t, name=channel_name(field, controller), unit=unit, comment=comment))
+    return signals
+
+
+def device_time_ns(t_s: np.ndarray) -> np.ndarray:
+    """The device time as the log holds it (a telemetry message's publish time, ns since START)."""
+    return np.rint(t_s * 1e9).astype(np.int64)
+
+
+def _by_bus(frames: list) -> dict[str, list]:
+    buses: dict[str, list] = {}
+    for frame in frames:
+        buses.setdefault(frame[0], []).append(frame)
+    return buses
+
+
+def _bus_source(bus: str):
+    from asammdf.blocks.source_utils import Source
+
+    # A serial line carries the same CAN messages in an envelope (docs/protocol.md): logged as CAN frames
+    # so that tools decode both with the one DBC.
+    return Source(name=bus, path=bus, comment="EMA Bench frames", source_type=Source.SOURCE_BUS,
+                  bus_type=Source.BUS_TYPE_CAN)
+
+
+CAN_DATAFRAME = np.dtype([("CAN_DataFrame.BusChannel", "<u1"), ("CAN_DataFrame.ID", "<u4"),
+                          ("CAN_DataFrame.IDE", "<u1"), ("CAN_DataFrame.DLC", "<u1"),
+                          ("CAN_DataFrame.DataLength", "<u1"), ("CAN_DataFrame.DataBytes", "<u1", (MAX_DATA_BYTES,)),
+                          ("CAN_DataFrame.Dir", "<u1")])
+
+
+def can_signal(rows: list, channel: int, bus: str, start_ns: int):
+    """One bus's frames as ASAM MDF4 bus logging's CAN_DataFrame structure (Dir: 0 received, 1 sent)."""
+    from asammdf import Signal
+
+    records = np.zeros(len(rows), dtype=CAN_DATAFRAME)
+    records["CAN_DataFrame.BusChannel"] = channel
+    records["CAN_DataFrame.ID"] = [r[2] for r in rows]
+    lengths = np.array([len(r[3]) for r in rows], dtype=np.uint8)
+    if lengths.size and lengths.max() > MAX_DATA_BYTES:
+        raise BenchError(f"a frame on '{bus}' carries {lengths.max()} data bytes; classic CAN holds {MAX_DATA_BYTES}")
+    records["CAN_DataFrame.DLC"] = records["CAN_DataFrame.DataLength"] = lengths
+    data = records["CAN_DataFrame.DataBytes"]
+    for i, r in enumerate(rows):
+        data[i, :len(r[3])] = np.frombuffer(r[3], dtype=np.uint8)
+    records["CAN_DataFrame.Dir"] = [0 if r[1] else 1 for r in rows]
+    t = (np.array([r[4] for r in rows], dtype=np.int64) - start_ns) / 1e9
+    return Signal(records, t, name="CAN_DataFrame", source=_bus_source(bus), comment=f"frames of '{bus}'")
+
