@@ -166,9 +166,8 @@ def can_signal(rows: list, channel: int, bus: str, start_ns: int):
     if lengths.size and lengths.max() > MAX_DATA_BYTES:
         raise BenchError(f"a frame on '{bus}' carries {lengths.max()} data bytes; classic CAN holds {MAX_DATA_BYTES}")
     records["CAN_DataFrame.DLC"] = records["CAN_DataFrame.DataLength"] = lengths
-    data = records["CAN_DataFrame.DataBytes"]
-    for i, r in enumerate(rows):
-        data[i, :len(r[3])] = np.frombuffer(r[3], dtype=np.uint8)
+    padded = b"".join(bytes(r[3]).ljust(MAX_DATA_BYTES, b"\0") for r in rows)
+    records["CAN_DataFrame.DataBytes"] = np.frombuffer(padded, dtype=np.uint8).reshape(len(rows), MAX_DATA_BYTES)
     records["CAN_DataFrame.Dir"] = [0 if r[1] else 1 for r in rows]
     t = (np.array([r[4] for r in rows], dtype=np.int64) - start_ns) / 1e9
     return Signal(records, t, name="CAN_DataFrame", source=_bus_source(bus), comment=f"frames of '{bus}'")
