@@ -19,6 +19,9 @@ import cantools
 from cantools.database.can.c_source import camel_to_snake_case, generate
 
 from drivers import catalogue
+from profiles import waveforms
+from profiles.model import CONTROLLERS
+from sim_backend.params import SimParams
 
 DATABASE_NAME = "ema_bench"
 HEADER, SOURCE, PROTOCOL_HEADER = f"{DATABASE_NAME}.h", f"{DATABASE_NAME}.c", f"{DATABASE_NAME}_protocol.h"
@@ -83,10 +86,6 @@ def _enums() -> list[type[enum.IntEnum]]:
 
 
 def protocol_header(db, digest: str) -> str:
-    from profiles import waveforms
-    from profiles.model import CONTROLLERS
-    from sim_backend.params import SimParams
-
     major, minor = catalogue.protocol_version()
     lines = [f"/* {PROTOCOL_HEADER}: the EMA Bench protocol's constants, from drivers/catalogue.py and",
              f" * drivers/ema_bench.dbc (sha256 {digest}).",

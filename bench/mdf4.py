@@ -20,7 +20,8 @@ from drivers.ema import FRAME_D
 from . import mcaplog
 from .errors import BenchError
 
-TELEMETRY = {"/ema/telemetry": ("EMA telemetry", ("EMA_TLM_A", "EMA_TLM_B", "EMA_TLM_C")),
+# topic -> (channel group, the messages its fields come from; frame D is the run's controller's)
+TELEMETRY = {"/ema/telemetry": ("EMA telemetry", ("EMA_TLM_A", "EMA_TLM_B", "EMA_TLM_C", "frame D")),
              "/load_sim/telemetry": ("load simulator telemetry", ("LOAD_TLM",))}
 MAX_DATA_BYTES = 8  # classic CAN
 # Fields of the telemetry samples that are no DBC signal: (unit, comment).
@@ -51,9 +52,22 @@ def export(src: str | Path, dst: str | Path) -> Mdf4Export:
     if not frames and not any(log.messages.get(t) for t in TELEMETRY):
         raise BenchError(f"'{src}' holds no telemetry and no frames to export")
     start_ns = start_time_ns(frames)
-    controller = log.metadata.get("run", {}).get("controller", "")
     mdf = MDF(version="4.10")
-    mdf.header.comment = f"EMA Bench run {Path(src).name}; t = 0 s is the synchronous START"
+    try:
+        samples, counts = _fill(mdf, log, frames, start_ns)
+        mdf.header.comment = f"EMA Bench run {Path(src).name}; t = 0 s is the synchronous START"
+        mdf.header.abs_time = start_ns  # ns since the epoch, UTC (start_time's setter keeps microseconds only)
+        mdf.header.tz_offset = mdf.header.daylight_save_time = 0
+        mdf.save(dst, overwrite=True)
+    except OSError as err:
+        raise BenchError(f"cannot write '{dst}': {err.strerror or err}") from err
+    finally:
+        mdf.close()
+    return Mdf4Export(dst, samples, counts, start_ns)
+
+
+def _fill(mdf, log: mcaplog.RunLog, frames: list, start_ns: int) -> tuple[dict[str, int], dict[str, int]]:
+    controller = log.metadata.get("run", {}).get("controller", "")
     samples = {}
     for topic, (label, messages) in TELEMETRY.items():
         columns = log.telemetry(topic)
@@ -66,15 +80,7 @@ def export(src: str | Path, dst: str | Path) -> Mdf4Export:
         mdf.append([can_signal(rows, channel, bus, start_ns)], acq_name=bus, acq_source=_bus_source(bus),
                    comment=f"raw frames of '{bus}' (BusChannel {channel}); time: host clock less START's send time")
         counts[bus] = len(rows)
-    mdf.header.abs_time = start_ns  # ns since the epoch, UTC (start_time's setter keeps microseconds only)
-    mdf.header.tz_offset = mdf.header.daylight_save_time = 0
-    try:
-        mdf.save(dst, overwrite=True)
-    except OSError as err:
-        raise BenchError(f"cannot write '{dst}': {err.strerror or err}") from err
-    finally:
-        mdf.close()
-    return Mdf4Export(dst, samples, counts, start_ns)
+    return samples, counts
 
 
 def start_time_ns(frames: list) -> int:
@@ -87,19 +93,17 @@ def start_time_ns(frames: list) -> int:
 
 
 def channel_units(messages: tuple[str, ...], controller: str) -> dict[str, tuple[str, str]]:
-    """Telemetry field -> (unit, comment), from the DBC signals that carry the field."""
+    """Telemetry field -> (unit, comment), from the DBC signals that carry the field. Frame D's last two
+    signals are the controller's terms, ctrl_a and ctrl_b; without a known controller they have no unit."""
     db = catalogue.database()
     units = {}
     for name in messages:
-        for s in db.get_message_by_name(name).signals:
-            units[s.name] = (s.unit or "", f"{name}.{s.name}")
-    if messages[0] == "EMA_TLM_A":
-        frame_d = db.get_message_by_name(FRAME_D.get(controller, "EMA_TLM_D_SMC"))
-        for s in frame_d.signals[1:3]:
-            units[s.name] = (s.unit or "", f"{frame_d.name}.{s.name}")
-        for field, s in zip(("ctrl_a", "ctrl_b"), frame_d.signals[3:5]):
-            known = controller in FRAME_D
-            units[field] = ((s.unit or "") if known else "", f"{frame_d.name}.{s.name}" if known else "controller term")
+        message = db.get_message_by_name(FRAME_D.get(controller, "EMA_TLM_D_SMC") if name == "frame D" else name)
+        for s in message.signals:
+            units[s.name] = (s.unit or "", f"{message.name}.{s.name}")
+        if name == "frame D":
+            for field, s in zip(("ctrl_a", "ctrl_b"), message.signals[3:5]):
+                units[field] = units[s.name] if controller in FRAME_D else ("", "the controller's term")
     return units
 
 

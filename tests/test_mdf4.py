@@ -122,3 +122,14 @@ def test_bad_output_names_and_inputs_are_refused(exported, tmp_path):
     res = CliRunner().invoke(cli, ["export", str(not_mcap), "--format", "mf4", "-o", str(tmp_path / "x.mf4")],
                              env=ENV)
     assert res.exit_code == 2 and "not an MCAP file" in res.output and "Traceback" not in res.output
+
+
+def test_the_controller_terms_take_their_frame_d_units():
+    from bench.mdf4 import TELEMETRY, channel_name, channel_units
+
+    messages = TELEMETRY["/ema/telemetry"][1]
+    pid = channel_units(messages, "pid")
+    assert pid["ctrl_a"][0] == "rad/s" and pid["ctrl_b"][0] == "A" and channel_name("ctrl_b", "pid") == "speed_int_a"
+    assert channel_units(messages, "cnftsmc")["ctrl_a"] == ("", "EMA_TLM_D_SMC.s1")
+    unknown = channel_units(messages, "")
+    assert unknown["ctrl_a"][0] == "" and channel_name("ctrl_a", "") == "ctrl_a" and unknown["u_q_v"][0] == "V"
