@@ -79,15 +79,21 @@ class CMessage:
         return fn
 
     def pack(self, raws: list) -> bytes:
-        src = self.struct(*raws)
+        return self.pack_struct(self.struct(*raws))
+
+    def pack_struct(self, src) -> bytes:
         buf = (ctypes.c_uint8 * self.message.length)(*([0xA5] * self.message.length))  # not pre-zeroed
         assert self._pack(buf, ctypes.byref(src), self.message.length) == self.message.length
         return bytes(buf)
 
-    def unpack(self, data: bytes) -> list:
+    def unpack_struct(self, data: bytes):
         dst = self.struct()
         buf = (ctypes.c_uint8 * len(data)).from_buffer_copy(data)
         assert self._unpack(ctypes.byref(dst), buf, len(data)) == 0
+        return dst
+
+    def unpack(self, data: bytes) -> list:
+        dst = self.unpack_struct(data)
         return [getattr(dst, c.snake_name) for c in self.cg]
 
 
@@ -120,7 +126,8 @@ def raw_of(spec, value) -> int:
 def check_host_to_c(cm: CMessage, data: bytes) -> None:
     """A frame as the host decodes it and as the C unpacks and decodes it."""
     py = cm.codec.decode(data)
-    c_raw = cm.unpack(data)
+    unpacked = cm.unpack_struct(data)
+    c_raw = [getattr(unpacked, c.snake_name) for c in cm.cg]
     for spec, cg, v, r in zip(cm.codec.signals, cm.cg, py, c_raw):
         where = f"{cm.message.name}.{spec.name} from {data.hex()}"
         if spec.is_float:
@@ -131,7 +138,8 @@ def check_host_to_c(cm: CMessage, data: bytes) -> None:
         assert abs(decoded - v) <= F32_REL * abs(v) + 1e-30, where
     mask = used_mask(cm.message)
     expected = (int.from_bytes(data, "little") & mask).to_bytes(cm.message.length, "little")
-    assert cm.pack(c_raw) == expected, f"{cm.message.name}: C unpack then pack of {data.hex()}"
+    # the struct itself, not its values: Python's float would quiet a signalling NaN on the way back
+    assert cm.pack_struct(unpacked) == expected, f"{cm.message.name}: C unpack then pack of {data.hex()}"
 
 
 def check_c_to_host(cm: CMessage, values: list) -> None:
@@ -217,6 +225,20 @@ def test_every_signal_at_its_limits(c_lib, name):
         check_host_to_c(cm, cm.codec.encode(exact))
         check_c_to_host(cm, nearest)
         check_host_to_c(cm, cm.codec.encode(nearest))
+
+
+@needs_cc
+@pytest.mark.parametrize("name", [m.name for m in MESSAGES if any(s.is_float for s in m.signals)])
+def test_float_signals_keep_their_bits(c_lib, name):
+    """Parameter and profile values: infinities, the smallest subnormal, quiet and signalling NaNs."""
+    cm = c_lib[1][name]
+    for bits in (0x7F800000, 0xFF800000, 0x00000001, 0x7FC00000, 0x7F800001, 0xFFFFFFFF):
+        values = [struct.unpack("<f", struct.pack("<I", bits))[0] if s.is_float else 0 for s in cm.codec.signals]
+        data = cm.codec.encode(values)
+        index = next(i for i, s in enumerate(cm.codec.signals) if s.is_float)
+        start = cm.codec.signals[index].start
+        raw = (int.from_bytes(data, "little") & ~(0xFFFFFFFF << start)) | bits << start
+        check_host_to_c(cm, raw.to_bytes(cm.message.length, "little"))
 
 
 @needs_cc
