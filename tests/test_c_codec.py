@@ -3,7 +3,8 @@
 Both directions: what the host sends, unpacked and decoded by the C; what the DSP packs from its
 float32 values, decoded by the host. The C computes in float32 (as the F28335 does) and rounds half
 away from zero, the host in double with round-half-even: the two agree exactly except where the
-exact quotient lies within float32's error of a half LSB, and there by one LSB.
+exact quotient lies within float32's error of a half LSB, and there by one LSB. A second build, byte
+per word as the F28335's firmware builds it (docs/protocol.md), must do what the first does.
 """
 
 from __future__ import annotations
@@ -55,22 +56,25 @@ def f32_inside(lo: float, hi: float) -> tuple[float, float]:
 
 
 class CMessage:
-    """One message's generated struct and functions, as ctypes sees them."""
+    """One message's generated struct and functions, as ctypes sees them. ``byte_per_word``: the build of
+    C28X_BUILD, where uint8_t is 16 bits wide."""
 
-    def __init__(self, lib: ctypes.CDLL, message):
+    def __init__(self, lib: ctypes.CDLL, message, byte_per_word: bool = False):
         self.message = message
         self.codec = default_codec()[message.name]
         snake = f"ema_bench_{camel_to_snake_case(message.name)}"
         self.cg = [CodeGenSignal(s) for s in message.signals]
+        types = {**CTYPES, "uint8_t": ctypes.c_uint16, "int8_t": ctypes.c_int16} if byte_per_word else CTYPES
+        self.byte = types["uint8_t"]
         self.struct = type(snake, (ctypes.Structure,),
-                           {"_fields_": [(c.snake_name, CTYPES[c.type_name]) for c in self.cg]})
-        buf, ptr = ctypes.POINTER(ctypes.c_uint8), ctypes.POINTER(self.struct)
+                           {"_fields_": [(c.snake_name, types[c.type_name]) for c in self.cg]})
+        buf, ptr = ctypes.POINTER(self.byte), ctypes.POINTER(self.struct)
         self._pack = self._fn(lib, f"{snake}_pack", ctypes.c_int, [buf, ptr, ctypes.c_size_t])
         self._unpack = self._fn(lib, f"{snake}_unpack", ctypes.c_int, [ptr, buf, ctypes.c_size_t])
-        self.encode = {c.snake_name: self._fn(lib, f"{snake}_{c.snake_name}_encode", CTYPES[c.type_name],
+        self.encode = {c.snake_name: self._fn(lib, f"{snake}_{c.snake_name}_encode", types[c.type_name],
                                               [ctypes.c_float]) for c in self.cg}
         self.decode = {c.snake_name: self._fn(lib, f"{snake}_{c.snake_name}_decode", ctypes.c_float,
-                                              [CTYPES[c.type_name]]) for c in self.cg}
+                                              [types[c.type_name]]) for c in self.cg}
 
     @staticmethod
     def _fn(lib, name, restype, argtypes):
@@ -82,13 +86,18 @@ class CMessage:
         return self.pack_struct(self.struct(*raws))
 
     def pack_struct(self, src) -> bytes:
-        buf = (ctypes.c_uint8 * self.message.length)(*([0xA5] * self.message.length))  # not pre-zeroed
-        assert self._pack(buf, ctypes.byref(src), self.message.length) == self.message.length
-        return bytes(buf)
+        return bytes(self.pack_elements(src))
 
-    def unpack_struct(self, data: bytes):
+    def pack_elements(self, src) -> list[int]:
+        """The frame buffer's elements, written over a buffer that starts with every bit set."""
+        ones = (1 << 8 * ctypes.sizeof(self.byte)) - 1
+        buf = (self.byte * self.message.length)(*([ones] * self.message.length))
+        assert self._pack(buf, ctypes.byref(src), self.message.length) == self.message.length
+        return list(buf)
+
+    def unpack_struct(self, data: bytes | list[int]):
         dst = self.struct()
-        buf = (ctypes.c_uint8 * len(data)).from_buffer_copy(data)
+        buf = (self.byte * len(data))(*data)
         assert self._unpack(ctypes.byref(dst), buf, len(data)) == 0
         return dst
 
@@ -97,18 +106,43 @@ class CMessage:
         return [getattr(dst, c.snake_name) for c in self.cg]
 
 
+# The generated code built byte per word, as docs/protocol.md tells the F28335 firmware to build it: uint8_t
+# 16 bits wide, and memset counting 16-bit elements (the C28x's char) where it clears a frame buffer.
+# What this cannot show is the C28x's 16-bit int; test_the_generated_c_suits_a_16_bit_char covers that.
+C28X_BUILD = """#include <stdint.h>
+#include <string.h>
+#define uint8_t uint16_t
+#define int8_t int16_t
+#define memset(p, c, n) (memset)((p), (c), _Generic((p), uint16_t *: (n) * sizeof(uint16_t), default: (n)))
+#include "ema_bench.c"
+"""
+
+
+def _build(out, source, std) -> ctypes.CDLL:
+    so = out / f"{source.stem}.so"
+    cflags = [f if f != "-std=c99" else std for f in CFLAGS]
+    build = subprocess.run([CC, *cflags, "-shared", "-fPIC", f"-I{out}", "-o", str(so), str(source), "-lm"],
+                           capture_output=True, text=True)
+    assert build.returncode == 0, build.stderr
+    return ctypes.CDLL(str(so))
+
+
 @pytest.fixture(scope="module")
 def c_lib(tmp_path_factory):
     if CC is None:
         pytest.skip("no C compiler (cc, gcc, or $CC) to build the generated C")
     out = tmp_path_factory.mktemp("c")
     dbc_c.write(out)
-    so = out / "libema_bench.so"
-    build = subprocess.run([CC, *CFLAGS, "-shared", "-fPIC", "-o", str(so), str(out / dbc_c.SOURCE), "-lm"],
-                           capture_output=True, text=True)
-    assert build.returncode == 0, build.stderr
-    lib = ctypes.CDLL(str(so))
+    lib = _build(out, out / dbc_c.SOURCE, "-std=c99")
     return out, {m.name: CMessage(lib, m) for m in MESSAGES}
+
+
+@pytest.fixture(scope="module")
+def c28x_lib(c_lib):
+    out = c_lib[0]
+    (out / "c28x_build.c").write_text(C28X_BUILD)
+    lib = _build(out, out / "c28x_build.c", "-std=c11")  # _Generic
+    return {m.name: CMessage(lib, m, byte_per_word=True) for m in MESSAGES}
 
 
 def used_mask(message) -> int:
@@ -220,7 +254,7 @@ def test_every_signal_at_its_limits(c_lib, name):
             exact.append(raws[-1] if spec.is_integer else raws[-1] * spec.scale + spec.offset)
             nearest.append(raws[-1] if spec.is_integer else
                            f32_inside(lo * spec.scale + spec.offset, hi * spec.scale + spec.offset)[end])
-        assert cm.codec.decode(cm.pack(raws)) == cm.codec.decode(cm.codec.encode(exact)), f"{name}: C pack at the limits"
+        assert cm.codec.decode(cm.pack(raws)) == cm.codec.decode(cm.codec.encode(exact)), f"{name}: C pack, limits"
         assert cm.unpack(cm.codec.encode(exact)) == raws, f"{name}: C unpack at the limits"
         check_host_to_c(cm, cm.codec.encode(exact))
         check_c_to_host(cm, nearest)
@@ -254,6 +288,29 @@ def test_the_c_encode_does_not_saturate(c_lib):
 
 
 @needs_cc
+@pytest.mark.parametrize("name", [m.name for m in MESSAGES])
+def test_byte_per_word_as_on_the_c28x(c_lib, c28x_lib, name):
+    """Built with a 16-bit uint8_t, the code ignores whatever the upper half of each received element holds,
+    never writes one, and unpacks and packs what the 8-bit build does."""
+    narrow, wide = c_lib[1][name], c28x_lib[name]
+    n = narrow.message.length
+
+    @settings(max_examples=40, database=None)
+    @given(st.binary(min_size=n, max_size=n), st.lists(st.integers(1, 255), min_size=n, max_size=n))
+    def run(data, upper):
+        unpacked = wide.unpack_struct([b | u << 8 for b, u in zip(data, upper)])
+        expected = narrow.unpack_struct(data)
+        for spec, c in zip(narrow.codec.signals, narrow.cg):
+            if not spec.is_float:
+                assert getattr(unpacked, c.snake_name) == getattr(expected, c.snake_name), c.snake_name
+        words = wide.pack_elements(unpacked)
+        assert all(w <= 0xFF for w in words), f"{name}: an upper half written: {[hex(w) for w in words]}"
+        assert bytes(words) == narrow.pack_struct(expected)
+
+    run()
+
+
+@needs_cc
 def test_the_constants_header_holds_the_catalogue(c_lib, tmp_path):
     """Compiled with ema_bench.h: every constant as the catalogue defines it, and the IDs as cantools does."""
     out = c_lib[0]
@@ -275,8 +332,9 @@ def test_the_constants_header_holds_the_catalogue(c_lib, tmp_path):
             expected[f"EMA_BENCH_{label}_PARAM_{name.upper()}"] = index
     prints = "\n".join(f'    printf("{n} %lld\\n", (long long)({n}));' for n in expected)
     program = tmp_path / "constants.c"
+    sha = '    printf("SHA %s\\n", EMA_BENCH_DBC_SHA256);'
     program.write_text(f'#include <stdio.h>\n#include "ema_bench.h"\n#include "ema_bench_protocol.h"\n'
-                       f'int main(void) {{\n{prints}\n    printf("SHA %s\\n", EMA_BENCH_DBC_SHA256);\n    return 0;\n}}\n')
+                       f'int main(void) {{\n{prints}\n{sha}\n    return 0;\n}}\n')
     exe = tmp_path / "constants"
     build = subprocess.run([CC, *CFLAGS, f"-I{out}", "-o", str(exe), str(program)], capture_output=True, text=True)
     assert build.returncode == 0, build.stderr
