@@ -5,10 +5,15 @@ since START as its time base (the log's integer-nanosecond device time, in secon
 as an MDF4 bus log, one CAN bus-logging group per bus in ASAM's ``CAN_DataFrame`` layout, which
 tools decode with the DBC. Frames carry host receive and send times: their time base is the host
 clock less the host time at which START was sent, so t = 0 is the synchronous start in both.
+
+Not python-can's ``MF4Writer``: it is a live logger, whose time base is the wall clock when the writer
+is created and which extends the file one frame at a time; an export has the run's own time base and
+writes each bus in one append.
 """
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,7 +51,7 @@ def export(src: str | Path, dst: str | Path) -> Mdf4Export:
     try:
         from asammdf import MDF
     except ImportError as err:
-        raise BenchError(f"MDF4 export needs asammdf ({err}); install it: pip install asammdf") from err
+        raise BenchError(f"MDF4 export needs asammdf ({err}); install it: pip install 'ema-bench[mf4]'") from err
     log = mcaplog.read(src, topics={"/frames", *TELEMETRY})
     frames = sorted(log.frames(), key=lambda f: f[4])
     if not frames and not any(log.messages.get(t) for t in TELEMETRY):
@@ -174,5 +179,7 @@ def can_signal(rows: list, channel: int, bus: str, start_ns: int):
     records["CAN_DataFrame.DataBytes"] = np.frombuffer(padded, dtype=np.uint8).reshape(len(rows), MAX_DATA_BYTES)
     records["CAN_DataFrame.Dir"] = [0 if r[1] else 1 for r in rows]
     t = (np.array([r[4] for r in rows], dtype=np.int64) - start_ns) / 1e9
-    return Signal(records, t, name="CAN_DataFrame", source=_bus_source(bus), comment=f"frames of '{bus}'")
+    dbc = catalogue.DBC_PATH.read_bytes()  # attached, as bus loggers do, so that the file carries its own decoding
+    return Signal(records, t, name="CAN_DataFrame", source=_bus_source(bus), comment=f"frames of '{bus}'",
+                  attachment=(dbc, catalogue.DBC_PATH.name, hashlib.md5(dbc).digest()))
 

@@ -82,6 +82,8 @@ def test_the_raw_frames_are_a_can_bus_log(exported):
     frames = sorted(mcaplog.read(path, topics={"/frames"}).frames(), key=lambda f: f[4])
     start_ns = min(f[4] for f in frames if f[2] == catalogue.frame_id("START") and not f[1])
     assert mdf.header.abs_time == start_ns
+    data, name, _ = mdf.extract_attachment(0)  # the DBC travels with the bus log
+    assert (bytes(data), str(name)) == (catalogue.DBC_PATH.read_bytes(), "ema_bench.dbc") and len(mdf.attachments) == 1
     buses = list(dict.fromkeys(f[0] for f in frames))
     assert set(mdf.bus_logging_map["CAN"]) == set(range(1, len(buses) + 1))
     for channel, bus in enumerate(buses, start=1):
