@@ -1,6 +1,7 @@
 """``bench export --format mf4``: read back with asammdf, every channel against the MCAP it came from."""
 
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -135,3 +136,10 @@ def test_the_controller_terms_take_their_frame_d_units():
     assert channel_units(messages, "cnftsmc")["ctrl_a"] == ("", "EMA_TLM_D_SMC.s1")
     unknown = channel_units(messages, "")
     assert unknown["ctrl_a"][0] == "" and channel_name("ctrl_a", "") == "ctrl_a" and unknown["u_q_v"][0] == "V"
+
+
+def test_without_asammdf_the_export_says_how_to_get_it(exported, tmp_path, monkeypatch):
+    path, _ = exported
+    monkeypatch.setitem(sys.modules, "asammdf", None)  # as if it were not installed
+    res = CliRunner().invoke(cli, ["export", path, "--format", "mf4", "-o", str(tmp_path / "run.mf4")], env=ENV)
+    assert res.exit_code == 2 and "ema-bench[mf4]" in res.output and not (tmp_path / "run.mf4").exists()
