@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers import catalogue
-from drivers.ema import FRAME_D
+from drivers.ema import FRAME_D, controller_terms
 
 from . import mcaplog
 from .errors import BenchError
@@ -115,8 +115,6 @@ def channel_units(messages: tuple[str, ...], controller: str) -> dict[str, tuple
 def channel_name(field: str, controller: str) -> str:
     """ctrl_a and ctrl_b under the names frame D gives them for the run's controller (s1, omega_ref_rad_s, ...)."""
     if field in ("ctrl_a", "ctrl_b") and controller in FRAME_D:
-        from drivers.ema import controller_terms
-
         return controller_terms(controller)[field == "ctrl_b"]
     return field
 
@@ -171,7 +169,7 @@ def can_signal(rows: list, channel: int, bus: str, start_ns: int):
     records = np.zeros(len(rows), dtype=CAN_DATAFRAME)
     records["CAN_DataFrame.BusChannel"] = channel
     records["CAN_DataFrame.ID"] = [r[2] for r in rows]
-    lengths = np.array([len(r[3]) for r in rows], dtype=np.uint8)
+    lengths = np.array([len(r[3]) for r in rows])
     if lengths.size and lengths.max() > MAX_DATA_BYTES:
         raise BenchError(f"a frame on '{bus}' carries {lengths.max()} data bytes; classic CAN holds {MAX_DATA_BYTES}")
     records["CAN_DataFrame.DLC"] = records["CAN_DataFrame.DataLength"] = lengths
