@@ -39,12 +39,15 @@ def cli(ctx: click.Context, debug: bool) -> None:
 
 
 def _register() -> None:
-    from . import config_cmd, dbc_cmd, devices_cmd, logs, profiles_cmd, replay, report_cmd, run, sim, sim_device
+    from . import config_cmd, devices_cmd, logs, profiles_cmd, replay, report_cmd, run, sim, sim_device
 
     for command in (sim.sim, run.run, profiles_cmd.profiles, config_cmd.config, devices_cmd.devices, logs.inspect,
                     logs.recover, report_cmd.report, report_cmd.compare, report_cmd.export, replay.replay,
-                    sim_device.sim_device, dbc_cmd.dbc):
+                    sim_device.sim_device):
         cli.add_command(command)
+    from . import dbc_cmd
+
+    cli.add_command(dbc_cmd.dbc)
 
 
 _register()
