@@ -63,6 +63,9 @@ def _register() -> None:
                     logs.recover, report_cmd.report, report_cmd.compare, report_cmd.export, replay.replay,
                     sim_device.sim_device, model_cmd.validate, model_cmd.identify):
         cli.add_command(command)
+    from . import dbc_cmd
+
+    cli.add_command(dbc_cmd.dbc)
 
 
 _register()
