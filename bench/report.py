@@ -9,8 +9,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import figures
-from .analysis import Backlash, FrequencyResponse, backlash_width, chirp_response
+from . import derived, figures
+from .analysis import Backlash, FrequencyResponse
 from .metrics import Metrics
 from .rundata import RunData
 from .simrun import Verdict
@@ -42,32 +42,15 @@ def build_report(run: RunData) -> Report:
                    "currents": figures.currents([run]), "phase_plane": figures.phase_plane([run])}
     kind, p = run.profile.reference.kind, run.profile.reference.params
     if kind == "triangle":
-        rep.backlash = _backlash(run)
+        rep.backlash = derived.backlash(run)
         if rep.backlash is not None:
             rep.figures["backlash"] = figures.hysteresis(run, rep.backlash)
     if kind == "chirp":
-        e = run.ema
-        rep.response = chirp_response(e["t_s"], e["theta_s_rad"], e["theta_s_ref_rad"], p["f0_hz"], p["f1_hz"],
-                                      min(p["sweep_s"], run.profile.duration_s))
+        rep.response = derived.frequency_response(run)
         rep.figures["bode"] = figures.bode(rep.response, run.label)
         if rep.bandwidth_hz is None:
             rep.notes.append(f"the gain stays above −3 dB up to {p['f1_hz']:g} Hz: the bandwidth is beyond the chirp")
     return rep
-
-
-def _backlash(run: RunData) -> Backlash | None:
-    import numpy as np
-
-    e = run.ema
-    rate = np.gradient(e["theta_s_ref_rad"], e["t_s"])
-    torque = None
-    if run.load and run.load["sample_counter"].size == e["sample_counter"].size:
-        torque = run.load["torque_meas_nm"]
-    try:
-        return backlash_width(e["t_s"], e["theta_rad"], e["theta_s_rad"], run.gear_ratio, rate,
-                              load_torque_nm=torque, mesh_stiffness_nm_per_rad=run.parameters.get("k_t_nm_per_rad"))
-    except ValueError:
-        return None
 
 
 def _png(fig) -> bytes:

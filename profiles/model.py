@@ -259,6 +259,26 @@ def _waveform(table: dict, where: str, section: str, params: dict, defaults: dic
     return Waveform(kind, values)
 
 
+def parse_limits(table: dict, where: str, prefix: str = "limits") -> dict[str, Limit]:
+    """A ``[limits]`` table: metric = { min = .., max = .., abs = .. }, each checked and named on error."""
+    limits = {}
+    for metric, spec in table.items():
+        if metric not in METRIC_NAMES:
+            raise ProfileError(f"{where}: unknown key '{prefix}.{metric}'; valid metrics: {', '.join(METRIC_NAMES)}")
+        if not isinstance(spec, dict):
+            raise ProfileError(f"{where}: key '{prefix}.{metric}' expects a table like {{ max = 1.0 }}, but got {spec!r}")
+        lr = _Reader(spec, where, f"{prefix}.{metric}.")
+        bound = (-LIMIT_MAGNITUDE, LIMIT_MAGNITUDE, "")
+        lo, hi = (lr.get(k, float, None) for k in ("min", "max"))
+        lim = Limit(None if lo is None else lr.in_range("min", lo, *bound),
+                    None if hi is None else lr.in_range("max", hi, *bound), lr.get("abs", bool, False))
+        lr.finish()
+        if lim.min is None and lim.max is None:
+            raise ProfileError(f"{where}: key '{prefix}.{metric}' needs 'min' or 'max'")
+        limits[metric] = lim
+    return limits
+
+
 def from_dict(data: dict, where: str = "<profile>") -> Profile:
     r = _Reader(data, where)
     name = r.get("name", str)
@@ -273,20 +293,33 @@ def from_dict(data: dict, where: str = "<profile>") -> Profile:
     ref = _waveform(r.get("reference", dict), where, "reference", waveforms.REFERENCE_PARAMS, _REFERENCE_DEFAULTS)
     load_table = r.get("load", dict, {"kind": "none"})
     load = _waveform(load_table, where, "load", waveforms.LOAD_PARAMS, _LOAD_DEFAULTS)
-    limits = {}
-    for metric, spec in r.get("limits", dict, {}).items():
-        if metric not in METRIC_NAMES:
-            raise ProfileError(f"{where}: unknown key 'limits.{metric}'; valid metrics: {', '.join(METRIC_NAMES)}")
-        if not isinstance(spec, dict):
-            raise ProfileError(f"{where}: key 'limits.{metric}' expects a table like {{ max = 1.0 }}, but got {spec!r}")
-        lr = _Reader(spec, where, f"limits.{metric}.")
-        bound = (-LIMIT_MAGNITUDE, LIMIT_MAGNITUDE, "")
-        lo, hi = (lr.get(k, float, None) for k in ("min", "max"))
-        lim = Limit(None if lo is None else lr.in_range("min", lo, *bound),
-                    None if hi is None else lr.in_range("max", hi, *bound), lr.get("abs", bool, False))
-        lr.finish()
-        if lim.min is None and lim.max is None:
-            raise ProfileError(f"{where}: key 'limits.{metric}' needs 'min' or 'max'")
-        limits[metric] = lim
+    limits = parse_limits(r.get("limits", dict, {}), where)
     r.finish()
     return Profile(name, description, duration, controller, ref, load, limits, where)
+
+
+def to_toml(profile: Profile) -> str:
+    """The profile as a TOML file that ``load`` reads back to an equal profile (for plans: the profile a
+    step ran, with its overrides, is what its log attaches)."""
+
+    def value(v) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return repr(float(v))
+
+    lines = [f"name = {value(profile.name)}", f"description = {value(profile.description)}",
+             f"duration_s = {value(profile.duration_s)}", f"controller = {value(profile.controller)}", "",
+             "[reference]", f"kind = {value(profile.reference.kind)}"]
+    lines += [f"{k} = {value(v)}" for k, v in profile.reference.params.items()]
+    lines += ["", "[load]", f"kind = {value(profile.load.kind)}"]
+    lines += [f"{k} = {value(v)}" for k, v in profile.load.params.items()]
+    if profile.limits:
+        lines += ["", "[limits]"]
+        for metric, lim in profile.limits.items():
+            parts = [f"{k} = {value(getattr(lim, k))}" for k in ("min", "max") if getattr(lim, k) is not None]
+            if lim.abs:
+                parts.append("abs = true")
+            lines.append(f"{metric} = {{ {', '.join(parts)} }}")
+    return "\n".join(lines) + "\n"

@@ -57,11 +57,12 @@ def cli(ctx: click.Context, debug: bool) -> None:
 
 
 def _register() -> None:
-    from . import config_cmd, devices_cmd, logs, model_cmd, profiles_cmd, replay, report_cmd, run, sim, sim_device
+    from . import config_cmd, devices_cmd, history_cmd, logs, model_cmd, plan_cmd, profiles_cmd, replay, report_cmd, run, sim, sim_device
 
     for command in (sim.sim, run.run, profiles_cmd.profiles, config_cmd.config, devices_cmd.devices, logs.inspect,
                     logs.recover, report_cmd.report, report_cmd.compare, report_cmd.export, replay.replay,
-                    sim_device.sim_device, model_cmd.validate, model_cmd.identify):
+                    sim_device.sim_device, model_cmd.validate, model_cmd.identify, history_cmd.history,
+                    plan_cmd.plan):
         cli.add_command(command)
     from . import dbc_cmd
 

@@ -98,13 +98,15 @@ def run_path(config: BenchConfig, profile: str, controller: str) -> Path:
 @click.option("--realtime/--fast", default=None, help="Simulation: pace the virtual devices to the wall clock, or not.")
 @click.option("--output-dir", type=click.Path(file_okay=False), default=None, help="Override run.output_dir.")
 @click.option("--operator", default=None, help="Override run.operator.")
+@click.option("--unit", "unit_fields", multiple=True, metavar="KEY=VALUE",
+              help="The unit under test, recorded in the log and the history: serial=..., part_number=..., batch=...")
 @click.option("--force-envelope", is_flag=True, help="Simulation only: run a profile the envelope check refuses.")
 @click.option("--rerun", "rerun_spec", default="off", show_default=True, metavar="MODE",
               help="Live view: spawn | serve[:PORT] (on 127.0.0.1) | connect:URL | save:FILE.rrd | off.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object (bench sim's, plus mcap and end_cause).")
 def run(profile: str, controller: str | None, assignments: tuple[str, ...], params_file: str | None,
         rig_assignments: tuple[str, ...], duration: float | None,
-        config_path, backend, ema_transport, load_transport, realtime, output_dir, operator,
+        config_path, backend, ema_transport, load_transport, realtime, output_dir, operator, unit_fields,
         force_envelope: bool, rerun_spec: str, as_json: bool) -> None:
     """Run PROFILE (a built-in name or a TOML file): connect, configure with readback, arm, start,
     monitor, stop safe; record everything to one MCAP file and judge the metrics.
@@ -123,6 +125,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     controller = controller or prof.controller
     params = SimParams().with_overrides(overrides(params_file, parse_assignments(assignments)))
     rig = params.with_overrides(parse_assignments(rig_assignments))
+    unit = unit_identity(parse_assignments(unit_fields))
     if rig_assignments and not config.simulation:
         raise BenchError("--rig is for the simulation backend only: on the bench the hardware is what it is")
     if force_envelope and not config.simulation:
@@ -136,6 +139,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     path = run_path(config, prof.name, controller)
     recorder = Recorder(path, library=f"ema-bench {software_version()}")
     _describe_run(recorder, config, prof, controller)
+    if unit:
+        recorder.metadata("unit", unit)
     devices = None
     sinks = []
     previous = signal.signal(signal.SIGTERM, _raise_terminated(Terminated))
@@ -166,6 +171,18 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     if result.end_cause.value != "complete":
         raise SystemExit(EXIT_ABORTED)
     raise SystemExit(EXIT_PASSED if result.passed else EXIT_FAILED)
+
+
+# what --unit may say: the identity fields, and the plan a run belongs to (bench plan passes those)
+UNIT_KEYS = ("serial", "part_number", "batch", "plan", "plan_run", "step")
+
+
+def unit_identity(fields: dict[str, str]) -> dict[str, str]:
+    for key, value in fields.items():
+        if key not in UNIT_KEYS:
+            raise BenchError(f"--unit expects one of {', '.join(UNIT_KEYS)}, but got '{key}'")
+        model.check_name(value, f"--unit {key}")
+    return fields
 
 
 def _rerun_sink(mode: str, target: str | None, controller: str, params: SimParams, name: str):
