@@ -13,6 +13,8 @@ writes each bus in one append.
 
 from __future__ import annotations
 
+import sys
+
 import hashlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,6 +50,8 @@ def export(src: str | Path, dst: str | Path) -> Mdf4Export:
     if dst.suffix.lower() != ".mf4":
         raise BenchError(f"expected an output file ending in .mf4, but got '{dst}'; asammdf writes MDF4 under"
                          " that name only")
+    if "asammdf" in sys.modules and sys.modules["asammdf"] is None:
+        del sys.modules["asammdf"]  # the CLI's start-up sentinel (bench/cli/__init__.py: _defer_asammdf)
     try:
         from asammdf import MDF
     except ImportError as err:

@@ -69,6 +69,16 @@ def _register() -> None:
     cli.add_command(dbc_cmd.dbc)
 
 
+def _defer_asammdf() -> None:
+    """Keep python-can's eager ``import asammdf`` (for its MF4 log format, which bench never uses) out of
+    every command: with the mf4 extra installed it costs about 1.5 s of each start-up (python -X importtime,
+    bench --help: 1.52 of 2.54 s). The sentinel makes python-can treat asammdf as absent;
+    bench/mdf4.py takes it away before it imports asammdf itself for ``bench export --format mf4``. It has to
+    run before the commands are imported, which import python-can (until the commands load lazily, issue 14)."""
+    sys.modules.setdefault("asammdf", None)
+
+
+_defer_asammdf()
 _register()
 
 
