@@ -44,14 +44,19 @@ class Mdf4Export:
     start_ns: int  # host time (ns since the epoch) of the START frame: the file's start time
 
 
+def allow_asammdf() -> None:
+    """Take away the CLI's start-up sentinel (bench/cli/__init__.py: _defer_asammdf) so asammdf can load."""
+    if "asammdf" in sys.modules and sys.modules["asammdf"] is None:
+        del sys.modules["asammdf"]
+
+
 def export(src: str | Path, dst: str | Path) -> Mdf4Export:
     """Write ``src``'s telemetry and raw frames to ``dst`` (which must end in .mf4)."""
     dst = Path(dst)
     if dst.suffix.lower() != ".mf4":
         raise BenchError(f"expected an output file ending in .mf4, but got '{dst}'; asammdf writes MDF4 under"
                          " that name only")
-    if "asammdf" in sys.modules and sys.modules["asammdf"] is None:
-        del sys.modules["asammdf"]  # the CLI's start-up sentinel (bench/cli/__init__.py: _defer_asammdf)
+    allow_asammdf()
     try:
         from asammdf import MDF
     except ImportError as err:

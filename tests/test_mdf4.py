@@ -10,8 +10,10 @@ from click.testing import CliRunner
 from bench import mcaplog
 from bench.cli import cli
 from drivers import catalogue
+from bench.mdf4 import allow_asammdf
 from drivers.ema import FRAME_D, controller_terms
 
+allow_asammdf()  # importing bench.cli kept python-can from loading it; this test reads MDF4 with it
 asammdf = pytest.importorskip("asammdf")
 
 ENV = {"RERUN_ANALYTICS": "0"}
@@ -140,6 +142,9 @@ def test_the_controller_terms_take_their_frame_d_units():
 
 def test_without_asammdf_the_export_says_how_to_get_it(exported, tmp_path, monkeypatch):
     path, _ = exported
+    from bench import mdf4
+
     monkeypatch.setitem(sys.modules, "asammdf", None)  # as if it were not installed
+    monkeypatch.setattr(mdf4, "allow_asammdf", lambda: None)  # and the CLI's sentinel not the reason
     res = CliRunner().invoke(cli, ["export", path, "--format", "mf4", "-o", str(tmp_path / "run.mf4")], env=ENV)
     assert res.exit_code == 2 and "ema-bench[mf4]" in res.output and not (tmp_path / "run.mf4").exists()
