@@ -6,11 +6,8 @@ receives, in slcan's own ASCII framing, through python-can's slcan driver on bot
 """
 
 import os
-import select
 import subprocess
 import sys
-import threading
-
 
 from bench.upload import upload
 from drivers.catalogue import State
@@ -23,39 +20,7 @@ from drivers.resources import TransportSpec, open_transport
 from profiles.model import load as load_profile
 from sim_backend.params import SimParams
 
-
-class NullModem:
-    """Copies bytes both ways between the master ends of two pseudo-terminals."""
-
-    def __init__(self, a, b):
-        self.a, self.b = a, b
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="null modem", daemon=True)
-        self._thread.start()
-
-    def _run(self):
-        fds = {self.a._fd: self.b, self.b._fd: self.a}
-        while not self._stop.is_set():
-            readable, _, _ = select.select(list(fds), [], [], 0.05)
-            for fd in readable:
-                try:
-                    data = os.read(fd, 65536)
-                except OSError:
-                    continue
-                if data:
-                    fds[fd].write(data)
-
-    def close(self):
-        self._stop.set()
-        self._thread.join()
-        self.a.close()
-        self.b.close()
-
-
-def _stderr_line(proc, timeout_s=60.0):
-    readable, _, _ = select.select([proc.stderr], [], [], timeout_s)
-    assert readable, "sim-device did not start in time"
-    return proc.stderr.readline()
+from hw_helpers import NullModem, stderr_line
 
 
 def test_virtual_devices_in_another_process_over_slcan():
@@ -68,7 +33,7 @@ def test_virtual_devices_in_another_process_over_slcan():
         stderr=subprocess.PIPE, text=True, env=env,
     )
     try:
-        line = _stderr_line(proc)
+        line = stderr_line(proc)
         assert line.startswith("sim-device: EMA on CAN slcan:"), line
         link = Link(open_transport(TransportSpec(interface="slcan", channel=host_end.slave_path)))
         ema, load = EmaClient(link, timeout_s=2.0), LoadSimClient(link, timeout_s=2.0)

@@ -9,7 +9,6 @@ import sys
 import threading
 import time
 
-import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -19,11 +18,11 @@ from bench.config import load_config
 from bench.devices import open_devices
 from bench.recorder import Recorder
 from bench.runner import EndCause, Runner, RunState
-from bench.simrun import run_profile
 from drivers.catalogue import Fault, State
-from drivers.link import default_codec
 from profiles import model
 from sim_backend.params import SimParams
+
+from log_checks import assert_run_equals_sim, motion_sent, sent_anything
 
 ENV = {"RERUN_ANALYTICS": "0"}
 
@@ -55,19 +54,7 @@ def test_every_builtin_profile_runs_through_the_wire(tmp_path, name):
 
 def test_run_metrics_equal_sim_metrics(tmp_path):
     out, _ = _run_json(tmp_path, "step", "--controller", "pid")
-    sim_out = run_profile(model.load("step"), SimParams(), "pid")
-    sim = sim_out.metrics.as_dict()
-    logged = mcaplog.read(out["mcap"]).telemetry()
-    got, want = logged["theta_s_rad"], sim_out.result["theta_s_rad"]
-    assert got.size == want.size, (got.size, want.size, out["dropped_samples"])
-    diverged = np.flatnonzero(np.abs(got - want) > 1e-6)
-    assert diverged.size == 0, f"the run's flap angle leaves bench sim's at sample {diverged[:5]}: {got[diverged[:5]]} vs {want[diverged[:5]]}"
-    for name, value in out["metrics"].items():
-        if value is None:
-            assert sim[name] is None, name
-            continue
-        # the wire carries the flap angle to 1 µrad and currents to 1 mA: metrics agree to that
-        assert value == pytest.approx(sim[name], rel=1e-3, abs=2e-6 if name.endswith("_rad") else 1e-3), name
+    assert_run_equals_sim(out, mcaplog.read(out["mcap"]), model.load("step"), "pid")
 
 
 def test_json_has_the_log_and_the_end_cause(tmp_path):
@@ -243,13 +230,8 @@ def test_a_profile_outside_the_envelope_is_refused_before_anything_moves(tmp_pat
     assert len(line) == 1 and "voltage limit: predicted 270 V" in line[0] and "0.578 rad" in line[0]
     (path,) = tmp_path.glob("*.mcap")
     log = mcaplog.read(path, keep_raw=True)
-    codec = default_codec()
-    motion = {codec[n].frame_id for n in ("START", "EMA_PROFILE_SET", "LOAD_PROFILE_SET", "EMA_PARAM_WRITE")}
-    arm = codec["EMA_COMMAND"].frame_id
-    sent = [(fid, data) for _, is_rx, fid, data, _ in log.frames() if not is_rx]
-    assert sent, "the devices were reached (identified) before the refusal"
-    assert not [fid for fid, _ in sent if fid in motion]
-    assert not [fid for fid, data in sent if fid == arm and data[0] == 2]  # no ARM
+    assert sent_anything(log), "the devices were reached (identified) before the refusal"
+    assert motion_sent(log) == []
     assert log.end_cause == "refused"
 
 

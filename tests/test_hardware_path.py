@@ -1,0 +1,133 @@
+"""``bench run --backend hardware`` as a bench engineer runs it, against ``bench sim-device`` in another process.
+
+The host is a separate ``python -m bench`` process reading a bench.toml, reaching the devices through
+real drivers: python-can's slcan on both ends of a pseudo-terminal null modem (both devices on one
+CAN bus), or one serial line per device. It holds no virtual device, exactly as on the real bench.
+Every built-in profile, an abort, and a device that does not answer; each log checked, and each run's
+numbers held against ``bench sim``'s.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from bench import mcaplog
+from drivers.catalogue import State, StopCause
+from drivers.link import default_codec
+from profiles import model
+
+from hw_helpers import WIRINGS, open_bench, device_states, run_host
+from log_checks import assert_run_equals_sim, motion_sent, sent_anything
+
+RUN_S = 0.5  # long enough for every profile's metrics; the whole matrix stays a few minutes
+SAMPLES = int(RUN_S * 1000)
+PROFILES = model.builtin_names()
+REFUSED = "sinusoid"  # beyond the drive's voltage envelope, and the hardware backend cannot force it
+SIMULATION_MODULES = ("sim_backend.virtual_bench", "sim_backend.virtual_ema", "sim_backend.virtual_loadsim",
+                      "sim_backend.virtual_device")
+
+
+@pytest.fixture(scope="module", params=WIRINGS)
+def rig(request):
+    """``bench sim-device --fast`` behind the wiring, for every test of this module on that wiring."""
+    bench = open_bench(request.param, "--fast")
+    yield bench
+    err = bench.stop()
+    bench.close()
+    assert "sim-device: stopped" in err, err
+    assert bench.overruns == 0, "the null modem dropped bytes towards a listening end"
+
+
+@pytest.fixture
+def config(rig, tmp_path):
+    return rig.write_toml(tmp_path / "bench.toml")
+
+
+def _run(rig, config, *args):
+    return run_host(rig, "run", *args, "--config", str(config), "--json", workdir=config.parent)
+
+
+def _only_log(config):
+    (path,) = (config.parent / "runs").glob("*.mcap")
+    return path
+
+
+@pytest.mark.parametrize("name", PROFILES)
+def test_every_builtin_profile_through_another_process(rig, config, name):
+    if name == REFUSED:
+        return _refused(rig, config, name)
+    host = _run(rig, config, name, "--duration", str(RUN_S))
+    assert host.returncode in (0, 1), host.stderr
+    out = host.json
+    assert out["end_cause"] == "complete", out["detail"]
+    assert out["samples"] == SAMPLES and out["dropped_samples"] == 0
+    assert host.returncode == (0 if out["passed"] else 1)
+    log = mcaplog.read(out["mcap"])
+    assert log.complete and log.end_cause == "complete"
+    assert log.counts["/ema/telemetry"] == SAMPLES and log.counts["/load_sim/telemetry"] == SAMPLES
+    assert log.metadata["run"]["backend"] == "hardware"
+    assert {"ema_identity", "load_sim_identity", "parameters", "result"} <= set(log.metadata)
+    assert len(log.messages["/metrics"]) == 1
+    assert_run_equals_sim(out, log, model.load(name).with_duration(RUN_S), out["controller"])
+    held = [m for m in host.modules if m in SIMULATION_MODULES]
+    assert held == [], f"the host process loaded the virtual devices: {held}"
+
+
+def _refused(rig, config, name):
+    host = _run(rig, config, name)
+    assert host.returncode == 2, host.stderr
+    lines = host.stderr.strip().splitlines()
+    assert len(lines) == 1 and "outside the envelope" in lines[0] and "force-envelope" not in lines[0], host.stderr
+    log = mcaplog.read(_only_log(config))
+    assert log.complete and log.end_cause == "refused"
+    assert sent_anything(log), "the devices were reached (identified) before the refusal"
+    assert motion_sent(log) == []
+    states = device_states(rig, config)
+    assert {s.state for s in states.values()} <= {State.IDLE, State.SAFE}, states
+
+
+def test_a_soft_limit_aborts_and_leaves_the_devices_safe(rig, tmp_path):
+    config = rig.write_toml(tmp_path / "bench.toml", limits={"current_a": 5.0})  # the step's i_q goes past 5 A
+    host = _run(rig, config, "step", "--duration", "1.0")
+    assert host.returncode == 3, host.stderr
+    out = host.json
+    assert out["end_cause"] == "soft_limit" and "i_q" in out["detail"], out
+    log = mcaplog.read(out["mcap"], keep_raw=True)
+    assert log.complete and log.end_cause == "soft_limit"
+    assert log.metadata["result"]["end_cause"] == "soft_limit"
+    host_states = [e.state for e in log.events() if e.source == "host" and e.kind == "state"]
+    assert host_states[-2:] == ["stopping", "safe"], host_states
+    abort = default_codec()["ABORT"].frame_id
+    assert any(fid == abort for _, is_rx, fid, _, _ in log.frames() if not is_rx), "no ABORT on the wire"
+    assert 0 < log.counts["/ema/telemetry"] < 1000 and len(log.messages["/metrics"]) == 1
+    states = device_states(rig, config)  # asked afresh, by another host
+    assert states["ema"].state == State.SAFE and states["ema"].stop_cause == StopCause.ABORT, states
+    assert states["load_sim"].state == State.SAFE, states
+
+
+def test_the_host_imports_no_sim_backend_module(rig, config):
+    """What the host process holds beside the drivers: no virtual device (checked on every run above) and,
+    once issue 13 is done, no sim_backend module at all."""
+    host = _run(rig, config, "step", "--duration", "0.2")
+    assert host.returncode in (0, 1), host.stderr
+    held = [m for m in host.modules if m.split(".")[0] == "sim_backend"]
+    if held:
+        pytest.xfail(f"bench run imports {held} on the hardware backend (bench.cli.run and bench.upload:"
+                     " sim_backend.params; bench.runner via bench.simrun and bench.cli.sim: sim_backend.engine);"
+                     " issue 13 moves them")
+
+
+@pytest.mark.parametrize("wiring", WIRINGS)
+def test_a_device_that_does_not_answer_is_one_line_and_exit_2(wiring, tmp_path):
+    bench = open_bench(wiring, unanswered=True)  # the cables are there, nothing behind them
+    try:
+        config = bench.write_toml(tmp_path / "bench.toml")
+        host = run_host(bench, "run", "step", "--config", str(config), workdir=tmp_path, timeout_s=60)
+    finally:
+        bench.close()
+    assert host.returncode == 2, host.stderr
+    lines = host.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: EMA on ") and "sent no answer" in lines[0], host.stderr
+    log = mcaplog.read(_only_log(config))
+    assert log.complete and log.counts["/ema/telemetry"] == 0
+    assert motion_sent(log) == []
