@@ -27,6 +27,8 @@ def no_leaked_threads():
 
 def pytest_addoption(parser):
     parser.addoption("--hardware", action="store_true", default=False, help="run tests that need the real bench")
+    parser.addoption("--bench-config", default=None, metavar="FILE",
+                     help="the bench's bench.toml for the --hardware tests (else $EMA_BENCH_CONFIG)")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -9,6 +9,10 @@ numbers held against ``bench sim``'s.
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from bench import mcaplog
@@ -16,7 +20,7 @@ from drivers.catalogue import State, StopCause
 from drivers.link import default_codec
 from profiles import model
 
-from hw_helpers import WIRINGS, open_bench, device_states, run_host
+from hw_helpers import WIRINGS, device_states, open_bench, run_host, subprocess_env
 from log_checks import assert_run_equals_sim, motion_sent, sent_anything
 
 RUN_S = 0.5  # long enough for every profile's metrics; the whole matrix stays a few minutes
@@ -131,3 +135,14 @@ def test_a_device_that_does_not_answer_is_one_line_and_exit_2(wiring, tmp_path):
     log = mcaplog.read(_only_log(config))
     assert log.complete and log.counts["/ema/telemetry"] == 0
     assert motion_sent(log) == []
+
+
+def test_the_opt_in_hardware_tests_pass_against_a_rehearsal_bench(tmp_path):
+    """tests/test_bench_hardware.py, which CI cannot run on a real bench, run against bench sim-device in
+    real time over serial ptys, as a bench engineer rehearses them (docs/VALIDATION.md)."""
+    suite = Path(__file__).with_name("test_bench_hardware.py")
+    proc = subprocess.run([sys.executable, "-m", "pytest", "--hardware", "-q", "-rs", "-p", "no:cacheprovider",
+                           "--basetemp", str(tmp_path / "t"), str(suite)],
+                          capture_output=True, text=True, env=subprocess_env(EMA_BENCH_REHEARSE="serial"), timeout=600)
+    closing = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ""
+    assert proc.returncode == 0 and closing.startswith("4 passed"), proc.stdout[-3000:] + proc.stderr[-2000:]
