@@ -193,6 +193,8 @@ def open_bench(wiring: str, *sim_device_args: str, unanswered: bool = False) -> 
     cables = [Cable.open() for _ in range(1 if wiring == "slcan" else 2)]
     bench = Bench(wiring, cables)
     if unanswered:
+        for cable in cables:
+            cable.modem.unheard.add(cable.device_end._fd)
         return bench
     if wiring == "slcan":
         where = ["--ema-interface", "slcan", "--ema-channel", cables[0].device_end.slave_path]

@@ -25,16 +25,20 @@ from log_checks import assert_run_equals_sim, motion_sent, sent_anything
 
 RUN_S = 0.5  # long enough for every profile's metrics; the whole matrix stays a few minutes
 SAMPLES = int(RUN_S * 1000)
-PROFILES = model.builtin_names()
 REFUSED = "sinusoid"  # beyond the drive's voltage envelope, and the hardware backend cannot force it
+PROFILES = [name for name in model.builtin_names() if name != REFUSED]
 SIMULATION_MODULES = ("sim_backend.virtual_bench", "sim_backend.virtual_ema", "sim_backend.virtual_loadsim",
                       "sim_backend.virtual_device")
 
 
 @pytest.fixture(scope="module", params=WIRINGS)
 def rig(request):
-    """``bench sim-device --fast`` behind the wiring, for every test of this module on that wiring."""
-    bench = open_bench(request.param, "--fast")
+    """``bench sim-device`` behind the wiring, for every test of this module on that wiring.
+
+    Paced to real time, as the bench is: a 0.5 s run costs 0.5 s, and the device, the host and the null
+    modem leave each other the CPU to keep the heartbeat (the device's watchdog trips after 0.25 s without
+    one; ``--fast`` once starved it here under a load of 11 on two cores)."""
+    bench = open_bench(request.param)
     yield bench
     err = bench.stop()
     bench.close()
@@ -58,8 +62,6 @@ def _only_log(config):
 
 @pytest.mark.parametrize("name", PROFILES)
 def test_every_builtin_profile_through_another_process(rig, config, name):
-    if name == REFUSED:
-        return _refused(rig, config, name)
     host = _run(rig, config, name, "--duration", str(RUN_S))
     assert host.returncode in (0, 1), host.stderr
     out = host.json
@@ -71,14 +73,16 @@ def test_every_builtin_profile_through_another_process(rig, config, name):
     assert log.counts["/ema/telemetry"] == SAMPLES and log.counts["/load_sim/telemetry"] == SAMPLES
     assert log.metadata["run"]["backend"] == "hardware"
     assert {"ema_identity", "load_sim_identity", "parameters", "result"} <= set(log.metadata)
+    assert (log.metadata["ema_identity"]["device_type"], log.metadata["load_sim_identity"]["device_type"]) == (
+        "ema", "load_sim")
     assert len(log.messages["/metrics"]) == 1
     assert_run_equals_sim(out, log, model.load(name).with_duration(RUN_S), out["controller"])
     held = [m for m in host.modules if m in SIMULATION_MODULES]
     assert held == [], f"the host process loaded the virtual devices: {held}"
 
 
-def _refused(rig, config, name):
-    host = _run(rig, config, name)
+def test_a_profile_outside_the_envelope_is_refused_before_anything_moves(rig, config):
+    host = _run(rig, config, REFUSED)
     assert host.returncode == 2, host.stderr
     lines = host.stderr.strip().splitlines()
     assert len(lines) == 1 and "outside the envelope" in lines[0] and "force-envelope" not in lines[0], host.stderr
@@ -103,12 +107,14 @@ def test_a_soft_limit_aborts_and_leaves_the_devices_safe(rig, tmp_path):
     assert host_states[-2:] == ["stopping", "safe"], host_states
     abort = default_codec()["ABORT"].frame_id
     assert any(fid == abort for _, is_rx, fid, _, _ in log.frames() if not is_rx), "no ABORT on the wire"
-    assert 0 < log.counts["/ema/telemetry"] < 1000 and len(log.messages["/metrics"]) == 1
+    i_q = log.telemetry()["i_q_a"]  # within a few samples of the start: the step saturates i_q at once
+    assert 0 < i_q.size < 1000 and max(abs(i_q)) > 5.0
     states = device_states(rig, config)  # asked afresh, by another host
     assert states["ema"].state == State.SAFE and states["ema"].stop_cause == StopCause.ABORT, states
     assert states["load_sim"].state == State.SAFE, states
 
 
+@pytest.mark.parametrize("rig", ["serial"], indirect=True)  # what the host imports does not depend on the wiring
 def test_the_host_imports_no_sim_backend_module(rig, config):
     """What the host process holds beside the drivers: no virtual device (checked on every run above) and,
     once issue 13 is done, no sim_backend module at all."""
