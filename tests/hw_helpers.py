@@ -42,37 +42,42 @@ runpy.run_module("bench", run_name="__main__", alter_sys=True)
 
 
 class NullModem:
-    """Copies bytes both ways between the master ends of two pseudo-terminals.
+    """Copies bytes both ways between the master ends of two pseudo-terminals, each way on its own thread.
 
-    An end can be marked unheard (no program has it open): what travels towards it is dropped, as
-    on a cable with nobody listening, instead of filling the kernel's buffer and stalling the
-    other direction. A heard end gets back-pressure, as a running device in ``--fast`` needs.
+    Full duplex, as a cable is: a host slow to read telemetry holds back the telemetry (back-pressure, as
+    a device in ``--fast`` needs), never the heartbeat going the other way. With one thread for both ways a
+    telemetry write blocked on a slow host holds the heartbeat back too, and a run here under load ended in
+    the device's watchdog fault (0.25 s without a heartbeat). An end
+    can be marked unheard (no program has it open): what travels towards it is dropped, as on a cable
+    with nobody listening, instead of filling the kernel's buffer.
     """
 
     def __init__(self, a: PtyPort, b: PtyPort):
         self.a, self.b = a, b
         self.unheard: set[int] = set()
-        self.overruns = 0  # writes that blocked for a second and were dropped
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="null modem", daemon=True)
-        self._thread.start()
+        self._threads = [threading.Thread(target=self._carry, args=ends, name=f"null modem {i}", daemon=True)
+                         for i, ends in enumerate(((a, b), (b, a)))]
+        for thread in self._threads:
+            thread.start()
 
-    def _run(self):
-        fds = {self.a._fd: self.b, self.b._fd: self.a}
+    def _carry(self, src: PtyPort, dst: PtyPort) -> None:
+        """One way: what src's program writes, dst's program reads."""
         while not self._stop.is_set():
-            readable, _, _ = select.select(list(fds), [], [], 0.05)
-            for fd in readable:
-                try:
-                    data = os.read(fd, 65536)
-                except OSError:
-                    continue
-                far = fds[fd]
-                if not data or far._fd in self.unheard:
-                    continue
-                try:
-                    far.write(data)
-                except OSError:
-                    self.overruns += 1
+            readable, _, _ = select.select([src._fd], [], [], 0.05)
+            if not readable:
+                continue
+            try:
+                view = memoryview(os.read(src._fd, 65536))
+            except OSError:
+                continue
+            while view and dst._fd not in self.unheard and not self._stop.is_set():
+                _, writable, _ = select.select([], [dst._fd], [], 0.05)
+                if writable:
+                    try:
+                        view = view[os.write(dst._fd, view):]
+                    except BlockingIOError:
+                        pass
 
     @contextlib.contextmanager
     def heard(self, end: PtyPort):
@@ -86,7 +91,8 @@ class NullModem:
 
     def close(self):
         self._stop.set()
-        self._thread.join()
+        for thread in self._threads:
+            thread.join()
         self.a.close()
         self.b.close()
 
@@ -163,10 +169,6 @@ class Bench:
             for cable in self.cables:
                 stack.enter_context(cable.modem.heard(cable.host_end))
             yield
-
-    @property
-    def overruns(self) -> int:
-        return sum(c.modem.overruns for c in self.cables)
 
     def stop(self) -> str:
         """Stop the sim-device (SIGTERM) and return its stderr."""

@@ -44,7 +44,6 @@ def rig(request):
     err = bench.stop()
     bench.close()
     assert "sim-device: stopped" in err, err
-    assert bench.overruns == 0, "the null modem dropped bytes towards a listening end"
 
 
 @pytest.fixture
