@@ -32,7 +32,8 @@ DEFAULT_FIT = ("k_t_nm_per_rad", "alpha_rad", "j_motor_kgm2", "j_flap_kgm2", "b_
 FRICTION = "friction_coulomb_nm"
 FRICTION_SCALE_NM = 0.01  # friction is fitted on a linear scale from 0 (it may be absent)
 FIT_SIGNALS = ("theta_s_rad", "gap_rad", "i_q_a", "u_q_v", "u_d_v")
-IDEAL_SENSORS = {"enc_motor_counts": 2.0**32, "enc_flap_counts": 2.0**32, "current_lsb_a": 1e-9}
+IDEAL_SENSORS = {"enc_motor_counts": 2.0**30, "enc_flap_counts": 2.0**30, "current_lsb_a": 1e-6}  # the finest allowed
+JACOBIAN_STEP = 1e-3  # 0.1 % of each parameter (log coordinates); friction: 1e-5 N·m
 WELL_IDENTIFIED = 0.10  # 95 % half-width below 10 % of the value
 NOT_IDENTIFIABLE = 0.50
 # What each parameter needs from the data, and the built-in profile that gives it.
@@ -98,6 +99,7 @@ class _Problem:
         self.setups, self.names, self.start = setups, names, start
         self.scale = [{n: float(np.std(s.measured[n])) or 1.0 for n in FIT_SIGNALS} for s in setups]
         self.evaluations = 0
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
 
     def values(self, x: np.ndarray) -> dict[str, float]:
         out = {}
@@ -120,6 +122,27 @@ class _Problem:
             n = math.sqrt(s.counters.size * len(FIT_SIGNALS) * len(self.setups))
             parts += [(sim[k] - s.measured[k]) / scale[k] / n for k in FIT_SIGNALS]
         return np.concatenate(parts)
+
+    def cached(self, x: np.ndarray) -> np.ndarray:
+        """residuals(x), remembering the last point: the Jacobian starts from it."""
+        if self._last is None or not np.array_equal(self._last[0], x):
+            self._last = (np.array(x, dtype=float), self.residuals(x))
+        return self._last[1]
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """Forward differences with a fixed step of JACOBIAN_STEP in the fitted coordinates.
+
+        Not scipy's relative step: near x = 0 (every parameter at its start) that is about 1e-8, so small
+        that the ideal sensors' last bits and the loops' discrete decisions (a clamp, a conditional
+        integrator) outweigh the parameter's effect.
+        """
+        f0 = self.cached(x)
+        jac = np.empty((f0.size, x.size))
+        for i in range(x.size):
+            step = np.array(x, dtype=float)
+            step[i] += JACOBIAN_STEP
+            jac[:, i] = (self.residuals(step) - f0) / JACOBIAN_STEP
+        return jac
 
     def quantisation_shift(self, x: np.ndarray, residuals: np.ndarray, jac: np.ndarray) -> np.ndarray:
         """The parameter shift (fitted coordinates) that the real sensors' quantisation would cause.
@@ -163,7 +186,7 @@ def _fit(problem: _Problem):
     lo = np.array([0.0 if n == FRICTION else -math.log(5.0) for n in problem.names])
     hi = np.array([1.0 / FRICTION_SCALE_NM if n == FRICTION else math.log(5.0) for n in problem.names])
     x0 = np.clip(problem.x0(), lo, hi)
-    return least_squares(problem.residuals, x0, bounds=(lo, hi), method="trf", diff_step=1e-3, x_scale=1.0)
+    return least_squares(problem.cached, x0, jac=problem.jacobian, bounds=(lo, hi), method="trf", x_scale=1.0)
 
 
 def _correlation_factor(residuals: np.ndarray, segments: int) -> float:
