@@ -33,7 +33,7 @@ from drivers.device import f32
 from profiles import model
 from sim_backend.params import SimParams
 
-from hw_helpers import WIRINGS, open_bench, subprocess_env
+from hw_helpers import WIRINGS, open_bench
 
 pytestmark = pytest.mark.hardware
 
@@ -109,7 +109,9 @@ def test_every_dsp_parameter_reads_back_equal_in_float32(devices):
 
 def test_a_small_step(bench_config):
     config = _first_power_up(bench_config)
-    env = subprocess_env(**{"EMA_BENCH_" + k.replace(".", "_").upper(): str(config[k]) for k in FIRST_POWER_UP})
+    # the bench's own EMA_BENCH_* settings stay in force (as in this process's load_config); the tight limits win
+    tight = {"EMA_BENCH_" + k.replace(".", "_").upper(): str(config[k]) for k in FIRST_POWER_UP}
+    env = {**os.environ, "RERUN_ANALYTICS": "0", **tight}
     proc = subprocess.run([sys.executable, "-m", "bench", "run", str(HERE / "first_step.toml"), "--config",
                            str(bench_config), "--json"], capture_output=True, text=True, env=env, timeout=120)
     assert proc.returncode in (0, 1, 3), proc.stderr
