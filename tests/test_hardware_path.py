@@ -35,10 +35,9 @@ SIMULATION_MODULES = ("sim_backend.virtual_bench", "sim_backend.virtual_ema", "s
 def rig(request):
     """``bench sim-device`` behind the wiring, for every test of this module on that wiring.
 
-    Paced to real time, as the bench is: a 0.5 s run costs 0.5 s, and the device, the host and the null
-    modem leave each other CPU for the heartbeat (the device's watchdog trips after 0.25 s without one).
-    With ``--fast`` one run here, under a load of 11 on two cores, left the EMA latched in FAULT; its cause
-    was not captured and 16 further runs did not repeat it."""
+    Paced to real time, as the bench is: a 0.5 s run costs 0.5 s, and less CPU than ``--fast`` on a shared
+    machine. A device whose watchdog trips (0.25 s without a heartbeat) stays latched in FAULT and refuses
+    every later run on its sim-device: a failure here saying "in state fault" follows an earlier one."""
     bench = open_bench(request.param)
     yield bench
     err = bench.stop()
