@@ -3,7 +3,9 @@
 hypothesis draws each input: a profile or bench.toml built from a valid one with values, keys and
 bytes changed (edge and absurd numbers, NUL and path characters, non-UTF-8 bytes, deep nesting,
 truncation), and a command line for ``bench sim``, ``profiles check``, ``config show``, the log
-commands on a file that is not a log, and (rarely, since each one runs) ``bench run``. Each input
+commands on a file that is not a log, and (rarely, since each one runs) ``bench run``. Values are
+mostly drawn inside their declared ranges, ends included (where a computation breaks), and
+otherwise anywhere (where validation does). Each input
 goes through the CLI in this process, and the oracle holds it to the project's standard:
 
 - no traceback (an exception other than SystemExit escaping the command) and no hang;
@@ -61,7 +63,7 @@ def toml_scalar(value) -> str:
     if isinstance(value, int):
         return str(value)
     if isinstance(value, str):
-        return json.dumps(value, ensure_ascii=True)  # JSON's escapes are TOML basic-string escapes
+        return toml_string(value)
     if isinstance(value, list):
         return "[" + ", ".join(toml_scalar(v) for v in value) + "]"
     if isinstance(value, dict):
@@ -69,8 +71,21 @@ def toml_scalar(value) -> str:
     raise TypeError(value)
 
 
+def toml_string(text: str) -> str:
+    """A TOML basic string holding ``text`` exactly (escapes for everything outside printable ASCII)."""
+    out = []
+    for c in text:
+        if c in '"\\':
+            out.append("\\" + c)
+        elif " " <= c <= "~":
+            out.append(c)
+        else:
+            out.append(f"\\u{ord(c):04X}" if ord(c) < 0x10000 else f"\\U{ord(c):08X}")
+    return '"' + "".join(out) + '"'
+
+
 def _key(key: str) -> str:
-    return key if key and all(c.isalnum() or c in "_-" for c in key) and key.isascii() else json.dumps(key)
+    return key if key and all(c.isalnum() or c in "_-" for c in key) and key.isascii() else toml_string(key)
 
 
 def to_toml(doc: dict) -> str:
@@ -88,20 +103,33 @@ VALUES = st.one_of(NUMBERS, TEXT, st.booleans(), st.lists(NUMBERS, max_size=3), 
 
 # --- profiles
 
+def _in_range(lo: float, hi: float):
+    """Mostly a valid value (anywhere in the declared range, its ends included), sometimes any number:
+    the valid extremes are where a computation breaks, the invalid ones where validation does."""
+    inside = st.one_of(st.sampled_from([lo, hi]), st.floats(lo, hi))
+    return st.one_of(inside, inside, inside, NUMBERS)
+
+
+def _profile_value(name: str):
+    from profiles.model import PARAM_RANGES
+
+    lo, hi, _ = PARAM_RANGES[name]
+    return _in_range(lo, hi)
+
+
 def _reference_tables():
     from profiles import waveforms
 
     tables = []
     for kind, names in waveforms.REFERENCE_PARAMS.items():
-        tables.append(st.fixed_dictionaries({"kind": st.just(kind)},
-                                            optional={n: st.one_of(NUMBERS, SHORT_FLOATS) for n in names}))
+        tables.append(st.fixed_dictionaries({"kind": st.just(kind)}, optional={n: _profile_value(n) for n in names}))
     return st.one_of(*tables)
 
 
 def _load_tables():
     from profiles import waveforms
 
-    return st.one_of(*[st.fixed_dictionaries({"kind": st.just(kind)}, optional={n: NUMBERS for n in names})
+    return st.one_of(*[st.fixed_dictionaries({"kind": st.just(kind)}, optional={n: _profile_value(n) for n in names})
                        for kind, names in waveforms.LOAD_PARAMS.items()])
 
 
@@ -110,9 +138,9 @@ def profile_docs(draw) -> dict:
     from profiles.model import METRIC_NAMES
 
     doc = {
-        "name": draw(st.one_of(st.sampled_from(["fuzz", "step", "a b", "p-1.2"]), TEXT)),
-        "duration_s": draw(st.one_of(SHORT_FLOATS, NUMBERS)),
-        "controller": draw(st.sampled_from(["pid", "cnftsmc", "lqr", ""])),
+        "name": draw(st.one_of(*[st.sampled_from(["fuzz", "step", "a b", "p-1.2", "x" * 64])] * 3, TEXT)),
+        "duration_s": draw(st.one_of(SHORT_FLOATS, SHORT_FLOATS, NUMBERS)),
+        "controller": draw(st.sampled_from(["pid", "cnftsmc"] * 3 + ["lqr", ""])),
         "reference": draw(_reference_tables()),
         "load": draw(_load_tables()),
         "limits": {m: draw(st.fixed_dictionaries({}, optional={"min": NUMBERS, "max": NUMBERS, "abs": st.booleans()}))
@@ -177,8 +205,15 @@ def bench_toml_docs(draw) -> dict:
 def _set_items():
     from sim_backend.params import SimParams
 
-    names = [f.name for f in dataclasses.fields(SimParams)]
-    return st.builds(lambda n, v: f"{n}={v}", st.one_of(st.sampled_from(names), TEXT), NUMBER_TEXT)
+    def valued(f):
+        if "choices" in f.metadata:
+            return st.sampled_from(f.metadata["choices"] + ("nope",))
+        bounds = f.metadata["bounds"]
+        inside = _in_range(bounds.lo, bounds.hi)
+        return st.one_of(inside.map(lambda v: repr(float(v)) if not bounds.integer else repr(v)), NUMBER_TEXT)
+
+    known = [st.builds(lambda v, n=f.name: f"{n}={v}", valued(f)) for f in dataclasses.fields(SimParams)]
+    return st.one_of(*known, st.builds(lambda n, v: f"{n}={v}", TEXT, NUMBER_TEXT))
 
 
 @st.composite
@@ -229,8 +264,9 @@ BUILTINS = ["step", "sinusoid", "multistep", "triangle", "chirp"]
 @st.composite
 def cases(draw, run_share: int = 100) -> Case:
     """``run_share``: one input in this many is a ``bench run`` (each one really runs)."""
-    what = draw(st.sampled_from(["sim"] * 4 + ["check"] * 3 + ["config", "logs"])) \
-        if draw(st.integers(0, run_share - 1)) else "run"
+    # hypothesis leans towards small integers: the run is the largest, so that it stays rare
+    what = "run" if draw(st.integers(0, run_share - 1)) == run_share - 1 else \
+        draw(st.sampled_from(["sim"] * 4 + ["check"] * 3 + ["config", "logs"]))
     files: dict[str, bytes] = {}
     limit_s = 2.0 if what == "run" else 1000.0  # a run takes real seconds; bench sim 100x less
     if what in ("sim", "check", "run"):
