@@ -173,6 +173,11 @@ def load(name_or_path: str) -> Profile:
 
 def read_toml(path: Path, error: type[Exception] = ProfileError, max_bytes: int = MAX_FILE_BYTES) -> dict:
     """A small TOML file as a dict; every way it can be unreadable is ``error`` with one line."""
+    return _parse(read_text(path, error, max_bytes), str(path), error)
+
+
+def read_text(path: Path, error: type[Exception] = ProfileError, max_bytes: int = MAX_FILE_BYTES) -> str:
+    """A small UTF-8 text file (a profile, a bench.toml), or ``error`` saying why it is not one."""
     try:
         with open(path, "rb") as file:
             data = file.read(max_bytes + 1)
@@ -180,15 +185,22 @@ def read_toml(path: Path, error: type[Exception] = ProfileError, max_bytes: int 
         raise error(f"{path}: cannot read: {err.strerror or err}") from err
     if len(data) > max_bytes:
         raise error(f"{path}: larger than {max_bytes // 1024} KiB; expected a small TOML file")
-    return parse_toml(data, str(path), error)
+    return _decode(data, str(path), error)
 
 
 def parse_toml(data: bytes, where: str, error: type[Exception] = ProfileError) -> dict:
+    return _parse(_decode(data, where, error), where, error)
+
+
+def _decode(data: bytes, where: str, error: type[Exception]) -> str:
     try:
-        text = data.decode("utf-8")
+        return data.decode("utf-8")
     except UnicodeDecodeError as err:
         raise error(f"{where}: not UTF-8 text (byte 0x{data[err.start]:02X} at offset {err.start});"
                     " save the file as UTF-8") from err
+
+
+def _parse(text: str, where: str, error: type[Exception]) -> dict:
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:

@@ -80,6 +80,12 @@ def test_bad_profile_files_are_one_line(tmp_path, content, words, command):
     assert not out.exists()
 
 
+def test_profiles_show_of_a_non_utf8_file_is_one_line(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_bytes(b'name = "\xff"\n')
+    one_line_exit_2(bench("profiles", "show", str(path)), "not UTF-8 text (byte 0xFF at offset 8)")
+
+
 def test_a_non_utf8_bench_toml_is_one_line(tmp_path):
     cfg = tmp_path / "bench.toml"
     cfg.write_bytes(b'[run]\noperator = "\xe9"\n')

@@ -29,7 +29,7 @@ def list_() -> None:
 @click.argument("name")
 def show(name: str) -> None:
     """Print a profile's TOML (a built-in name or a file)."""
-    click.echo(model.resolve(name).read_text(), nl=False)
+    click.echo(model.read_text(model.resolve(name)), nl=False)
 
 
 @profiles.command("check")
