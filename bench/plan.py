@@ -152,11 +152,14 @@ def _run_step(pr: PlanRun, index: int, step: Step, run_args: list[str], signals:
     profile_path.write_text(model.to_toml(step.profile))
     cmd = step_command(pr, step, profile_path, run_args)
     # a session of its own: a terminal's Ctrl-C reaches the plan, which passes it on exactly once
-    child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    relay = _StderrRelay(live=sys.stderr.isatty())
+    child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=relay.child_end, text=True, start_new_session=True,
                              env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    relay.started()
     signals.child = child
-    out, err = _communicate(child)
+    out, _ = _communicate(child)
     signals.child = None
+    err = relay.finish()
     result = None
     for line in reversed(out.strip().splitlines()):
         try:
@@ -175,6 +178,44 @@ def _run_step(pr: PlanRun, index: int, step: Step, run_args: list[str], signals:
         if result and result.get("end_cause") and status == "aborted":
             message = f"{result['end_cause']}: {result.get('detail', '')}".strip(": ")
     return StepResult(index, step, status, (result or {}).get("mcap"), result, message)
+
+
+class _StderrRelay:
+    """The step's stderr: on a terminal, a pseudo-terminal whose output is copied to ours as it comes, so the
+    step draws its own live progress line; otherwise a pipe. Either way the text is kept for the report."""
+
+    def __init__(self, live: bool):
+        import threading
+
+        self.live = live
+        self.chunks: list[bytes] = []
+        if live:
+            self.master, self.child_end = os.openpty()
+        else:
+            self.master, self.child_end = os.pipe()
+        self.thread = threading.Thread(target=self._copy, name="plan step stderr", daemon=True)
+
+    def started(self) -> None:
+        os.close(self.child_end)  # the child holds its own copy; the reader sees EOF when it exits
+        self.thread.start()
+
+    def _copy(self) -> None:
+        while True:
+            try:
+                data = os.read(self.master, 4096)
+            except OSError:  # a pseudo-terminal's master reads EIO once the child side is closed
+                break
+            if not data:
+                break
+            self.chunks.append(data)
+            if self.live:
+                sys.stderr.buffer.write(data)
+                sys.stderr.flush()
+
+    def finish(self) -> str:
+        self.thread.join(timeout=5.0)
+        os.close(self.master)
+        return b"".join(self.chunks).decode("utf-8", "replace").replace("\r\n", "\n")
 
 
 def _communicate(child: subprocess.Popen) -> tuple[str, str]:

@@ -202,10 +202,10 @@ def _raise_terminated(exc):
 
 
 def _console(as_json: bool):
+    """The live progress line, on stderr when it is a terminal: with --json too, whose object goes to stdout
+    (bench plan reads it there and shows each step's progress through a pseudo-terminal)."""
     from rich.console import Console
 
-    if as_json:
-        return None
     console = Console(stderr=True)
     return console if console.is_terminal else None
 
