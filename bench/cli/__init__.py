@@ -67,6 +67,8 @@ def _register() -> None:
     from . import dbc_cmd
 
     cli.add_command(dbc_cmd.dbc)
+    from . import sweep
+    cli.add_command(sweep.sweep)
 
 
 def _defer_asammdf() -> None:
