@@ -80,8 +80,7 @@ def run_sweep(study: Study, out: Path, executor, resume: bool = False, force: bo
                 duration = max(p.duration_s for p in study.profiles.values())
                 size = batch or executors.batch_size(len(todo), executor.workers, duration)
                 for rows in executor.run(job_for(study), executors.batches(todo, size)):
-                    writer.add(rows)
-                    tally.add(rows)
+                    tally.add(writer.add(rows))
                     on_progress(tally)
     finally:
         writer.close()

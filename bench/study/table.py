@@ -90,10 +90,15 @@ class TableWriter:
             done.update(table.column("point_id").to_pylist())
         return done
 
-    def add(self, rows: list[dict]) -> None:
-        self._pending.extend(rows)
+    def add(self, rows: list[dict]) -> list[dict]:
+        """Queue finished rows; returns those that were new."""
+        # a batch recomputed after a lost worker can arrive twice; the table holds each point once
+        fresh = [r for r in rows if r["point_id"] not in self.done]
+        self.done.update(r["point_id"] for r in fresh)
+        self._pending.extend(fresh)
         if time.monotonic() - self._last_flush >= FLUSH_S:
             self.flush()
+        return fresh
 
     def flush(self) -> None:
         self._last_flush = time.monotonic()
