@@ -1,6 +1,7 @@
 """`bench sweep`: study files refused up front, the samplers, the table (parts, resume), the executors."""
 
 import json
+import shlex
 import os
 import signal
 import textwrap
@@ -248,3 +249,37 @@ def test_dask_gives_the_pools_table_even_when_a_worker_is_killed_mid_study(tmp_p
     got, want = pq.read_table(tmp_path / "dask.parquet"), pq.read_table(tmp_path / "pool.parquet")
     assert got.num_rows == 60
     assert comparable(got) == comparable(want)
+
+
+# --- the report
+
+def test_the_report_ranks_sensitivities_and_its_worst_lines_reproduce_the_points(tmp_path):
+    study_path = write_study(tmp_path, """
+        profiles = ["step"]
+        controllers = ["pid"]
+        duration_s = 0.6
+        [set]
+        pid_speed_ki_a_per_rad = 5.5
+        [parameters]
+        pid_pos_kp_per_s = { values = [8.0, 15.0, 30.0, 60.0] }
+        "reference.amplitude_rad" = { values = [0.5, 1.0] }
+    """)
+    out = tmp_path / "t.parquet"
+    assert invoke("sweep", study_path, "--out", out, "--workers", 1).exit_code == 0
+    res = invoke("sweep", "report", out, "--out", tmp_path / "rep", "--worst", 2, "--json")
+    assert res.exit_code == 0, res.output
+    rep = json.loads(res.stdout)
+    assert (tmp_path / "rep" / "t.html").is_file() and all(os.path.isfile(p) for p in rep["figures"])
+    (group,) = rep["groups"]
+    assert group["points"] == 8
+    assert group["sensitivity"]["rise_time_s"]["pid_pos_kp_per_s"] < -0.8  # a stiffer loop rises faster
+    rows = {r["point_id"]: r for r in pq.read_table(out).to_pylist()}
+    assert group["limits"]["settling_time_s"]["pass_rate"] == \
+        sum(r["pass.settling_time_s"] for r in rows.values()) / 8
+    assert len(rep["worst"]) == 2 * len(group["limits"])
+    assert any("_points/" in w["command"] for w in rep["worst"])  # a changed amplitude: a profile file
+    for w in rep["worst"]:
+        argv = shlex.split(w["command"])
+        assert argv[:2] == ["bench", "sim"] and "pid_speed_ki_a_per_rad=5.5" in argv  # the fixed values too
+        again = json.loads(invoke(*argv[1:], "--json").stdout)
+        assert again["metrics"][w["limit"]] == w["value"] == rows[w["point_id"]][f"metric.{w['limit']}"]

@@ -164,9 +164,10 @@ def report(table_path: str, out_dir: str | None, worst: int, as_json: bool) -> N
     from ..study import table
     from ..study.report import build, write
 
-    rep = build(table.read(table_path), worst)
     folder = Path(out_dir) if out_dir else Path(table_path).parent
-    pngs, page = write(rep, folder, Path(table_path).stem)
+    stem = Path(table_path).stem
+    rep = build(table.read(table_path), worst, folder / f"{stem}_points")
+    pngs, page = write(rep, folder, stem)
     if as_json:
         click.echo(json.dumps({"table": table_path, "html": str(page), "figures": [str(p) for p in pngs],
                                **rep.as_json()}))
