@@ -67,8 +67,9 @@ def _register() -> None:
     from . import dbc_cmd
 
     cli.add_command(dbc_cmd.dbc)
-    from . import sweep
+    from . import sweep, tune
     cli.add_command(sweep.sweep)
+    cli.add_command(tune.tune)
 
 
 def _defer_asammdf() -> None:

@@ -23,6 +23,7 @@ from profiles import model as profile_model
 
 from ..report import STYLE, _fmt, _png, _table
 from . import tomlout
+from .limits import excess, from_table
 from .model import is_profile_field, profile_to_dict, with_fields
 from .table import metadata
 
@@ -144,19 +145,10 @@ def build(table: pa.Table, n_worst: int = 5, points_dir: Path = Path("points")) 
     return rep
 
 
-def _badness(value: float, spec: dict) -> float:
-    """How far past its limit a value is, in units of the limit (positive: failed)."""
-    v = abs(value) if spec.get("abs") else value
-    scale = max(abs(spec.get("max", 0.0)), abs(spec.get("min", 0.0)), 1e-12)
-    over = [(v - spec["max"]) / scale] if "max" in spec else []
-    under = [(spec["min"] - v) / scale] if "min" in spec else []
-    return max(over + under)
-
-
 def _worst(rep, cols, prof, ctrl, ran, limits, n) -> list[Worst]:
     out = []
     for lim, spec in limits.items():
-        scored = [(_badness(cols[f"metric.{lim}"][i], spec), i) for i in ran if cols[f"metric.{lim}"][i] is not None]
+        scored = [(excess(cols[f"metric.{lim}"][i], from_table(spec)), i) for i in ran if cols[f"metric.{lim}"][i] is not None]
         for _, i in sorted(scored, reverse=True)[:n]:
             out.append(_reproduce(rep, cols, i, lim, cols[f"metric.{lim}"][i], cols[f"pass.{lim}"][i]))
     return out

@@ -1,0 +1,336 @@
+"""``bench tune``'s job: Optuna searches a study's parameters for the best objective under hard constraints.
+
+The study's ``[tune]`` table says what is minimised (a weighted sum of metrics on named profiles), what
+must hold (metric bounds, a number or ``"baseline"``: no worse than every baseline controller, and the
+profiles' own limits unless ``profile_limits = false``), the sampler (TPE or CMA-ES) and the trials.
+Trials are asked in rounds as wide as the executor, each trial a batch of ``bench sim`` runs (one per
+profile), and every trial's runs go to the same kind of Parquet table as a sweep's.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pyarrow as pa
+
+from profiles.model import METRIC_NAMES, Limit
+
+from .errors import StudyError
+from .limits import excess
+from .model import Study, is_profile_field
+from .plan import Point, check_point
+from .spec import ParamSpec
+from .sweep import Tally, job_for
+from .table import TableWriter, schema_for
+
+SAMPLERS = ("tpe", "cmaes")
+PENALTY = 1e6  # CMA-ES has no constraints: an infeasible trial scores this much worse, plus its violations
+_KEYS = ("trials", "sampler", "objective", "constraints", "baseline", "profile_limits", "storage")
+
+
+@dataclass(frozen=True)
+class Term:
+    metric: str
+    profile: str | None  # None: every profile where the metric applies
+    weight: float = 1.0
+    abs: bool = False
+
+
+@dataclass(frozen=True)
+class Constraint:
+    metric: str
+    profile: str | None
+    min: float | str | None = None  # a number or "baseline"
+    max: float | str | None = None
+    abs: bool = False
+
+
+@dataclass(frozen=True)
+class Baseline:
+    name: str
+    controller: str
+    values: dict  # --set values on top of the study's [set]
+
+
+@dataclass(frozen=True)
+class TuneSpec:
+    trials: int
+    sampler: str
+    objective: tuple[Term, ...]
+    constraints: tuple[Constraint, ...]
+    baselines: tuple[Baseline, ...]
+    profile_limits: bool
+    storage: str | None
+    controller: str
+
+
+def parse(study: Study) -> TuneSpec:
+    t = study.tune
+    where = study.path
+    if not t:
+        raise StudyError(f"{where}: missing required table 'tune' (trials, objective, constraints)")
+    bad = sorted(set(t) - set(_KEYS))
+    if bad:
+        raise StudyError(f"{where}: unknown key 'tune.{bad[0]}'; valid keys: {', '.join(_KEYS)}")
+    trials = t.get("trials")
+    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
+        raise StudyError(f"{where}: key 'tune.trials' expects a whole number >= 1, but got {trials!r}")
+    sampler = t.get("sampler", "tpe")
+    if sampler not in SAMPLERS:
+        raise StudyError(f"{where}: key 'tune.sampler' expects one of {', '.join(SAMPLERS)}, but got {sampler!r}")
+    controllers = {c for cs in study.controllers.values() for c in cs}
+    if len(controllers) != 1:
+        raise StudyError(f"{where}: key 'controllers': a tune study tunes one controller, but got {sorted(controllers)}")
+    terms = tuple(_term(study, i, x) for i, x in enumerate(_list(t, "objective", where)))
+    if not terms:
+        raise StudyError(f"{where}: key 'tune.objective' needs at least one {{ metric = ... }}")
+    constraints = tuple(_constraint(study, i, x) for i, x in enumerate(_list(t, "constraints", where)))
+    baselines = tuple(_baseline(study, i, x) for i, x in enumerate(_list(t, "baseline", where)))
+    if any("baseline" in (c.min, c.max) for c in constraints) and not baselines:
+        raise StudyError(f"{where}: a constraint refers to \"baseline\", but 'tune.baseline' names none")
+    for spec in study.parameters:
+        if is_profile_field(spec.name):
+            raise StudyError(f"{where}: key '{spec.key}': tune searches controller and plant parameters, not profile fields")
+        if spec.kind == "normal":
+            raise StudyError(f"{where}: key '{spec.key}': tune searches a range or values, not a normal distribution")
+    limits = t.get("profile_limits", True)
+    if not isinstance(limits, bool):
+        raise StudyError(f"{where}: key 'tune.profile_limits' expects true or false, but got {limits!r}")
+    storage = t.get("storage")
+    if storage is not None and not isinstance(storage, str):
+        raise StudyError(f"{where}: key 'tune.storage' expects an Optuna storage URL, but got {storage!r}")
+    return TuneSpec(trials, sampler, terms, constraints, baselines, limits, storage, controllers.pop())
+
+
+def _list(t: dict, key: str, where) -> list[dict]:
+    value = t.get(key, [])
+    value = [value] if isinstance(value, dict) else value
+    if not isinstance(value, list) or not all(isinstance(x, dict) for x in value):
+        raise StudyError(f"{where}: key 'tune.{key}' expects a list of tables, but got {value!r}")
+    return value
+
+
+def _metric_and_profile(study: Study, key: str, x: dict, allowed: set[str]) -> tuple[str, str | None]:
+    bad = sorted(set(x) - allowed)
+    if bad:
+        raise StudyError(f"{study.path}: unknown key '{key}.{bad[0]}'; valid keys: {', '.join(sorted(allowed))}")
+    metric, profile = x.get("metric"), x.get("profile")
+    if metric not in METRIC_NAMES:
+        raise StudyError(f"{study.path}: key '{key}.metric' expects one of {', '.join(METRIC_NAMES)}, but got {metric!r}")
+    if profile is not None and profile not in study.profiles:
+        raise StudyError(f"{study.path}: key '{key}.profile' expects one of {', '.join(study.profiles)}, but got {profile!r}")
+    return metric, profile
+
+
+def _term(study: Study, i: int, x: dict) -> Term:
+    key = f"tune.objective[{i}]"
+    metric, profile = _metric_and_profile(study, key, x, {"metric", "profile", "weight", "abs"})
+    weight = x.get("weight", 1.0)
+    if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight):
+        raise StudyError(f"{study.path}: key '{key}.weight' expects a number, but got {weight!r}")
+    return Term(metric, profile, float(weight), bool(x.get("abs", False)))
+
+
+def _constraint(study: Study, i: int, x: dict) -> Constraint:
+    key = f"tune.constraints[{i}]"
+    metric, profile = _metric_and_profile(study, key, x, {"metric", "profile", "min", "max", "abs"})
+    bounds = {}
+    for b in ("min", "max"):
+        v = x.get(b)
+        if v is not None and v != "baseline" and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise StudyError(f"{study.path}: key '{key}.{b}' expects a number or \"baseline\", but got {v!r}")
+        bounds[b] = float(v) if isinstance(v, (int, float)) else v
+    if bounds["min"] is None and bounds["max"] is None:
+        raise StudyError(f"{study.path}: key '{key}' needs 'min' or 'max'")
+    return Constraint(metric, profile, bounds["min"], bounds["max"], bool(x.get("abs", False)))
+
+
+def _baseline(study: Study, i: int, x: dict) -> Baseline:
+    key = f"tune.baseline[{i}]"
+    bad = sorted(set(x) - {"name", "controller", "set"})
+    if bad:
+        raise StudyError(f"{study.path}: unknown key '{key}.{bad[0]}'; valid keys: name, controller, set")
+    from profiles.model import CONTROLLERS
+
+    ctrl = x.get("controller")
+    if ctrl not in CONTROLLERS:
+        raise StudyError(f"{study.path}: key '{key}.controller' expects one of {', '.join(CONTROLLERS)}, but got {ctrl!r}")
+    values = x.get("set", {})
+    for prof in study.profiles:
+        try:
+            check_point(study, prof, values, f"baseline {i}")
+        except StudyError as err:
+            raise StudyError(f"{study.path}: key '{key}.set': {err}") from err
+    return Baseline(str(x.get("name", f"{ctrl}{i}")), ctrl, values)
+
+
+# --- evaluation
+
+@dataclass
+class Evaluated:
+    """A trial's runs, per profile, and what they score."""
+
+    number: int
+    values: dict
+    rows: dict[str, dict]  # profile -> row
+    objective: float
+    violations: list[float]  # > 0: violated
+
+    @property
+    def feasible(self) -> bool:
+        return self.violation <= 0 and math.isfinite(self.objective)
+
+    @property
+    def violation(self) -> float:
+        """Optuna's constraint value: the sum of the violations, or the smallest margin (<= 0) when feasible."""
+        over = [v for v in self.violations if v > 0]
+        return sum(over) if over else max(self.violations, default=0.0)
+
+
+def _metric(row: dict, metric: str, absolute: bool = False) -> float | None:
+    if row.get("error") is not None:
+        return None
+    v = row.get(f"metric.{metric}")
+    return None if v is None else (abs(v) if absolute else v)
+
+
+def objective_of(spec: TuneSpec, rows: dict[str, dict]) -> float:
+    total = 0.0
+    for term in spec.objective:
+        profiles = [term.profile] if term.profile else list(rows)
+        values = [_metric(rows[p], term.metric, term.abs) for p in profiles]
+        if term.profile and values[0] is None:
+            return math.inf  # the metric is missing where it was asked for: not a usable trial
+        total += term.weight * sum(v for v in values if v is not None)
+    return total
+
+
+def violations_of(spec: TuneSpec, rows: dict[str, dict], baselines: dict[str, dict[str, dict]],
+                  profiles: dict) -> list[float]:
+    out = []
+    for c in spec.constraints:
+        for prof in [c.profile] if c.profile else list(rows):
+            v = _metric(rows[prof], c.metric, c.abs)
+            if v is None:
+                if c.profile:
+                    out.append(1.0)  # a constrained metric that is missing cannot be shown to hold
+                continue
+            out.append(excess(v, Limit(_bound(c.min, c, prof, baselines, min), _bound(c.max, c, prof, baselines, max))))
+    if spec.profile_limits:
+        for prof, row in rows.items():
+            if row.get("error") is not None:
+                out.append(1.0)
+                continue
+            for metric, lim in profiles[prof].limits.items():
+                v = row.get(f"metric.{metric}")
+                if v is not None:
+                    out.append(excess(v, lim))
+    return out
+
+
+def _bound(b, c: Constraint, prof: str, baselines: dict, pick: Callable) -> float | None:
+    """A number, or for "baseline" the value every baseline reaches (the smallest for a max, largest for a min)."""
+    if b != "baseline":
+        return b
+    values = [_metric(rows[prof], c.metric, c.abs) for rows in baselines.values()]
+    values = [v for v in values if v is not None]
+    if not values:
+        raise StudyError(f"constraint on {c.metric} ({prof}) refers to the baseline, which has no value for it")
+    # the tightest: below every baseline for a max (their smallest), above every one for a min (their largest)
+    return (min if pick is max else max)(values)
+
+
+# --- the search
+
+@dataclass
+class TuneResult:
+    baselines: dict[str, dict[str, dict]]  # baseline name -> profile -> row
+    trials: list[Evaluated] = field(default_factory=list)
+
+    @property
+    def best(self) -> Evaluated | None:
+        feasible = [t for t in self.trials if t.feasible]
+        return min(feasible, key=lambda t: t.objective) if feasible else None
+
+
+def _suggest(trial, spec: ParamSpec, nominal):
+    if spec.kind == "values":
+        return trial.suggest_categorical(spec.name, list(spec.values))
+    low, high = spec.bounds(nominal)
+    return trial.suggest_float(spec.name, low, high, log=spec.log)
+
+
+def _sampler(spec: TuneSpec, seed: int):
+    import optuna
+
+    if spec.sampler == "cmaes":
+        return optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False)
+    return optuna.samplers.TPESampler(seed=seed, constant_liar=True)  # reads the trials' constraints
+
+
+def run_tune(study: Study, spec: TuneSpec, out: Path, executor, force: bool = False,
+             on_progress: Callable[[Tally], None] = lambda t: None) -> TuneResult:
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    extra = [("trial", pa.int64()), ("baseline", pa.string()), ("objective", pa.float64()), ("feasible", pa.bool_())]
+    writer = TableWriter(out, schema_for(study, "tune", extra), resume=False, force=force)
+    ctrl = spec.controller
+    profiles = list(study.profiles)
+    first_profile = study.profiles[profiles[0]]
+    nominal = {s.name: study.nominal(s.name, first_profile) for s in study.parameters}
+    ostudy = optuna.create_study(direction="minimize", sampler=_sampler(spec, study.seed), storage=spec.storage,
+                                 study_name=study.name, load_if_exists=spec.storage is not None)
+    result = TuneResult({})
+    tally = Tally(spec.trials * len(profiles) + len(spec.baselines) * len(profiles))
+    job = job_for(study)
+    try:
+        with executor:
+            base_batches = [[Point(f"baseline/{b.name}/{p}", -1, p, b.controller, b.values) for p in profiles]
+                            for b in spec.baselines]
+            for b, rows in zip(spec.baselines, _ordered(executor, job, base_batches)):
+                for r in rows:
+                    r["baseline"] = b.name
+                tally.add(writer.add(rows))
+                result.baselines[b.name] = {r["profile"]: r for r in rows}
+            on_progress(tally)
+            asked = 0
+            while asked < spec.trials:
+                wave = min(executor.workers, spec.trials - asked)
+                trials = [ostudy.ask() for _ in range(wave)]
+                asked += wave
+                points = []
+                for t in trials:
+                    values = {s.name: _suggest(t, s, nominal[s.name]) for s in study.parameters}
+                    points.append([Point(f"{t.number:06d}/{p}/{ctrl}", t.number, p, ctrl, values) for p in profiles])
+                for t, batch, rows in zip(trials, points, _ordered(executor, job, points)):
+                    ev = _evaluate(spec, study, t.number, batch[0].values, rows, result.baselines)
+                    for r in rows:
+                        r.update(trial=t.number, objective=ev.objective, feasible=ev.feasible)
+                    tally.add(writer.add(rows))
+                    result.trials.append(ev)
+                    t.set_constraint("violation", ev.violation)
+                    value = ev.objective if spec.sampler == "tpe" or ev.feasible else \
+                        PENALTY * (1 + sum(max(0.0, v) for v in ev.violations))
+                    ostudy.tell(t, value if math.isfinite(value) else PENALTY * 10)
+                on_progress(tally)
+    finally:
+        writer.close()
+    return result
+
+
+def _ordered(executor, job, batches: list[list[Point]]) -> list[list[dict]]:
+    """Each batch's rows, in the order of the batches (the executor yields them as they finish)."""
+    by_first = {}
+    for rows in executor.run(job, batches):
+        by_first[rows[0]["point_id"]] = rows
+    return [by_first[b[0].point_id] for b in batches]
+
+
+def _evaluate(spec: TuneSpec, study: Study, number: int, values: dict, rows: list[dict], baselines) -> Evaluated:
+    by_profile = {r["profile"]: r for r in rows}
+    return Evaluated(number, values, by_profile, objective_of(spec, by_profile),
+                     violations_of(spec, by_profile, baselines, study.profiles))
