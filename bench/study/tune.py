@@ -312,7 +312,8 @@ def run_tune(study: Study, spec: TuneSpec, out: Path, executor, force: bool = Fa
                         r.update(trial=t.number, objective=ev.objective, feasible=ev.feasible)
                     tally.add(writer.add(rows))
                     result.trials.append(ev)
-                    t.set_constraint("violation", ev.violation)
+                    if spec.sampler == "tpe":  # CMA-ES cannot use constraints: it sees the penalty instead
+                        t.set_constraint("violation", ev.violation)
                     value = ev.objective if spec.sampler == "tpe" or ev.feasible else \
                         PENALTY * (1 + sum(max(0.0, v) for v in ev.violations))
                     ostudy.tell(t, value if math.isfinite(value) else PENALTY * 10)
