@@ -48,16 +48,21 @@ class PoolExecutor:
         self.workers = workers or cores()
         self.description = f"process pool, {self.workers} workers"
         self._pool: ProcessPoolExecutor | None = None
+        self._depth = 0  # opened by a caller, the pool (and its loaded kernels) outlives one study
 
     def __enter__(self) -> "PoolExecutor":
         import multiprocessing
 
-        self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=worker.warm_up)
+        if self._depth == 0:
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=worker.warm_up)
+        self._depth += 1
         return self
 
     def __exit__(self, *exc) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._depth -= 1
+        if self._depth == 0:
+            self._pool.shutdown(wait=True, cancel_futures=True)
 
     def run(self, job: worker.Job, work: list[list[Point]]) -> Iterator[list[dict]]:
         from concurrent.futures.process import BrokenProcessPool
@@ -82,8 +87,12 @@ class DaskExecutor:
         self._client = None
         self.workers = 0
         self.description = f"dask {address}"
+        self._depth = 0
 
     def __enter__(self) -> "DaskExecutor":
+        self._depth += 1
+        if self._depth > 1:
+            return self
         try:
             from distributed import Client
         except ImportError as err:
@@ -91,6 +100,7 @@ class DaskExecutor:
         try:
             self._client = Client(self.address, timeout="10s")
         except (OSError, TimeoutError, ValueError) as err:
+            self._depth = 0
             raise BenchError(f"cannot reach the Dask scheduler at {self.address}: {err}; start one with "
                              f"`dask scheduler` or check --scheduler tcp://HOST:PORT") from err
         info = self._client.scheduler_info()
@@ -99,7 +109,9 @@ class DaskExecutor:
         return self
 
     def __exit__(self, *exc) -> None:
-        self._client.close()
+        self._depth -= 1
+        if self._depth == 0:
+            self._client.close()
 
     def run(self, job: worker.Job, work: list[list[Point]]) -> Iterator[list[dict]]:
         from distributed import as_completed as dask_completed
