@@ -283,3 +283,13 @@ def test_the_report_ranks_sensitivities_and_its_worst_lines_reproduce_the_points
         assert argv[:2] == ["bench", "sim"] and "pid_speed_ki_a_per_rad=5.5" in argv  # the fixed values too
         again = json.loads(invoke(*argv[1:], "--json").stdout)
         assert again["metrics"][w["limit"]] == w["value"] == rows[w["point_id"]][f"metric.{w['limit']}"]
+
+
+def test_sweep_on_a_scheduler_from_the_cli_and_a_bad_address(tmp_path, cluster):
+    study_path = write_study(tmp_path, SMALL)
+    res = invoke("sweep", study_path, "--out", tmp_path / "d.parquet", "--scheduler", cluster.scheduler_address, "--json")
+    assert res.exit_code == 0, res.output
+    s = json.loads(res.stdout)
+    assert s["executor"].startswith("dask") and s["rows"] == 12
+    res = invoke("sweep", study_path, "--out", tmp_path / "e.parquet", "--scheduler", "127.0.0.1:8786")
+    assert res.exit_code == 2 and "tcp://HOST:PORT" in res.stderr and not (tmp_path / "e.parquet").exists()

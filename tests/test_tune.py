@@ -2,6 +2,7 @@
 
 import json
 import math
+import shlex
 import textwrap
 
 import pyarrow.parquet as pq
@@ -77,6 +78,15 @@ def test_the_best_trial_meets_the_constraints_and_its_file_reproduces_it(tmp_pat
     again = json.loads(invoke("sim", tmp_path / "sine.toml", "--duration", 0.8, "--controller", "pid",
                               "--params", best_file, "--json").stdout)
     assert again["metrics"]["rms_error_rad"] == s["best"]["objective"]
+    # the trials table reports like a sweep's, each baseline apart; a baseline's line carries its own --set
+    rep = json.loads(invoke("sweep", "report", out, "--out", tmp_path / "rep", "--json").stdout)
+    labels = {g["controller"] for g in rep["groups"]}
+    assert labels == {"pid", "pid (baseline pid)", "pid (baseline no_ff)"}
+    (w,) = [w for w in rep["worst"] if w["controller"] == "pid (baseline no_ff)" and w["profile"] == "step"
+            and w["limit"] == "overshoot_pct"]
+    argv = shlex.split(w["command"])
+    assert "pid_vel_ff=0.0" in argv and not any("None" in a for a in argv)
+    assert json.loads(invoke(*argv[1:], "--json").stdout)["metrics"]["overshoot_pct"] == w["value"]
 
 
 def test_cma_es_searches_the_same_space_and_a_seed_repeats_the_search(tmp_path):

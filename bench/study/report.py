@@ -123,9 +123,12 @@ def build(table: pa.Table, n_worst: int = 5, points_dir: Path = Path("points")) 
     metrics = [m for m in _columns(table, "metric.") if any(v is not None for v in cols[f"metric.{m}"])]
     limits = json.loads(meta["profiles"])
     rep = SweepReport(meta, params, metrics, [], [], points_dir=points_dir)
-    keys = sorted(set(zip(cols["profile"], cols["controller"])))
+    label = cols["controller"]
+    if "baseline" in cols:  # a tune table: each baseline is a group of its own beside the trials
+        label = [c if b is None else f"{c} (baseline {b})" for c, b in zip(cols["controller"], cols["baseline"])]
+    keys = sorted(set(zip(cols["profile"], label)))
     for prof, ctrl in keys:
-        idx = [i for i, (p, c) in enumerate(zip(cols["profile"], cols["controller"])) if (p, c) == (prof, ctrl)]
+        idx = [i for i, (p, c) in enumerate(zip(cols["profile"], label)) if (p, c) == (prof, ctrl)]
         ran = [i for i in idx if cols["error"][i] is None]
         rates = {}
         for lim in limits[prof]["limits"]:
@@ -141,7 +144,7 @@ def build(table: pa.Table, n_worst: int = 5, points_dir: Path = Path("points")) 
         rep.groups.append(Group(prof, ctrl, len(idx), len(idx) - len(ran), sum(bool(cols["passed"][i]) for i in ran),
                                 rates, sens, quant))
         rep.worst.extend(_worst(rep, cols, prof, ctrl, ran, limits[prof]["limits"], n_worst))
-        rep.worst.extend(_reproduce(rep, cols, i, "error", None, None) for i in idx if cols["error"][i] is not None)
+        rep.worst.extend(_reproduce(rep, cols, i, "error", None, None, ctrl) for i in idx if cols["error"][i] is not None)
     return rep
 
 
@@ -150,16 +153,16 @@ def _worst(rep, cols, prof, ctrl, ran, limits, n) -> list[Worst]:
     for lim, spec in limits.items():
         scored = [(excess(cols[f"metric.{lim}"][i], from_table(spec)), i) for i in ran if cols[f"metric.{lim}"][i] is not None]
         for _, i in sorted(scored, reverse=True)[:n]:
-            out.append(_reproduce(rep, cols, i, lim, cols[f"metric.{lim}"][i], cols[f"pass.{lim}"][i]))
+            out.append(_reproduce(rep, cols, i, lim, cols[f"metric.{lim}"][i], cols[f"pass.{lim}"][i], ctrl))
     return out
 
 
-def _reproduce(rep: SweepReport, cols: dict, i: int, limit: str, value, passed) -> Worst:
+def _reproduce(rep: SweepReport, cols: dict, i: int, limit: str, value, passed, group: str) -> Worst:
     """The bench sim line for row i: the fixed values, the point's values, and its profile (a file if changed)."""
     meta = rep.meta
     prof = cols["profile"][i]
     profiles, sources = json.loads(meta["profiles"]), json.loads(meta["profile_sources"])
-    point = {p: cols[f"param.{p}"][i] for p in rep.parameters}
+    point = {p: cols[f"param.{p}"][i] for p in rep.parameters if cols[f"param.{p}"][i] is not None}
     sets = {**json.loads(meta["fixed"]), **{k: v for k, v in point.items() if not is_profile_field(k)}}
     effective = with_fields(profile_model.from_dict(profiles[prof]), {k: v for k, v in point.items() if is_profile_field(k)})
     source = sources[prof]
@@ -184,7 +187,7 @@ def _reproduce(rep: SweepReport, cols: dict, i: int, limit: str, value, passed) 
         args += ["--sample-rate-hz", meta["sample_rate_hz"]]
     for k, v in sets.items():
         args += ["--set", f"{k}={v!r}" if isinstance(v, float) else f"{k}={v}"]
-    return Worst(prof, cols["controller"][i], limit, value, passed, cols["point_id"][i], shlex.join(args))
+    return Worst(prof, group, limit, value, passed, cols["point_id"][i], shlex.join(args))
 
 
 def write(rep: SweepReport, out_dir: Path, stem: str) -> tuple[list[Path], Path]:

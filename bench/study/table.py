@@ -30,11 +30,16 @@ _BASE = [("point_id", pa.string()), ("sample", pa.int64()), ("profile", pa.strin
          ("finished_ns", pa.int64())]
 
 
-def schema_for(study: Study, kind: str, extra: list[tuple[str, pa.DataType]] = ()) -> pa.Schema:
+def schema_for(study: Study, kind: str, extra: list[tuple[str, pa.DataType]] = (),
+               more_params: dict[str, object] | None = None) -> pa.Schema:
+    """The table's columns; ``more_params``: values set by some rows only (a tune baseline's), by name."""
     import dataclasses
 
     fields = list(_BASE) + list(extra)
     fields += [(f"param.{s.name}", pa.string() if s.is_text else pa.float64()) for s in study.parameters]
+    names = {s.name for s in study.parameters}
+    fields += [(f"param.{k}", pa.string() if isinstance(v, str) else pa.float64())
+               for k, v in (more_params or {}).items() if k not in names]
     fields += [(f"metric.{f.name}", pa.float64()) for f in dataclasses.fields(Metrics)]
     limits = dict.fromkeys(m for p in study.profiles.values() for m in p.limits)
     fields += [(f"pass.{m}", pa.bool_()) for m in limits]

@@ -277,7 +277,8 @@ def run_tune(study: Study, spec: TuneSpec, out: Path, executor, force: bool = Fa
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     extra = [("trial", pa.int64()), ("baseline", pa.string()), ("objective", pa.float64()), ("feasible", pa.bool_())]
-    writer = TableWriter(out, schema_for(study, "tune", extra), resume=False, force=force)
+    baseline_values = {k: v for b in spec.baselines for k, v in b.values.items()}
+    writer = TableWriter(out, schema_for(study, "tune", extra, baseline_values), resume=False, force=force)
     ctrl = spec.controller
     profiles = list(study.profiles)
     first_profile = study.profiles[profiles[0]]
