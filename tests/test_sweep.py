@@ -293,3 +293,29 @@ def test_sweep_on_a_scheduler_from_the_cli_and_a_bad_address(tmp_path, cluster):
     assert s["executor"].startswith("dask") and s["rows"] == 12
     res = invoke("sweep", study_path, "--out", tmp_path / "e.parquet", "--scheduler", "127.0.0.1:8786")
     assert res.exit_code == 2 and "tcp://HOST:PORT" in res.stderr and not (tmp_path / "e.parquet").exists()
+
+
+def test_ctrl_c_keeps_the_finished_points_and_resume_runs_the_rest(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    study_path = write_study(tmp_path, SMALL.replace("points = 6", "points = 80").replace("duration_s = 0.3", "duration_s = 5.0"))
+    out = tmp_path / "t.parquet"
+    # Ctrl-C reaches the whole foreground process group: the sweep and its workers
+    proc = subprocess.Popen([sys.executable, "-m", "bench", "sweep", str(study_path), "--out", str(out)],
+                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.monotonic() + 120
+    while not list(table.parts_dir(out).glob("part-*.parquet")) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is None, "the study ended before a part was written: make it longer"
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 3, err
+    assert "--resume" in err and "Traceback" not in err
+    kept = pq.read_table(out).num_rows
+    assert 0 < kept < 160 and not table.parts_dir(out).exists()
+    res = invoke("sweep", study_path, "--out", out, "--resume", "--json")
+    s = json.loads(res.stdout)
+    assert (s["skipped"], s["done"], s["rows"]) == (kept, 160 - kept, 160)
