@@ -11,7 +11,6 @@ from __future__ import annotations
 import base64
 import html
 import json
-import math
 import shlex
 from dataclasses import dataclass, field
 from pathlib import Path

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import subprocess
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .. import __version__
 from . import executors, plan, worker
 from .model import Study
 from .table import TableWriter, schema_for
@@ -48,19 +46,8 @@ class Tally:
         return None if self.done == 0 else self.elapsed_s / self.done * (self.todo - self.done)
 
 
-def software_version() -> str:
-    """The package version, and the git commit of the checkout when there is one (with +dirty)."""
-    here = Path(__file__).resolve().parent
-    try:
-        out = subprocess.run(["git", "-C", str(here), "describe", "--always", "--dirty"], capture_output=True,
-                             text=True, timeout=5)
-    except (OSError, subprocess.SubprocessError):
-        return __version__
-    return f"{__version__}+{out.stdout.strip()}" if out.returncode == 0 and out.stdout.strip() else __version__
-
-
 def job_for(study: Study) -> worker.Job:
-    return worker.Job(study.profiles, study.fixed, study.sample_rate_hz, study.seed, software_version())
+    return worker.Job(study.profiles, study.fixed, study.sample_rate_hz, study.seed)
 
 
 def run_sweep(study: Study, out: Path, executor, resume: bool = False, force: bool = False,

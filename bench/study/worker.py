@@ -30,10 +30,30 @@ class Job:
     fixed: dict[str, object]
     sample_rate_hz: float
     seed: int
-    version: str
 
 
 _warm = False
+_version: str | None = None
+
+
+def software_version() -> str:
+    """This process's package version and git commit (+dirty), for the rows it computes: on a cluster
+    each worker reports its own install."""
+    global _version
+    if _version is None:
+        import subprocess
+
+        from .. import __version__
+
+        here = os.path.dirname(os.path.abspath(__file__))
+        try:
+            out = subprocess.run(["git", "-C", here, "describe", "--always", "--dirty"], capture_output=True,
+                                 text=True, timeout=5)
+            commit = out.stdout.strip() if out.returncode == 0 else ""
+        except (OSError, subprocess.SubprocessError):
+            commit = ""
+        _version = f"{__version__}+{commit}" if commit else __version__
+    return _version
 
 
 def warm_up() -> None:
@@ -61,7 +81,7 @@ def run_point(job: Job, point: Point, worker: str = "") -> dict:
     from sim_backend.params import SimParams
 
     row = {"point_id": point.point_id, "sample": point.sample, "profile": point.profile,
-           "controller": point.controller, "seed": job.seed, "version": job.version, "worker": worker,
+           "controller": point.controller, "seed": job.seed, "version": software_version(), "worker": worker,
            "error": None, "passed": None, "wall_time_s": None, "sim_time_s": None}
     row.update({f"param.{k}": v for k, v in point.values.items()})
     start = time.perf_counter()
