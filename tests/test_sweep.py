@@ -295,14 +295,12 @@ def test_sweep_on_a_scheduler_from_the_cli_and_a_bad_address(tmp_path, cluster):
     assert res.exit_code == 2 and "tcp://HOST:PORT" in res.stderr and not (tmp_path / "e.parquet").exists()
 
 
-def test_ctrl_c_keeps_the_finished_points_and_resume_runs_the_rest(tmp_path):
+def _sweep_until_a_part_is_written(study_path, out):
+    """A sweep in a process of its own, returned once it has written its first part file."""
     import subprocess
     import sys
     import time
 
-    study_path = write_study(tmp_path, SMALL.replace("points = 6", "points = 80").replace("duration_s = 0.3", "duration_s = 5.0"))
-    out = tmp_path / "t.parquet"
-    # Ctrl-C reaches the whole foreground process group: the sweep and its workers
     proc = subprocess.Popen([sys.executable, "-m", "bench", "sweep", str(study_path), "--out", str(out)],
                             start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
@@ -310,12 +308,45 @@ def test_ctrl_c_keeps_the_finished_points_and_resume_runs_the_rest(tmp_path):
     while not list(table.parts_dir(out).glob("part-*.parquet")) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
     assert proc.poll() is None, "the study ended before a part was written: make it longer"
-    os.killpg(proc.pid, signal.SIGINT)
+    return proc
+
+
+LONG = SMALL.replace("points = 6", "points = 80").replace("duration_s = 0.3", "duration_s = 5.0")  # 160 points
+
+
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_an_interrupted_study_keeps_the_finished_points_and_resume_runs_the_rest(tmp_path, how):
+    study_path = write_study(tmp_path, LONG)
+    out = tmp_path / "t.parquet"
+    proc = _sweep_until_a_part_is_written(study_path, out)
+    if how == "ctrl-c":
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the foreground process group: sweep and workers
+    else:
+        proc.terminate()
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 3, err
     assert "--resume" in err and "Traceback" not in err
     kept = pq.read_table(out).num_rows
     assert 0 < kept < 160 and not table.parts_dir(out).exists()
-    res = invoke("sweep", study_path, "--out", out, "--resume", "--json")
-    s = json.loads(res.stdout)
+    s = json.loads(invoke("sweep", study_path, "--out", out, "--resume", "--json").stdout)
     assert (s["skipped"], s["done"], s["rows"]) == (kept, 160 - kept, 160)
+
+
+def test_a_killed_sweep_leaves_no_worker_behind_and_its_parts_resume(tmp_path):
+    import time
+
+    study_path = write_study(tmp_path, LONG)
+    out = tmp_path / "t.parquet"
+    proc = _sweep_until_a_part_is_written(study_path, out)
+    children = [int(c) for c in open(f"/proc/{proc.pid}/task/{proc.pid}/children").read().split()]
+    assert children
+    proc.kill()
+    proc.communicate(timeout=60)
+    deadline = time.monotonic() + 30
+    while any(os.path.exists(f"/proc/{c}") and open(f"/proc/{c}/stat").read().split()[2] != "Z" for c in children):
+        assert time.monotonic() < deadline, "pool workers outlived a killed sweep"
+        time.sleep(0.05)
+    assert not out.exists() and list(table.parts_dir(out).glob("part-*.parquet"))
+    parts = table.read(out).num_rows
+    s = json.loads(invoke("sweep", study_path, "--out", out, "--resume", "--json").stdout)
+    assert s["skipped"] == parts and s["rows"] == 160

@@ -88,6 +88,24 @@ class Progress:
             self._bar.stop()
 
 
+class Stopped:
+    """SIGTERM ends a study as Ctrl-C does: the finished points are merged into the table first."""
+
+    def __enter__(self):
+        import signal
+
+        def handler(signum, frame):
+            raise KeyboardInterrupt
+
+        self._previous = signal.signal(signal.SIGTERM, handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        signal.signal(signal.SIGTERM, self._previous)
+
+
 def summary_json(study, tally, out: Path, executor, table) -> dict:
     import pyarrow.compute as pc
 
@@ -121,7 +139,8 @@ def run(study_file: str, out: str | None, resume: bool, force: bool, workers: in
     path = default_out(study_file, out)
     progress = Progress(quiet=False)
     try:
-        tally = run_sweep(study, path, executor, resume, force, batch, progress)
+        with Stopped():
+            tally = run_sweep(study, path, executor, resume, force, batch, progress)
     except (KeyboardInterrupt, executors.WorkerLost) as err:
         progress.close()
         why = "interrupted" if isinstance(err, KeyboardInterrupt) else str(err)

@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from . import EXIT_ABORTED, EXIT_FAILED, EXIT_PASSED
-from .sweep import Progress, default_out
+from .sweep import Progress, Stopped, default_out
 
 
 @click.command()
@@ -42,7 +42,8 @@ def tune(study_file: str, out: str | None, best_file: str | None, force: bool, w
     path = default_out(study_file, out, "_trials")
     progress = Progress(quiet=False)
     try:
-        result = run_tune(study, spec, path, executor, force, progress)
+        with Stopped():
+            result = run_tune(study, spec, path, executor, force, progress)
     except (KeyboardInterrupt, executors.WorkerLost) as err:
         progress.close()
         why = "interrupted" if isinstance(err, KeyboardInterrupt) else str(err)

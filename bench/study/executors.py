@@ -55,7 +55,7 @@ class PoolExecutor:
 
         if self._depth == 0:
             self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=worker.warm_up)
+                                             initializer=worker.pool_worker_start, initargs=(os.getpid(),))
         self._depth += 1
         return self
 

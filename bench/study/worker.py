@@ -71,6 +71,36 @@ def warm_up() -> None:
     _warm = True
 
 
+def pool_worker_start(parent_pid: int) -> None:
+    """A pool worker's initializer: die with the parent (a killed ``bench sweep`` leaves no orphans), then warm up."""
+    _exit_with_parent(parent_pid)
+    warm_up()
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:  # PR_SET_PDEATHSIG: the kernel sends SIGTERM to this process when its parent exits
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # the parent died before the line above
+        os._exit(1)
+    if not sys.platform.startswith("linux"):
+        import threading
+
+        def watch():
+            while os.getppid() == parent_pid:
+                time.sleep(1.0)
+            os._exit(1)
+
+        threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 def run_batch(job: Job, batch: list[Point]) -> list[dict]:
     warm_up()
     worker = f"{socket.gethostname()}:{os.getpid()}"
