@@ -301,7 +301,7 @@ def _sweep_until_a_part_is_written(study_path, out):
     import sys
     import time
 
-    proc = subprocess.Popen([sys.executable, "-m", "bench", "sweep", str(study_path), "--out", str(out)],
+    proc = subprocess.Popen([sys.executable, "-m", "bench", "sweep", str(study_path), "--out", str(out), "--workers", "1"],
                             start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
@@ -311,7 +311,8 @@ def _sweep_until_a_part_is_written(study_path, out):
     return proc
 
 
-LONG = SMALL.replace("points = 6", "points = 80").replace("duration_s = 0.3", "duration_s = 5.0")  # 160 points
+# 160 points of 8 s: several seconds on one worker, so that it is still running when its first part is written
+LONG = SMALL.replace("points = 6", "points = 80").replace("duration_s = 0.3", "duration_s = 8.0")
 
 
 @pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])

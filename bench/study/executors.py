@@ -59,10 +59,25 @@ class PoolExecutor:
         self._depth += 1
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, exc_type, *exc) -> None:
         self._depth -= 1
         if self._depth == 0:
+            if exc_type is not None:
+                self._terminate_workers()
             self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def _terminate_workers(self) -> None:
+        """Stop at once on Ctrl-C or an error: the batches running now would not be collected anyway.
+
+        shutdown() alone waits for every batch already queued to the workers. Python 3.14 has
+        ``terminate_workers()``; before it, the processes are only reachable through ``_processes``.
+        """
+        terminate = getattr(self._pool, "terminate_workers", None)
+        if terminate is not None:
+            terminate()
+            return
+        for proc in list((getattr(self._pool, "_processes", None) or {}).values()):
+            proc.terminate()
 
     def run(self, job: worker.Job, work: list[list[Point]]) -> Iterator[list[dict]]:
         from concurrent.futures.process import BrokenProcessPool
