@@ -152,3 +152,19 @@ def test_set_overrides_the_params_file(tmp_path):
                              "--set", "pid_pos_kp_per_s=40", "--json").stdout)
     assert from_file["metrics"] == base["metrics"]
     assert both["metrics"]["rise_time_s"] < from_file["metrics"]["rise_time_s"]
+
+
+def test_a_search_kept_in_a_storage_goes_on_with_resume(tmp_path):
+    path = study(tmp_path, text=TUNE.replace("SAMPLER", "tpe").replace("trials = 10", "trials = 3"))
+    out, db = tmp_path / "trials.parquet", f"sqlite:///{tmp_path / 'search.db'}"
+    res = invoke("tune", path, "--out", out, "--workers", 1, "--resume")
+    assert res.exit_code == 2 and "--storage" in res.stderr
+    assert invoke("tune", path, "--out", out, "--workers", 1, "--storage", db).exit_code in (0, 1)
+    res = invoke("tune", path, "--out", out, "--workers", 1, "--storage", db, "--resume", "--json")
+    assert res.exit_code in (0, 1), res.output
+    rows = pq.read_table(out).to_pylist()
+    assert sorted({r["trial"] for r in rows if r["trial"] is not None}) == list(range(6))
+    assert len(rows) == (6 + 2) * 2  # the baselines once
+    import optuna
+
+    assert len(optuna.load_study(study_name="t", storage=db).trials) == 6

@@ -19,12 +19,13 @@ from .sweep import Progress, Stopped, default_out
 @click.option("--best", "best_file", type=click.Path(dir_okay=False), default=None,
               help="Where the best point goes, a TOML file for bench sim --params (default: STUDY_best.toml).")
 @click.option("--force", is_flag=True, help="Replace an existing table.")
+@click.option("--resume", is_flag=True, help="Go on with a search kept in --storage, adding its trials to the table.")
 @click.option("--workers", type=int, default=None, help="Local worker processes (default: one per core).")
 @click.option("--scheduler", default=None, metavar="tcp://HOST:PORT", help="Run the trials on this Dask scheduler.")
 @click.option("--storage", default=None, metavar="URL",
               help="Optuna storage (e.g. sqlite:///tune.db) so several bench tune processes share one search.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON summary object.")
-def tune(study_file: str, out: str | None, best_file: str | None, force: bool, workers: int | None,
+def tune(study_file: str, out: str | None, best_file: str | None, force: bool, resume: bool, workers: int | None,
          scheduler: str | None, storage: str | None, as_json: bool) -> None:
     """Search STUDY.toml's [parameters] (gains, structural options) with Optuna (TPE or CMA-ES) for the
     best [tune] objective under its constraints. Prints the best point as TOML with its metrics beside
@@ -43,7 +44,7 @@ def tune(study_file: str, out: str | None, best_file: str | None, force: bool, w
     progress = Progress(quiet=False)
     try:
         with Stopped():
-            result = run_tune(study, spec, path, executor, force, progress)
+            result = run_tune(study, spec, path, executor, force, resume, progress)
     except (KeyboardInterrupt, executors.WorkerLost) as err:
         progress.close()
         why = "interrupted" if isinstance(err, KeyboardInterrupt) else str(err)

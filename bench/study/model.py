@@ -103,7 +103,7 @@ def load(path: str | Path) -> Study:
         text = path.read_text()
         data = tomllib.loads(text)
     except OSError as err:
-        raise StudyError(f"{path}: cannot read: {err.strerror or err}") from err
+        raise StudyError(f"{path}: cannot read: {err.strerror or err}; give the path of a study file") from err
     except tomllib.TOMLDecodeError as err:
         raise StudyError(f"{path}: not valid TOML: {err}") from err
     try:

@@ -271,14 +271,19 @@ def _sampler(spec: TuneSpec, seed: int):
     return optuna.samplers.TPESampler(seed=seed, constant_liar=True)  # reads the trials' constraints
 
 
-def run_tune(study: Study, spec: TuneSpec, out: Path, executor, force: bool = False,
+def run_tune(study: Study, spec: TuneSpec, out: Path, executor, force: bool = False, resume: bool = False,
              on_progress: Callable[[Tally], None] = lambda t: None) -> TuneResult:
+    """Run ``spec.trials`` more trials; with ``resume`` (and a storage) the search and the table go on."""
     import optuna
+
+    if resume and spec.storage is None:
+        raise StudyError(f"{study.path}: --resume continues a search kept in an Optuna storage: give --storage "
+                         f"(or 'tune.storage'); without one a new search would start at trial 0")
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     extra = [("trial", pa.int64()), ("baseline", pa.string()), ("objective", pa.float64()), ("feasible", pa.bool_())]
     baseline_values = {k: v for b in spec.baselines for k, v in b.values.items()}
-    writer = TableWriter(out, schema_for(study, "tune", extra, baseline_values), resume=False, force=force)
+    writer = TableWriter(out, schema_for(study, "tune", extra, baseline_values), resume=resume, force=force)
     ctrl = spec.controller
     profiles = list(study.profiles)
     first_profile = study.profiles[profiles[0]]
