@@ -1,4 +1,4 @@
-"""`bench tune`: the search under constraints, its parameter file, its table; `bench sim --params`."""
+"""`bench tune`: the search under constraints, its parameter file (for `bench sim --params`), its table."""
 
 import json
 import math
@@ -126,32 +126,6 @@ def test_a_bad_tune_table_is_one_line_exit_2(tmp_path, edit, words):
     for w in words:
         assert w in lines[0]
     assert not (tmp_path / "t.parquet").exists()
-
-
-@pytest.mark.parametrize("text, words", [
-    ("nope = 1.0\n", ["p.toml", "key 'nope'", "unknown parameter"]),
-    ("pid_vel_ff = 'lots'\n", ["key 'pid_vel_ff'", "expects a number"]),
-    ("pid_vel_ff = [1]\n", ["key 'pid_vel_ff'"]),
-    ("pid_vel_ff = \n", ["not valid TOML"]),
-])
-def test_sim_refuses_a_bad_params_file_naming_the_key(tmp_path, text, words):
-    (tmp_path / "p.toml").write_text(text)
-    res = invoke("sim", "step", "--params", tmp_path / "p.toml")
-    assert res.exit_code == 2
-    line = res.stderr.strip()
-    assert "\n" not in line and line.startswith("error: ")
-    for w in words:
-        assert w in line
-
-
-def test_set_overrides_the_params_file(tmp_path):
-    (tmp_path / "p.toml").write_text("pid_pos_kp_per_s = 10.0\n")
-    base = json.loads(invoke("sim", "step", "--duration", 0.5, "--set", "pid_pos_kp_per_s=10", "--json").stdout)
-    from_file = json.loads(invoke("sim", "step", "--duration", 0.5, "--params", tmp_path / "p.toml", "--json").stdout)
-    both = json.loads(invoke("sim", "step", "--duration", 0.5, "--params", tmp_path / "p.toml",
-                             "--set", "pid_pos_kp_per_s=40", "--json").stdout)
-    assert from_file["metrics"] == base["metrics"]
-    assert both["metrics"]["rise_time_s"] < from_file["metrics"]["rise_time_s"]
 
 
 def test_a_search_kept_in_a_storage_goes_on_with_resume(tmp_path):
