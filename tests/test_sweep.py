@@ -60,7 +60,7 @@ def comparable(t):
     ("profiles = ['step']\n[parameters]\nk_t_nm_per_rad = { min = 200, max = 100 }\n",
      ["parameters.k_t_nm_per_rad", "min <= max"]),
     ("profiles = ['step']\n[parameters]\nsmc_gamma12 = { min = 1.2, max = 2.5 }\n",
-     ["parameters.smc_gamma12", "2.5", "(1, 2)"]),
+     ["parameters.smc_gamma12", "2.5", "must be in"]),
     ("profiles = ['step']\n[parameters]\n'reference.frequency_hz' = { min = 1, max = 2 }\n",
      ["parameters.reference.frequency_hz", "step", "amplitude_rad"]),
     ("profiles = ['step']\n[sampling]\nmethod = 'lhs'\n", ["sampling.points"]),
@@ -76,7 +76,7 @@ def comparable(t):
     ("profiles = ['step'\n", ["not valid TOML"]),
     # a normal draw that reaches a value the plant refuses (a negative inertia) is found before the study runs
     ("profiles = ['step']\n[sampling]\nmethod = 'montecarlo'\npoints = 500\n[parameters]\n"
-     "j_flap_kgm2 = { distribution = 'normal', std_pct = 40 }\n", ["parameters.j_flap_kgm2", "must be > 0", "min/max"]),
+     "j_flap_kgm2 = { distribution = 'normal', std_pct = 40 }\n", ["study.toml", "parameters.j_flap_kgm2", "must be in", "min/max"]),
 ])
 def test_a_bad_study_is_one_line_exit_2_and_runs_nothing(tmp_path, body, words):
     study = write_study(tmp_path, body)
@@ -199,19 +199,30 @@ def test_resume_runs_only_what_an_interrupted_study_left_out(tmp_path):
     assert comparable(pq.read_table(out)) == comparable(reference)
 
 
-def test_a_point_that_cannot_be_simulated_is_a_row_with_its_error(tmp_path):
+def test_a_point_that_cannot_be_simulated_is_a_row_with_its_error(tmp_path, monkeypatch):
+    from bench.study import worker as worker_module
+
     study = model.load(write_study(tmp_path, """
         profiles = ["step"]
         controllers = ["pid"]
         duration_s = 0.2
         [parameters]
-        "reference.amplitude_rad" = { values = [0.0, 0.5] }
+        pid_pos_kp_per_s = { values = [20.0, 40.0] }
     """))
-    res = invoke("sweep", study.path, "--out", tmp_path / "t.parquet", "--workers", 1, "--json")
-    assert res.exit_code == 1  # a point errored: the study ran, but not every point
-    rows = {r["param.reference.amplitude_rad"]: r for r in pq.read_table(tmp_path / "t.parquet").to_pylist()}
-    assert "non-zero amplitude" in rows[0.0]["error"] and rows[0.0]["passed"] is None
-    assert rows[0.5]["error"] is None and rows[0.5]["metric.overshoot_pct"] is not None
+    real = worker_module.run_profile
+
+    def diverging_at_kp_20(profile, params, controller, rate):
+        outcome = real(profile, params, controller, rate)
+        if params.pid_pos_kp_per_s == 20.0:
+            outcome.result.data["theta_s_true_rad"][-1] = float("nan")
+        return outcome
+
+    monkeypatch.setattr(worker_module, "run_profile", diverging_at_kp_20)
+    tally = run_sweep(study, tmp_path / "t.parquet", executors.InlineExecutor())
+    assert (tally.done, tally.errors) == (2, 1)
+    rows = {r["param.pid_pos_kp_per_s"]: r for r in pq.read_table(tmp_path / "t.parquet").to_pylist()}
+    assert "diverged" in rows[20.0]["error"] and rows[20.0]["passed"] is None and rows[20.0]["metric.rise_time_s"] is None
+    assert rows[40.0]["error"] is None and rows[40.0]["metric.overshoot_pct"] is not None
 
 
 # --- Dask: the same table, and a killed worker loses only its points
@@ -265,7 +276,7 @@ def test_the_report_ranks_sensitivities_and_its_worst_lines_reproduce_the_points
         "reference.amplitude_rad" = { values = [0.5, 1.0] }
     """)
     out = tmp_path / "t.parquet"
-    assert invoke("sweep", study_path, "--out", out, "--workers", 1).exit_code == 0
+    assert invoke("sweep", study_path, "--out", out, "--workers", 0).exit_code == 0  # in this process
     res = invoke("sweep", "report", out, "--out", tmp_path / "rep", "--worst", 2, "--json")
     assert res.exit_code == 0, res.output
     rep = json.loads(res.stdout)

@@ -39,7 +39,7 @@ def execution_options(func):
                      help="The Parquet table (default: STUDY.parquet beside the study file)."),
         click.option("--resume", is_flag=True, help="Complete an interrupted table: run only the missing points."),
         click.option("--force", is_flag=True, help="Replace an existing table."),
-        click.option("--workers", type=int, default=None, help="Local worker processes (default: one per core)."),
+        click.option("--workers", type=int, default=None, help="Local worker processes (default: one per core; 0: in this process, for a debugger or profiler)."),
         click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
                      help="Run on this Dask distributed scheduler instead of the local pool."),
         click.option("--batch", type=click.IntRange(min=1), default=None, help="Points per task (default: automatic)."),

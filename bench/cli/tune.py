@@ -20,7 +20,7 @@ from .sweep import Progress, Stopped, default_out
               help="Where the best point goes, a TOML file for bench sim --params (default: STUDY_best.toml).")
 @click.option("--force", is_flag=True, help="Replace an existing table.")
 @click.option("--resume", is_flag=True, help="Go on with a search kept in --storage, adding its trials to the table.")
-@click.option("--workers", type=int, default=None, help="Local worker processes (default: one per core).")
+@click.option("--workers", type=int, default=None, help="Local worker processes (default: one per core; 0: in this process, for a debugger or profiler).")
 @click.option("--scheduler", default=None, metavar="tcp://HOST:PORT", help="Run the trials on this Dask scheduler.")
 @click.option("--storage", default=None, metavar="URL",
               help="Optuna storage (e.g. sqlite:///tune.db) so several bench tune processes share one search.")

@@ -94,6 +94,23 @@ class PoolExecutor:
                 fut.cancel()
 
 
+class InlineExecutor:
+    """Every batch in this process, one after the other (``--workers 0``): for a debugger or a profiler."""
+
+    workers = 1
+    description = "this process"
+
+    def __enter__(self) -> "InlineExecutor":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+    def run(self, job: worker.Job, work: list[list[Point]]) -> Iterator[list[dict]]:
+        for b in work:
+            yield worker.run_batch(job, b)
+
+
 class DaskExecutor:
     """A dask.distributed cluster at ``address`` (tcp://HOST:PORT); every worker needs this project installed."""
 
@@ -146,6 +163,6 @@ def executor_for(scheduler: str | None, workers: int | None):
         if not scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
             raise BenchError(f"expected --scheduler tcp://HOST:PORT, but got '{scheduler}'")
         return DaskExecutor(scheduler)
-    if workers is not None and workers < 1:
-        raise BenchError(f"expected --workers >= 1, but got {workers}")
-    return PoolExecutor(workers)
+    if workers is not None and workers < 0:
+        raise BenchError(f"expected --workers >= 0 (0: in this process), but got {workers}")
+    return InlineExecutor() if workers == 0 else PoolExecutor(workers)

@@ -92,5 +92,5 @@ def check_point(study: Study, prof_name: str, values: dict, what: str) -> None:
     except (ParameterError, ProfileError) as err:
         culprit = next((s.key for s in study.parameters if f"'{s.name.rpartition('.')[2]}'" in str(err)), "parameters")
         shown = ", ".join(f"{k}={v:.6g}" if not isinstance(v, str) else f"{k}={v}" for k, v in values.items())
-        raise StudyError(f"key '{culprit}': {what} ({shown}) is refused: {err}; narrow the range or truncate it with "
-                         f"min/max") from err
+        raise StudyError(f"{study.path}: key '{culprit}': {what} ({shown}) is refused: {err}; narrow the range or "
+                         f"truncate it with min/max") from err

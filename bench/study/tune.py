@@ -163,7 +163,7 @@ def _baseline(study: Study, i: int, x: dict) -> Baseline:
         try:
             check_point(study, prof, values, f"baseline {i}")
         except StudyError as err:
-            raise StudyError(f"{study.path}: key '{key}.set': {err}") from err
+            raise StudyError(f"key '{key}.set': {err}") from err
     return Baseline(str(x.get("name", f"{ctrl}{i}")), ctrl, values)
 
 
