@@ -24,6 +24,7 @@ from sim_backend.engine import Simulation
 from sim_backend.params import SimParams
 
 ROOT = Path(__file__).resolve().parent.parent
+TABLE_ROWS, TABLE_PART = 2000, 50  # a part is what 2 s of a study on two cores finishes (about 50 points of 10 s)
 
 
 def cpu_s() -> float:
@@ -85,12 +86,19 @@ def breakdown(study, n: int) -> dict[str, float]:
     start = time.perf_counter()
     rows = [worker.run_point(job, p) for p in pts]
     whole = (time.perf_counter() - start) / n
-    with tempfile.TemporaryDirectory() as tmp:
-        w = TableWriter(Path(tmp) / "t.parquet", schema_for(study, "sweep"), resume=False, force=True)
-        start = time.perf_counter()
-        w.add(rows)
-        w.close()
-        parts["table (Parquet, per point)"] = (time.perf_counter() - start) / n
+    # the table as a study writes it: parts of TABLE_PART rows, then one merge, here for TABLE_ROWS rows
+    many = [{**r, "point_id": f"{i:06d}/{r['point_id']}"} for i in range(TABLE_ROWS // n) for r in rows]
+    best = float("inf")
+    for _ in range(3):
+        with tempfile.TemporaryDirectory() as tmp:
+            w = TableWriter(Path(tmp) / "t.parquet", schema_for(study, "sweep"), resume=False, force=True)
+            start = time.perf_counter()
+            for i in range(0, len(many), TABLE_PART):
+                w.add(many[i:i + TABLE_PART])
+                w.flush()
+            w.close()
+            best = min(best, (time.perf_counter() - start) / len(many))
+    parts["table (Parquet, per point)"] = best
     out = {k: v / n for k, v in parts.items() if k != "table (Parquet, per point)"}
     out["table (Parquet, per point)"] = parts["table (Parquet, per point)"]
     out["whole run_point"] = whole
@@ -102,15 +110,16 @@ def main() -> None:
     ap.add_argument("--study", default=str(ROOT / "studies" / "plant_drift_mc.toml"))
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--no-dask", action="store_true")
+    ap.add_argument("--breakdown-only", action="store_true", help="Only where a point's time goes.")
     args = ap.parse_args()
     study = model.load(args.study)
     print(f"study {study.name}: {len(plan.points(study))} points · {executors.cores()} cores · "
           f"load average {os.getloadavg()[0]:.2f} at start")
     print(f"{'executor':34} {'start-up s':>10} {'wall s':>8} {'points/s':>9} {'sim s/wall s':>13} {'vs 1':>6}"
           f" {'CPU s':>7} {'sim s/CPU s':>12} {'load':>5}")
-    configs = [("pool, 1 worker", lambda: executors.PoolExecutor(1), 1),
-               ("pool, 2 workers", lambda: executors.PoolExecutor(2), 2)]
-    if not args.no_dask:
+    configs = [] if args.breakdown_only else [("pool, 1 worker", lambda: executors.PoolExecutor(1), 1),
+                                              ("pool, 2 workers", lambda: executors.PoolExecutor(2), 2)]
+    if not args.no_dask and not args.breakdown_only:
         configs += [(f"LocalCluster, {n} worker processes", n, n) for n in (2, 4)]
     base = None
     with tempfile.TemporaryDirectory() as tmp:
@@ -133,7 +142,8 @@ def main() -> None:
             base = base or rate
             print(f"{label:34} {startup:10.2f} {wall:8.2f} {done / wall:9.1f} {rate:13.0f} {rate / base:5.2f}x"
                   f" {cpu:7.2f} {sim_s / cpu:12.0f} {os.getloadavg()[0]:5.1f}")
-    print(f"\nwhere a point's time goes (in this process, mean of 40 points, load average {os.getloadavg()[0]:.2f}):")
+    print(f"\nwhere a point's time goes (in this process, mean of 40 points; the table: best of 3 writes of"
+          f" {TABLE_ROWS} rows in parts of {TABLE_PART}; load average {os.getloadavg()[0]:.2f}):")
     for k, v in breakdown(study, 40).items():
         print(f"  {k:30} {1e3 * v:8.2f} ms")
 
