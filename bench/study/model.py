@@ -21,7 +21,7 @@ from profiles.model import CONTROLLERS, Profile
 from sim_backend.errors import ParameterError
 from sim_backend.params import SimParams
 
-from ..simrun import DEFAULT_SAMPLE_RATE_HZ
+from ..simrun import DEFAULT_SAMPLE_RATE_HZ, log_every_for
 from .errors import StudyError
 from .spec import ParamSpec, parse_spec
 
@@ -125,8 +125,6 @@ def _build(path: Path, text: str, data: dict) -> Study:
     profiles = _profiles(path, data, {k: v for k, v in fixed_all.items() if is_profile_field(k)})
     controllers = _controllers(data, profiles)
     rate = _number(data, "sample_rate_hz", DEFAULT_SAMPLE_RATE_HZ)
-    from ..simrun import log_every_for
-
     try:
         log_every_for(SimParams().with_overrides(fixed), rate)
     except ParameterError as err:

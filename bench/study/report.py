@@ -22,6 +22,7 @@ from profiles import model as profile_model
 
 from ..report import STYLE, _fmt, _png, _table
 from . import tomlout
+from .errors import StudyError
 from .limits import excess, from_table
 from .model import is_profile_field, profile_to_dict, with_fields
 from .table import metadata
@@ -68,7 +69,7 @@ class SweepReport:
     worst: list[Worst]
     point_files: dict[Path, str] = field(default_factory=dict)  # path -> profile TOML of a worst point
     figures: dict[str, object] = field(default_factory=dict)
-    points_dir: Path = Path("points")
+    points_dir: Path | None = None  # where worst points' profile files go (build() is told)
     values: dict = field(default_factory=dict)  # metric -> (profile, controller) -> values of the points that ran
 
     def as_json(self) -> dict:
@@ -113,9 +114,12 @@ def _floats(values: list) -> np.ndarray:
     return np.array([np.nan if v is None else v for v in values], dtype=float)
 
 
-def build(table: pa.Table, n_worst: int = 5, points_dir: Path = Path("points")) -> SweepReport:
+def build(table: pa.Table, n_worst: int, points_dir: Path) -> SweepReport:
     """The report's numbers; a worst point whose profile the study changed gets a profile file in ``points_dir``."""
     meta = metadata(table)
+    if table.num_rows == 0:
+        raise StudyError(f"{meta.get('study_path', 'the study')}: its table holds no points yet; run the study"
+                         f" (or --resume it) first")
     cols = table.to_pydict()
     params = _columns(table, "param.")
     numeric = [p for p in params if pa.types.is_floating(table.schema.field(f"param.{p}").type)]
