@@ -5,6 +5,7 @@ import shlex
 import os
 import signal
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -362,3 +363,17 @@ def test_a_killed_sweep_leaves_no_worker_behind_and_its_parts_resume(tmp_path):
     parts = table.read(out).num_rows
     s = json.loads(invoke("sweep", study_path, "--out", out, "--resume", "--json").stdout)
     assert s["skipped"] == parts and s["rows"] == 160
+
+
+STUDIES = sorted((Path(__file__).resolve().parent.parent / "studies").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", [p for p in STUDIES if p.name != "small_sinusoid.toml"], ids=lambda p: p.name)
+def test_every_shipped_study_is_valid(path):
+    study = model.load(path)
+    if study.tune:
+        from bench.study.tune import parse
+
+        assert parse(study).trials >= 1
+    else:
+        assert plan.points(study)  # every point checked against today's parameter ranges
