@@ -368,7 +368,7 @@ def test_a_killed_sweep_leaves_no_worker_behind_and_its_parts_resume(tmp_path):
 STUDIES = sorted((Path(__file__).resolve().parent.parent / "studies").glob("*.toml"))
 
 
-@pytest.mark.parametrize("path", [p for p in STUDIES if p.name != "small_sinusoid.toml"], ids=lambda p: p.name)
+@pytest.mark.parametrize("path", STUDIES, ids=lambda p: p.name)
 def test_every_shipped_study_is_valid(path):
     study = model.load(path)
     if study.tune:
