@@ -372,7 +372,7 @@ STUDIES = sorted((Path(__file__).resolve().parent.parent / "studies").glob("*.to
 def test_every_shipped_study_is_valid(path):
     study = model.load(path)
     if study.tune:
-        from bench.study.tune import parse
+        from bench.study.tunespec import parse
 
         assert parse(study).trials >= 1
     else:

@@ -33,7 +33,8 @@ def tune(study_file: str, out: str | None, best_file: str | None, force: bool, r
     import dataclasses
 
     from ..study import executors, model
-    from ..study.tune import parse, run_tune
+    from ..study.tune import run_tune
+    from ..study.tunespec import parse
 
     study = model.load(study_file)
     spec = parse(study)
