@@ -8,9 +8,11 @@ loses only its running batches, which the scheduler gives to another worker.
 from __future__ import annotations
 
 import math
+import multiprocessing
 import os
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 
 from ..errors import BenchError
 from . import worker
@@ -51,8 +53,6 @@ class PoolExecutor:
         self._depth = 0  # opened by a caller, the pool (and its loaded kernels) outlives one study
 
     def __enter__(self) -> "PoolExecutor":
-        import multiprocessing
-
         if self._depth == 0:
             self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
                                              initializer=worker.pool_worker_start, initargs=(os.getpid(),))
@@ -80,8 +80,6 @@ class PoolExecutor:
             proc.terminate()
 
     def run(self, job: worker.Job, work: list[list[Point]]) -> Iterator[list[dict]]:
-        from concurrent.futures.process import BrokenProcessPool
-
         futures = [self._pool.submit(worker.run_batch, job, b) for b in work]
         try:
             for fut in as_completed(futures):

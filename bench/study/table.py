@@ -8,6 +8,7 @@ a resume refuses a table written by a different study, and a report knows the fi
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -33,8 +34,6 @@ _BASE = [("point_id", pa.string()), ("sample", pa.int64()), ("profile", pa.strin
 def schema_for(study: Study, kind: str, extra: list[tuple[str, pa.DataType]] = (),
                more_params: dict[str, object] | None = None) -> pa.Schema:
     """The table's columns; ``more_params``: values set by some rows only (a tune baseline's), by name."""
-    import dataclasses
-
     fields = list(_BASE) + list(extra)
     fields += [(f"param.{s.name}", pa.string() if s.is_text else pa.float64()) for s in study.parameters]
     names = {s.name for s in study.parameters}
