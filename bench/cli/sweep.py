@@ -56,19 +56,16 @@ def default_out(study_path: str, out: str | None, suffix: str = "") -> Path:
 class Progress:
     """Points done, failed and errors, and the time left, on stderr (a bar on a terminal, lines otherwise)."""
 
-    def __init__(self, quiet: bool):
+    def __init__(self):
         from rich.console import Console
 
         self.console = Console(stderr=True)
-        self.quiet = quiet
         self._last = 0.0
         self._bar = None
 
     def __call__(self, tally) -> None:
         import time
 
-        if self.quiet:
-            return
         text = (f"{tally.done}/{tally.todo} done · {tally.failed} failed limits · {tally.errors} errors"
                 + ("" if tally.time_left_s is None else f" · {tally.time_left_s:.0f} s left"))
         if self.console.is_terminal:
@@ -86,6 +83,7 @@ class Progress:
     def close(self) -> None:
         if self._bar is not None:
             self._bar.stop()
+            self._bar = None
 
 
 class Stopped:
@@ -137,7 +135,7 @@ def run(study_file: str, out: str | None, resume: bool, force: bool, workers: in
     study = model.load(study_file)
     executor = executors.executor_for(scheduler, workers)
     path = default_out(study_file, out)
-    progress = Progress(quiet=False)
+    progress = Progress()
     try:
         with Stopped():
             tally = run_sweep(study, path, executor, resume, force, batch, progress)
@@ -146,7 +144,8 @@ def run(study_file: str, out: str | None, resume: bool, force: bool, workers: in
         why = "interrupted" if isinstance(err, KeyboardInterrupt) else str(err)
         click.echo(f"{why}: the finished points are in {path}; `--resume` runs the rest", err=True)
         sys.exit(EXIT_ABORTED)
-    progress.close()
+    finally:
+        progress.close()
     table = read(path)
     summary = summary_json(study, tally, path, executor, table)
     if as_json:

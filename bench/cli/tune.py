@@ -42,7 +42,7 @@ def tune(study_file: str, out: str | None, best_file: str | None, force: bool, r
         spec = dataclasses.replace(spec, storage=storage)
     executor = executors.executor_for(scheduler, workers)
     path = default_out(study_file, out, "_trials")
-    progress = Progress(quiet=False)
+    progress = Progress()
     try:
         with Stopped():
             result = run_tune(study, spec, path, executor, force, resume, progress)
@@ -51,7 +51,8 @@ def tune(study_file: str, out: str | None, best_file: str | None, force: bool, r
         why = "interrupted" if isinstance(err, KeyboardInterrupt) else str(err)
         click.echo(f"{why}: the finished trials are in {path}", err=True)
         sys.exit(EXIT_ABORTED)
-    progress.close()
+    finally:
+        progress.close()
     best = result.best
     best_path = Path(best_file) if best_file else Path(study_file).with_name(Path(study_file).stem + "_best.toml")
     text = None
