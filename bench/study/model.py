@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -99,13 +98,8 @@ def with_fields(p: Profile, values: dict[str, object], where: str = "<study>") -
 
 def load(path: str | Path) -> Study:
     path = Path(path)
-    try:
-        text = path.read_text()
-        data = tomllib.loads(text)
-    except OSError as err:
-        raise StudyError(f"{path}: cannot read: {err.strerror or err}; give the path of a study file") from err
-    except tomllib.TOMLDecodeError as err:
-        raise StudyError(f"{path}: not valid TOML: {err}") from err
+    text = profile_model.read_text(path, StudyError)  # the profiles' bounded UTF-8 reader
+    data = profile_model.parse_toml(text.encode(), str(path), StudyError)
     try:
         return _build(path, text, data)
     except StudyError as err:

@@ -21,7 +21,6 @@ import pyarrow as pa
 from profiles import model as profile_model
 
 from ..report import STYLE, _fmt, _png, _table
-from . import tomlout
 from .errors import StudyError
 from .limits import excess, from_table
 from .model import is_profile_field, profile_to_dict, with_fields
@@ -183,7 +182,7 @@ def _reproduce(rep: SweepReport, cols: dict, i: int, limit: str, value, passed, 
             args += ["--duration", repr(effective.duration_s)]
     else:
         path = rep.points_dir / f"{cols['point_id'][i].replace('/', '_')}.toml"
-        rep.point_files[path] = tomlout.dumps(profile_to_dict(effective), f"point {cols['point_id'][i]} of the study")
+        rep.point_files[path] = f"# point {cols['point_id'][i]} of the study\n" + profile_model.to_toml(effective)
         args.append(str(path))
     args += ["--controller", cols["controller"][i]]
     if float(meta["sample_rate_hz"]) != 1000.0:
