@@ -60,8 +60,9 @@ class McapSink:
         kind = item[0]
         cls = self._classes
         if kind == "event":
-            _, source, ev, detail, state, t_ns = item
-            self._add("/events", cls["Event"](source=source, kind=ev, detail=detail, state=state, host_time_ns=t_ns), t_ns)
+            _, source, ev, detail, state, t_ns, t_s = item
+            self._add("/events", cls["Event"](source=source, kind=ev, detail=detail, state=state, host_time_ns=t_ns,
+                                              t_s=t_s), t_ns)
         elif kind == "metadata":
             self._writer.add_metadata(item[1], item[2])
         elif kind == "attachment":

@@ -106,8 +106,9 @@ class Recorder:
 
     # ema_sample(sample) and load_sample(sample) are the queues' append methods (see __init__)
 
-    def event(self, source: str, kind: str, detail: str = "", state: str = "") -> None:
-        self._queue.append(("event", source, kind, detail, state, time.time_ns()))
+    def event(self, source: str, kind: str, detail: str = "", state: str = "", t_s: float = 0.0) -> None:
+        """``t_s``: the device time the event belongs to (that device's latest sample; the host's: the EMA's)."""
+        self._queue.append(("event", source, kind, detail, state, time.time_ns(), t_s))
 
     def metadata(self, name: str, data: dict) -> None:
         self._queue.append(("metadata", name, {str(k): str(v) for k, v in data.items()}))

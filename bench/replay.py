@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -16,18 +17,31 @@ from drivers.loadsim import load_sample
 from drivers.link import default_codec
 from drivers.telemetry import EmaSample, LoadSample, SampleAssembler
 
-from . import mcaplog
+from profiles.model import METRIC_NAMES
+
+from . import mcaplog, rundata
 from .errors import BenchError
+from .metrics import Metrics
+from .rerun_verdict import RunEnd, event_text
+from .rerun_view import RunInfo, run_info
+from .simrun import judge
 
 
 @dataclass
 class Recorded:
-    name: str
-    controller: str
-    gear_ratio: float
+    info: RunInfo  # the run's profile, controller, parameters and limits, as its log holds them
     ema: dict  # channel-major arrays, EmaSample's fields, in sample order
     load: dict
-    events: list  # (t_s, source, kind, detail)
+    events: list  # (t_s, source, kind, text)
+    end: RunEnd | None  # the verdict as the run judged it; None for a log cut short before its end
+
+    @property
+    def name(self) -> str:
+        return self.info.profile.name
+
+    @property
+    def controller(self) -> str:
+        return self.info.controller
 
     @property
     def ema_count(self) -> int:
@@ -40,10 +54,10 @@ class Recorded:
 
 def load(path: str, from_raw: bool = False) -> Recorded:
     if from_raw:
-        log = mcaplog.read(path, topics={"/events", "/frames"})
+        log = mcaplog.read(path, topics={"/events", "/metrics", "/frames"})
     else:
         columns = mcaplog.telemetry_columns(path, ["/ema/telemetry", "/load_sim/telemetry"],
-                                            while_reading=lambda: mcaplog.read(path, topics={"/events"}))
+                                            while_reading=lambda: mcaplog.read(path, topics={"/events", "/metrics"}))
         log = columns[None]
     meta = log.metadata.get("run", {})
     params = log.metadata.get("parameters", {})
@@ -55,10 +69,41 @@ def load(path: str, from_raw: bool = False) -> Recorded:
         ema, load_samples = columns["/ema/telemetry"], columns["/load_sim/telemetry"]
     if not ema:
         raise BenchError(f"'{path}' holds no EMA telemetry to replay")
-    t_of = _device_time(ema)
-    events = [(t_of(m.host_time_ns), m.source, m.kind, m.detail or m.state) for _, m in log.messages.get("/events", [])]
-    return Recorded(meta.get("profile", path), meta.get("controller", "?"), float(params.get("gear_ratio", 30.0)),
-                    ema, load_samples, events)
+    recorded = log.events()
+    t_of = _device_time(ema, load_samples)
+    events = [(t_of(m), m.source, m.kind, event_text(m.kind, m.detail, m.state)) for m in recorded]
+    info = _info(log, path, meta, params)
+    return Recorded(info, ema, load_samples, events, _end(log, info, recorded))
+
+
+def _info(log: mcaplog.RunLog, path: str, meta: dict, params: dict) -> RunInfo:
+    """The run's identity and limits from its log: the attached profile, the parameters read back
+    from the DSP, the configuration in force (its values are logged as 'VALUE (SOURCE)')."""
+    from sim_backend.params import SimParams
+
+    from .config import BenchLimits
+
+    profile = rundata.profile_of(log, meta.get("profile", ""), Path(path))
+    dsp = SimParams().with_dsp_values({k: float(v) for k, v in params.items() if k in SimParams.dsp_names()})
+    config = {k: v.rsplit(" (", 1)[0] for k, v in log.metadata.get("config", {}).items()}
+    limits = BenchLimits(*(float(config.get(f"limits.{k}", d)) for k, d in
+                           (("travel_rad", 1.2), ("current_a", 15.0), ("load_torque_nm", 200.0))))
+    unit = log.metadata.get("ema_identity", {}).get("serial_number", "")
+    return run_info(profile, meta.get("controller", "?"), dsp, limits, operator=meta.get("operator", ""),
+                    backend=meta.get("backend", ""), unit=unit, source=Path(path).name)
+
+
+def _end(log: mcaplog.RunLog, info: RunInfo, events: list) -> RunEnd | None:
+    ends = [e for e in events if e.kind == "end"]
+    if not ends:
+        return None
+    cause, detail = ends[-1].detail, ends[-1].state
+    recorded = log.messages.get("/metrics", [])
+    if not recorded:
+        return RunEnd(cause, detail, {}, [], False)
+    m = recorded[-1][1]
+    metrics = Metrics(**{name: getattr(m, name) for name in METRIC_NAMES})
+    return RunEnd(cause, detail, metrics.as_dict(), judge(metrics, info.profile.limits), bool(m.passed))
 
 
 def _columns(samples: list, cls) -> dict:
@@ -69,12 +114,19 @@ def _columns(samples: list, cls) -> dict:
             for name, col in zip(cls._fields, rows)}
 
 
-def _device_time(ema: dict):
-    """Host time -> device time, from the samples' own pairs (events carry host time only)."""
-    host, t = ema["host_time_ns"], ema["t_s"]
+def _device_time(ema: dict, load: dict):
+    """An event's device time: as recorded; in logs from before events carried it, the latest sample
+    of the event's own device (the host's: the EMA's) that had arrived by the event's host time."""
+    pairs = {"ema": (ema["host_time_ns"], ema["t_s"])}
+    if load:
+        pairs["load_sim"] = (load["host_time_ns"], load["t_s"])
 
-    def t_of(host_ns: int) -> float:
-        return float(np.interp(host_ns, host, t))  # before the first sample: its time; after the last: its time
+    def t_of(event) -> float:
+        if "t_s" in event.DESCRIPTOR.fields_by_name:
+            return float(event.t_s)
+        host, t = pairs.get(event.source, pairs["ema"])
+        i = int(np.searchsorted(host, event.host_time_ns, side="right")) - 1
+        return float(t[i]) if i >= 0 else 0.0
     return t_of
 
 
@@ -130,3 +182,5 @@ def feed(data: Recorded, sink, speed: float = 0.0, block_s: float = 0.1) -> None
             delay = t0 + (t_end - t[0]) / speed - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
+    if data.end is not None:
+        sink.on_end(data.end)

@@ -1,9 +1,11 @@
 """The Rerun stream: samples and events to a viewer (spawned, served, connected to) or an .rrd file.
 
-A listener like the recorder: ``on_ema``, ``on_load`` and ``on_event`` only append to queues; a
-thread sends what has gathered every ``BATCH_S`` as columns (``send_columns``), on the device's
-timeline ``device_time``. If sending fails (the viewer went away), the run goes on and the sink
-says so once. ``bench replay`` feeds a recorded run to the same sink, so live and replay look alike.
+A listener like the recorder: ``on_ema``, ``on_load``, ``on_event`` and ``on_end`` only append to
+queues; a thread sends what has gathered every ``BATCH_S`` as columns (``send_columns``), on the
+device's timeline ``device_time``. If sending fails (the viewer went away), the run goes on and the
+sink says so once. ``bench replay`` feeds a recorded run to the same sink, so live and replay look
+alike. What is drawn is planned once per run (:mod:`bench.rerun_view`, :mod:`bench.rerun_layout`);
+the verdict panel's text comes from :mod:`bench.rerun_verdict`.
 """
 
 from __future__ import annotations
@@ -16,40 +18,15 @@ import numpy as np
 
 from drivers.telemetry import EmaSample, LoadSample
 
+from . import rerun_verdict
 from .errors import BenchError
+from .rerun_layout import GREEN, RED, TIMELINE, TRAJECTORY, blueprint, log_static
+from .rerun_verdict import RunEnd
+from .rerun_view import RunInfo, ViewPlan, plan
 
 EMA_FIELDS, LOAD_FIELDS = EmaSample._fields, LoadSample._fields
 BATCH_S = 0.25  # a quarter second of samples per send: the viewer stays live, the calls stay few
-TIMELINE = "device_time"
 MODES = ("spawn", "serve", "connect", "save", "off")
-
-
-def blueprint(controller: str):
-    import rerun.blueprint as rrb
-
-    a, b = _terms(controller)
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(
-                rrb.TimeSeriesView(origin="/flap", name="flap angle θs and reference θs*, rad"),
-                rrb.TimeSeriesView(origin="/error", name="tracking error θs* − θs, rad"),
-                rrb.TimeSeriesView(origin="/current", name="i_q, i_q*, i_d, A"),
-                rrb.TimeSeriesView(origin="/voltage", name="u_q, u_d, V"),
-            ),
-            rrb.Vertical(
-                rrb.TimeSeriesView(origin="/backlash/delta", name="backlash: θ/η − θs, rad"),
-                rrb.TimeSeriesView(origin="/load", name="load torque, N·m"),
-                rrb.TimeSeriesView(origin="/controller", name=f"controller: {a}, {b}"),
-                rrb.TextLogView(origin="/events", name="events"),
-            ),
-            rrb.Vertical(
-                rrb.Spatial2DView(origin="/phase_plane", name="phase plane: e against ė"),
-                rrb.Spatial2DView(origin="/backlash/loop", name="backlash loop: θ/η − θs against θs"),
-            ),
-        ),
-        rrb.TimePanel(timeline=TIMELINE),
-        collapse_panels=True,
-    )
 
 
 def parse_mode(spec: str) -> tuple[str, str | None]:
@@ -64,23 +41,23 @@ def parse_mode(spec: str) -> tuple[str, str | None]:
 
 
 class RerunSink:
-    def __init__(self, mode: str, target: str | None, *, controller: str, gear_ratio: float = 30.0,
-                 recording_name: str = "ema-bench run", bind_ip: str = "127.0.0.1",
-                 warn: Callable[[str], None] | None = None):
+    def __init__(self, mode: str, target: str | None, *, info: RunInfo, recording_name: str = "ema-bench run",
+                 bind_ip: str = "127.0.0.1", warn: Callable[[str], None] | None = None):
         try:
             import rerun as rr
         except ImportError as err:
             raise BenchError(f"the Rerun SDK is not installed ({err}); install it: pip install rerun-sdk") from err
 
         self.rr = rr
-        self.controller = controller
-        self.gear_ratio = gear_ratio
+        self.info = info
+        self.plan: ViewPlan = plan(info)
+        self.terms = _terms(info.controller)
         self.warn = warn or (lambda text: None)
         self._warned = False
         self.rec = rr.RecordingStream("ema_bench", send_properties=False)
         self.rec.set_log_time_enabled(False)
         self.rec.set_log_tick_enabled(False)
-        bp = blueprint(controller)
+        bp = blueprint(self.plan, self.terms)
         self.url = None
         try:
             if mode == "save":
@@ -96,11 +73,19 @@ class RerunSink:
         except Exception as err:
             raise BenchError(f"cannot start the Rerun stream ({mode}): {err}") from err
         self.rec.send_recording_name(recording_name)
+        log_static(self.rec, self.plan, self.terms, info.profile.duration_s)
+        self._document(0.0, rerun_verdict.identity(info) + "\n\n### waiting for START")
         self._ema: collections.deque = collections.deque()
         self._load: collections.deque = collections.deque()
         self._events: collections.deque = collections.deque()
         self._blocks: collections.deque = collections.deque()
-        self._last_error = None  # (t, e) of the last sample sent, for the phase plane's rate
+        self._ends: collections.deque = collections.deque()
+        self._last = None  # (t, e) of the last sample sent: where the next block's error rate starts
+        self._segment: list = []  # the x-y points of the current quarter second, not sent yet
+        self._strip_start: dict = {}  # path -> the last point sent: where its next strip starts
+        self._t_s = 0.0
+        self._peak_iq = self._max_error = 0.0
+        self._peak = (-np.inf, 0.0)  # step: the largest θs − target seen (signed by the step), and when
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.rows_sent = 0
@@ -124,6 +109,10 @@ class RerunSink:
     def on_event(self, t_s: float, source: str, kind: str, detail: str) -> None:
         self._events.append((t_s, source, kind, detail))
 
+    def on_end(self, end: RunEnd) -> None:
+        """The run's verdict: the metrics against the limits and the end cause, after the last sample."""
+        self._ends.append(end)
+
     # --- the sender
     def _run(self) -> None:
         while not self._stop.wait(BATCH_S):
@@ -141,21 +130,21 @@ class RerunSink:
                 for kind, columns in _take(self._blocks):
                     (self._send_ema if kind == "ema" else self._send_load)(columns)
                 self._send_events(_take(self._events))
+                for end in _take(self._ends):
+                    self._send_segments(final=True)
+                    self._send_end(end)
             except Exception as err:  # the viewer went away: the run goes on
-                if not self._warned:
-                    self._warned = True
-                    self.warn(f"the Rerun stream stopped ({err}); the run goes on without it")
+                self._warn_once(f"the Rerun stream stopped ({err}); the run goes on without it")
+
+    def _warn_once(self, text: str) -> None:
+        if not self._warned:
+            self._warned = True
+            self.warn(text)
 
     def _columns(self, path: str, t: np.ndarray, values: np.ndarray) -> None:
         rr = self.rr
         rr.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t)],
                         columns=rr.Scalars.columns(scalars=values), recording=self.rec)
-
-    def _points(self, path: str, t: np.ndarray, xy: np.ndarray) -> None:
-        rr = self.rr
-        rr.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                        columns=rr.Points2D.columns(positions=xy, radii=np.full(len(t), 0.5e-3, dtype=np.float32)),
-                        recording=self.rec)
 
     def _send_ema(self, c: dict) -> None:
         t = np.asarray(c["t_s"], dtype=float)
@@ -163,33 +152,106 @@ class RerunSink:
             return
         theta_s, ref, theta = c["theta_s_rad"], c["theta_s_ref_rad"], c["theta_rad"]
         err = ref - theta_s
-        prev_t, prev_e = self._last_error if self._last_error is not None else (t[0], err[0])
-        rate = np.diff(np.concatenate([[prev_e], err])) / np.maximum(np.diff(np.concatenate([[prev_t], t])), 1e-9)
-        self._last_error = (t[-1], err[-1])
-        delta = theta / self.gear_ratio - theta_s
-        ca, cb = _terms(self.controller)
+        delta = theta / self.info.gear_ratio - theta_s
+        last = self._last
+        # ė by differences that reach back to the previous block's last sample (central inside a block)
+        tt = np.concatenate([[last[0]], t]) if last is not None else t
+        ee = np.concatenate([[last[1]], err]) if last is not None else err
+        rate = np.gradient(ee, tt)[-t.size:] if tt.size > 1 else np.zeros(1)
+        a, b = self.terms
         for path, values in (("/flap/theta_s", theta_s), ("/flap/theta_s_ref", ref), ("/error/tracking", err),
                              ("/backlash/delta", delta), ("/current/i_q", c["i_q_a"]), ("/current/i_q_ref", c["i_q_ref_a"]),
                              ("/current/i_d", c["i_d_a"]), ("/voltage/u_q", c["u_q_v"]), ("/voltage/u_d", c["u_d_v"]),
-                             (f"/controller/{ca}", c["ctrl_a"]), (f"/controller/{cb}", c["ctrl_b"])):
+                             (f"/controller/{a}", c["ctrl_a"]), (f"/controller/{b}", c["ctrl_b"])):
             self._columns(path, t, values)
-        self._points("/phase_plane", t, np.column_stack([err, rate]))
-        self._points("/backlash/loop", t, np.column_stack([theta_s, delta]))
+        ph, lp = self.plan.phase, self.plan.loop
+        self._segment.append((t, np.column_stack([err / ph.x.factor, rate / ph.y.factor]),
+                              np.column_stack([theta_s / lp.x.factor, delta / lp.y.factor]),
+                              np.abs(c["i_q_a"]), np.abs(err)))
+        self._send_segments()
+        self._last = (t[-1], err[-1])
+        self._t_s = float(t[-1])
+        step = self.plan.step
+        if step is not None:
+            past = np.sign(step["amplitude"]) * (theta_s - step["target"])
+            i = int(np.argmax(past))
+            if past[i] > self._peak[0]:
+                self._peak = (float(past[i]), float(t[i]))
         self.rows_sent += t.size
+
+    def _send_segments(self, final: bool = False) -> None:
+        """The x-y trajectories as line strips, one per ``BATCH_S`` of device time, each logged at its
+        last sample (the views show every strip up to the cursor), and the live status with each.
+        Cut by device time, not by arrival, so that a replay draws the very strips the run drew; the
+        last, incomplete quarter second waits for the next block (or the end)."""
+        if not self._segment:
+            return
+        t, phase, loop, abs_iq, abs_e = (np.concatenate(parts) for parts in zip(*self._segment))
+        key = np.floor(t / BATCH_S + 1e-9)
+        done = t.size if final else int(np.searchsorted(key, key[-1]))
+        self._segment = [] if done == t.size else [(t[done:], phase[done:], loop[done:], abs_iq[done:], abs_e[done:])]
+        if done == 0:
+            return
+        bounds = [int(i) for i in np.flatnonzero(np.diff(key[:done])) + 1] + [done]
+        for path, xy in (("/phase_plane/trajectory", phase), ("/backlash_loop/trajectory", loop)):
+            strips, begin, start = [], 0, self._strip_start.get(path)
+            for end in bounds:
+                strips.append(xy[begin:end] if start is None else np.vstack([start, xy[begin:end]]))
+                start, begin = xy[end - 1], end
+            self._strip_start[path] = start
+            self._send_strips(path, t[np.array(bounds) - 1], strips)
+        begin = 0
+        for end in bounds:
+            self._peak_iq = max(self._peak_iq, float(abs_iq[begin:end].max()))
+            self._max_error = max(self._max_error, float(abs_e[begin:end].max()))
+            self._document(float(t[end - 1]), rerun_verdict.status(self.info, float(t[end - 1]), self._peak_iq,
+                                                                   self._max_error))
+            begin = end
+
+    def _send_strips(self, path: str, t: np.ndarray, strips: list) -> None:
+        rr = self.rr
+        rr.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+                        columns=rr.LineStrips2D.columns(strips=strips, colors=np.tile(TRAJECTORY, (len(strips), 1)),
+                                                        radii=np.full(len(strips), -1.0, dtype=np.float32)),
+                        recording=self.rec)
 
     def _send_load(self, c: dict) -> None:
         t = np.asarray(c["t_s"], dtype=float)
-        if t.size == 0:
+        if t.size == 0 or not self.plan.has_load:
             return
         self._columns("/load/torque_cmd", t, c["torque_cmd_nm"])
         self._columns("/load/torque_meas", t, c["torque_meas_nm"])
 
     def _send_events(self, events: list) -> None:
-        rr = self.rr
         for t_s, source, kind, detail in events:
-            self.rec.set_time(TIMELINE, duration=t_s)
-            level = "ERROR" if kind in ("fault", "abort", "refused", "exception") else "INFO"
-            self.rec.log("/events", rr.TextLog(f"{source} {kind}: {detail}", level=level))
+            self._text(t_s, f"{source} {kind}: {detail}", rerun_verdict.level(source, kind, detail))
+
+    def _text(self, t_s: float, text: str, level: str) -> None:
+        self.rec.set_time(TIMELINE, duration=t_s)
+        self.rec.log("/events", self.rr.TextLog(text, level=level))
+
+    def _document(self, t_s: float, markdown: str) -> None:
+        self.rec.set_time(TIMELINE, duration=t_s)
+        self.rec.log("/verdict", self.rr.TextDocument(markdown, media_type=self.rr.MediaType.MARKDOWN))
+
+    def _send_end(self, end: RunEnd) -> None:
+        self._document(self._t_s, rerun_verdict.verdict(self.info, end))
+        for level, text in rerun_verdict.failures(end):
+            self._text(self._t_s, text, level)
+        step = self.plan.step
+        if step is None or not end.metrics:
+            return
+        rr = self.rr
+        overshoot, settling = end.metrics.get("overshoot_pct"), end.metrics.get("settling_time_s")
+        if overshoot is not None and self._peak[0] > -np.inf:
+            value = step["target"] + np.sign(step["amplitude"]) * max(self._peak[0], 0.0)
+            self.rec.log("/flap/marks/overshoot", rr.SeriesPoints(names=f"overshoot {overshoot:.3g} %", colors=[RED],
+                                                                  markers="Down", marker_sizes=6.0), static=True)
+            self._columns("/flap/marks/overshoot", np.array([self._peak[1]]), np.array([value]))
+        if settling is not None and np.isfinite(settling):
+            self.rec.log("/flap/marks/settled", rr.SeriesPoints(names=f"settled at {settling:.3g} s", colors=[GREEN],
+                                                                markers="Circle", marker_sizes=5.0), static=True)
+            self._columns("/flap/marks/settled", np.array([step["start_s"] + settling]), np.array([step["target"]]))
 
     def close(self) -> None:
         """Send what is left and let the stream go; twice is harmless."""
@@ -198,12 +260,16 @@ class RerunSink:
         self._stop.set()
         self._thread.join()
         self.flush()
+        with self._lock:
+            try:
+                self._send_segments(final=True)  # a run that ended without a verdict (a log cut short)
+            except Exception as err:
+                self._warn_once(f"the Rerun stream stopped ({err})")
         try:
             self.rec.flush()
             self.rec.disconnect()
         except Exception as err:
-            if not self._warned:
-                self.warn(f"the Rerun stream did not close cleanly: {err}")
+            self._warn_once(f"the Rerun stream did not close cleanly: {err}")
 
 
 def _terms(controller: str) -> tuple[str, str]:

@@ -63,12 +63,13 @@ def load_run(path: str | Path, keep_raw: bool = False) -> RunData:
     if not ema or ema["t_s"].size < 2:
         raise BenchError(f"'{path}' holds no EMA telemetry; was the run refused before it started?")
     run = log.metadata.get("run", {})
-    profile = _profile(log, run.get("profile", ""), path)
+    profile = profile_of(log, run.get("profile", ""), path)
     params = {k: float(v) for k, v in log.metadata.get("parameters", {}).items()}
     return RunData(path, log, ema, log.telemetry("/load_sim/telemetry"), profile, run.get("controller", "?"), params)
 
 
-def _profile(log: mcaplog.RunLog, name: str, path: Path) -> Profile:
+def profile_of(log: mcaplog.RunLog, name: str, path: Path) -> Profile:
+    """The profile a run ran, from its attachment, with the run's duration."""
     attachment = log.attachments.get(f"{name}.toml")
     if attachment is None:
         tomls = [a for n, a in log.attachments.items() if n.endswith(".toml") and n != "bench.toml"]

@@ -30,6 +30,7 @@ from .devices import Devices
 from .errors import BenchError
 from .metrics import Metrics
 from .recorder import Recorder
+from .rerun_verdict import RunEnd, event_text
 from .simrun import Verdict, judge, metrics_for_signals, verdicts_json
 from .upload import upload
 
@@ -119,14 +120,16 @@ class RunResult:
 class Runner:
     def __init__(self, devices: Devices, config: BenchConfig, recorder: Recorder, *, force_envelope: bool = False,
                  on_sample=None, sinks=()):
-        """``sinks``: listeners beside the recorder (the Rerun stream) with on_ema, on_load and on_event."""
+        """``sinks``: listeners beside the recorder (the Rerun stream) with on_ema, on_load, on_event and on_end."""
         self.devices = devices
         self.config = config
         self.recorder = recorder
         self.force_envelope = force_envelope
         self.on_sample = on_sample  # the console's live view: latest sample only
         self.sinks = list(sinks)
-        self._t_s = 0.0  # device time of the latest sample: where events go on the timeline
+        # device time of each device's latest sample: a device's event goes on the timeline at its own
+        # device's time (its status frames follow its samples on its link, in order); the host's at the EMA's
+        self._t_s = {"ema": 0.0, "load_sim": 0.0}
         self.state = RunState.IDLE
         self._flag = threading.Event()
         self._cause: tuple[EndCause, str] | None = None
@@ -147,7 +150,7 @@ class Runner:
         self.recorder.ema_sample(s)
         for sink in self.sinks:
             sink.on_ema(s)
-        self._t_s = s.t_s
+        self._t_s["ema"] = s.t_s
         self.ema_samples += 1
         self._last_sample = time.monotonic()
         if abs(s.theta_s_rad) > self._travel:
@@ -163,6 +166,7 @@ class Runner:
         self.recorder.load_sample(s)
         for sink in self.sinks:
             sink.on_load(s)
+        self._t_s["load_sim"] = s.t_s
         self.load_samples += 1
         if abs(s.torque_meas_nm) > self._torque:
             self._stop_for(EndCause.SOFT_LIMIT, f"|load torque| = {abs(s.torque_meas_nm):.4g} N·m > load_torque_nm"
@@ -176,9 +180,10 @@ class Runner:
         return handler
 
     def _event(self, source: str, kind: str, detail: str = "", state: str = "") -> None:
-        self.recorder.event(source, kind, detail, state)
+        t_s, text = self._t_s.get(source, self._t_s["ema"]), event_text(kind, detail, state)
+        self.recorder.event(source, kind, detail, state, t_s=t_s)
         for sink in self.sinks:
-            sink.on_event(self._t_s, source, kind, detail or state)
+            sink.on_event(t_s, source, kind, text)
 
     def _set_state(self, state: RunState, detail: str = "") -> None:
         self.state = state
@@ -327,6 +332,9 @@ class Runner:
                            received, expected, dropped, wall, readback)
         if metrics is not None:
             self.recorder.metrics(metrics.as_dict(), result.passed, cause.value)
+        end = RunEnd(cause.value, detail, metrics.as_dict() if metrics is not None else {}, verdicts, result.passed)
+        for sink in self.sinks:
+            sink.on_end(end)
         self.recorder.metadata("result", {"end_cause": cause.value, "detail": detail, "passed": result.passed,
                                           "samples": received, "expected_samples": expected,
                                           "dropped_samples": dropped, "wall_time_s": f"{wall:.3f}"})

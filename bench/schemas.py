@@ -33,7 +33,7 @@ MESSAGES: dict[str, list[tuple[str, str]]] = {
     "EmaTelemetry": _sample_fields(EmaSample),
     "LoadTelemetry": _sample_fields(LoadSample),
     "Event": [("source", "string"), ("kind", "string"), ("detail", "string"), ("state", "string"),
-              ("host_time_ns", "int64")],
+              ("host_time_ns", "int64"), ("t_s", "double")],  # t_s: device time (the source device's latest sample)
     "Command": [("device", "string"), ("message", "string"), ("signals", "string"), ("host_time_ns", "int64")],
     "Metrics": [(name, "double") for name in METRIC_NAMES] + [("passed", "bool"), ("end_cause", "string")],
 }

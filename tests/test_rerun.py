@@ -1,4 +1,5 @@
-"""Live and afterwards in Rerun: the .rrd verifies and holds the blueprint's entities; replay equals live."""
+"""Live and afterwards in Rerun: the .rrd verifies and holds the planned entities; replay equals live;
+events sit at their device's time; the verdict, the limits and the x-y plots as planned."""
 
 import json
 import os
@@ -23,9 +24,11 @@ from sim_backend.params import SimParams
 
 RERUN = shutil.which("rerun")
 ENV = {**os.environ, "RERUN_ANALYTICS": "0"}
-ENTITIES = ("/flap/theta_s", "/flap/theta_s_ref", "/error/tracking", "/backlash/delta", "/backlash/loop",
-            "/current/i_q", "/current/i_q_ref", "/current/i_d", "/voltage/u_q", "/voltage/u_d", "/load/torque_cmd",
-            "/load/torque_meas", "/controller/omega_ref_rad_s", "/controller/speed_int_a", "/phase_plane", "/events")
+SERIES = ("/flap/theta_s", "/flap/theta_s_ref", "/error/tracking", "/backlash/delta", "/current/i_q",
+          "/current/i_q_ref", "/current/i_d", "/voltage/u_q", "/voltage/u_d", "/controller/omega_ref_rad_s",
+          "/controller/speed_int_a")
+ENTITIES = SERIES + ("/phase_plane/trajectory", "/backlash_loop/trajectory", "/phase_plane/limits",
+                     "/backlash_loop/limits", "/verdict", "/events")
 
 needs_rerun = pytest.mark.skipif(RERUN is None, reason="the rerun CLI (rerun-sdk) is not installed")
 
@@ -39,19 +42,25 @@ def rows_per_entity(rrd) -> Counter:
 
 
 class Capture:
-    """A sink that keeps what it is given."""
+    """A sink that keeps what it is given, and in which order (what a device sent before an event)."""
 
     def __init__(self):
-        self.ema, self.load, self.events = [], [], []
+        self.ema, self.load, self.events, self.ends, self.order = [], [], [], [], []
 
     def on_ema(self, s):
         self.ema.append(s)
+        self.order.append(("ema", s.t_s))
 
     def on_load(self, s):
         self.load.append(s)
+        self.order.append(("load_sim", s.t_s))
 
     def on_event(self, t_s, source, kind, detail):
-        self.events.append((source, kind, detail))
+        self.events.append((t_s, source, kind, detail))
+        self.order.append(("event", (t_s, source, kind, detail)))
+
+    def on_end(self, end):
+        self.ends.append(end)
 
     def on_ema_columns(self, c):
         self.ema += [tuple(row) for row in zip(*c.values())]
@@ -70,28 +79,66 @@ def test_a_run_streamed_to_an_rrd_verifies_and_holds_every_entity(tmp_path):
     rows = rows_per_entity(rrd)
     for entity in ENTITIES:
         assert entity in rows, entity
-        if entity != "/events":
-            assert rows[entity] == 2000, (entity, rows[entity])  # one row per sample: 2 s at 1 kHz
-    assert rows["/events"] >= 8  # the state transitions, the end
+    for entity in SERIES:
+        assert rows[entity] == 2001, (entity, rows[entity])  # one row per sample (2 s at 1 kHz), one for the style
+    # the trajectories: a strip per quarter second, each at its last sample (8), plus the style row
+    assert 8 <= rows["/phase_plane/trajectory"] <= 10
+    assert rows["/verdict"] >= 3  # waiting, running (per batch), the verdict
+    assert rows["/events"] >= 9  # the state transitions, the end, the verdict
+    assert not [e for e in rows if e.startswith("/load")]  # the step has no load: no load panel, no load data
+    assert rows["/flap/limits/0"] == 3  # a line: its style and two points, at 0 and at the run's end
 
 
-def test_replay_feeds_the_sinks_what_the_live_run_fed_them(tmp_path):
+def run_live(tmp_path, name: str, duration_s: float) -> Capture:
+    """A run through the Runner with a Capture sink, logged as bench run logs it (the profile attached)."""
     config = load_config(None, env={}, overrides={"run.output_dir": str(tmp_path)})
     recorder = Recorder(tmp_path / "run.mcap")
+    prof = model.load(name)
+    recorder.metadata("run", {"profile": name, "controller": prof.controller, "duration_s": duration_s})
+    recorder.attachment(f"{name}.toml", "application/toml", model.resolve(name).read_bytes())
     devices = open_devices(config)
     live = Capture()
     try:
-        Runner(devices, config, recorder, sinks=[live]).run(model.load("multistep").with_duration(1.0), SimParams())
+        Runner(devices, config, recorder, sinks=[live]).run(prof.with_duration(duration_s), SimParams())
     finally:
         devices.close()
         recorder.close()
+    return live
+
+
+def test_replay_feeds_the_sinks_what_the_live_run_fed_them(tmp_path):
+    live = run_live(tmp_path, "multistep", 1.0)
     for from_raw in (False, True):
         data = replay.load(str(tmp_path / "run.mcap"), from_raw=from_raw)
         again = Capture()
         replay.feed(data, again)
         assert again.ema == [tuple(s) for s in live.ema]  # every field, host receive time included
         assert again.load == [tuple(s) for s in live.load]
-        assert again.events == live.events
+        assert again.events == live.events  # at the same device times
+        (want,), (got,) = live.ends, again.ends
+        assert (got.end_cause, got.detail, got.passed, got.metrics) == (want.end_cause, want.detail, want.passed,
+                                                                         want.metrics)
+        assert [(v.metric, v.passed) for v in got.verdicts] == [(v.metric, v.passed) for v in want.verdicts]
+
+
+def test_device_events_sit_at_their_own_devices_latest_sample(tmp_path):
+    """Each device's events at the time of the last sample that device sent before them (its status
+    frames follow its samples on its link), not at the other device's or the host's arrival time."""
+    live = run_live(tmp_path, "chirp", 0.5)
+    latest = {"ema": 0.0, "load_sim": 0.0}
+    checked = Counter()
+    for kind, item in live.order:
+        if kind != "event":
+            latest[kind] = item
+            continue
+        t_s, source, event, text = item
+        if source in latest:
+            assert t_s == latest[source], (item, latest)
+            checked[source] += 1
+    assert checked["ema"] >= 3 and checked["load_sim"] >= 3
+    last_load = live.load[-1].t_s
+    stopping = [e for e in live.events if e[1] == "load_sim" and "running -> stopping" in e[3]]
+    assert stopping and stopping[0][0] == last_load == pytest.approx(0.499)
 
 
 @needs_rerun

@@ -27,8 +27,8 @@ def replay(path: str, rerun_spec: str, speed: float, from_raw: bool) -> None:
     if speed < 0:
         raise BenchError(f"expected --speed >= 0, but got {speed:g}")
     data = replaying.load(path, from_raw=from_raw)
-    sink = RerunSink(mode, target, controller=data.controller, gear_ratio=data.gear_ratio,
-                     recording_name=f"replay of {data.name}", warn=lambda t: click.echo(f"warning: {t}", err=True))
+    sink = RerunSink(mode, target, info=data.info, recording_name=f"replay of {data.name}",
+                     warn=lambda t: click.echo(f"warning: {t}", err=True))
     if sink.url:
         click.echo(f"Rerun: serving on {sink.url}", err=True)
     t0 = time.perf_counter()

@@ -123,7 +123,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
     previous = signal.signal(signal.SIGTERM, _raise_terminated(Terminated))
     try:
         if rerun_mode != "off":
-            sinks.append(_rerun_sink(rerun_mode, rerun_target, controller, params, f"{prof.name} · {controller}"))
+            sinks.append(_rerun_sink(rerun_mode, rerun_target, prof, controller, params, config))
         devices = open_devices(config, rig=params if config.simulation else None)
         console = _console(as_json)
         if console is not None:
@@ -150,10 +150,12 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
     raise SystemExit(EXIT_PASSED if result.passed else EXIT_FAILED)
 
 
-def _rerun_sink(mode: str, target: str | None, controller: str, params: SimParams, name: str):
+def _rerun_sink(mode: str, target: str | None, prof, controller: str, params: SimParams, config: BenchConfig):
     from ..rerun_sink import RerunSink
+    from ..rerun_view import run_info
 
-    sink = RerunSink(mode, target, controller=controller, gear_ratio=params.gear_ratio, recording_name=name,
+    info = run_info(prof, controller, params, config.limits, operator=config.operator, backend=config.backend)
+    sink = RerunSink(mode, target, info=info, recording_name=f"{prof.name} · {controller}",
                      warn=lambda text: click.echo(f"warning: {text}", err=True))
     if sink.url:
         click.echo(f"Rerun: serving on {sink.url} (rerun --connect {sink.url})", err=True)
