@@ -18,6 +18,7 @@ import fcntl
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -69,21 +70,47 @@ def serve(rrd: Path):
     if rerun is None:
         raise HarnessError("the rerun CLI is not on PATH; install it: pip install rerun-sdk")
     web, grpc = free_port(), free_port()
+    # its own process group: the ``rerun`` on PATH is a wrapper that starts the viewer binary as a child
     proc = subprocess.Popen([rerun, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web),
                              "--port", str(grpc), str(rrd)], env=ENV, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+                            stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         _wait_listening(web, proc, 30.0)
         _wait_listening(grpc, proc, 30.0)
         proxy = f"rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
         yield f"http://127.0.0.1:{web}/?url={proxy}"
     finally:
-        proc.terminate()
+        _end_group(proc)
+
+
+def _end_group(proc: subprocess.Popen) -> None:
+    """SIGTERM to the process's whole group (it leads one), SIGKILL after 10 s."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
         try:
             proc.wait(10)
+            _reap_group(proc.pid)
+            return
         except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+            continue
+
+
+def _reap_group(pgid: int) -> None:
+    """Wait (up to 10 s) until no process of the group is left: the leader's children outlive it briefly."""
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    try:
+        os.killpg(pgid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
 
 
 class Browser:
@@ -97,7 +124,7 @@ class Browser:
         self.proc = subprocess.Popen(
             [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={self._profile.name}", "--remote-debugging-pipe",
              f"--window-size={width},{height}", "about:blank"],
-            pass_fds=(3, 4), preexec_fn=_dup_to(to_child_r, from_child_w),
+            pass_fds=(3, 4), preexec_fn=_dup_to(to_child_r, from_child_w), start_new_session=True,
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         os.close(to_child_r)
         os.close(from_child_w)
@@ -144,9 +171,9 @@ class Browser:
             pass
         try:
             self.proc.wait(10)
+            _reap_group(self.proc.pid)  # chromium's helper processes
         except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+            _end_group(self.proc)
         for fd in (self._to_child, self._from_child):
             os.close(fd)
         self._profile.cleanup()
