@@ -34,6 +34,7 @@ class Recorded:
     load: dict
     events: list  # (t_s, source, kind, text)
     end: RunEnd | None  # the verdict as the run judged it; None for a log cut short before its end
+    identities: dict  # device -> its identity, as the run recorded it when it connected
 
     @property
     def name(self) -> str:
@@ -73,7 +74,8 @@ def load(path: str, from_raw: bool = False) -> Recorded:
     t_of = _device_time(ema, load_samples)
     events = [(t_of(m), m.source, m.kind, event_text(m.kind, m.detail, m.state)) for m in recorded]
     info = _info(log, path, meta, params)
-    return Recorded(info, ema, load_samples, events, _end(log, info, recorded))
+    identities = {d: log.metadata[f"{d}_identity"] for d in ("ema", "load_sim") if f"{d}_identity" in log.metadata}
+    return Recorded(info, ema, load_samples, events, _end(log, info, recorded), identities)
 
 
 def _info(log: mcaplog.RunLog, path: str, meta: dict, params: dict) -> RunInfo:
@@ -88,9 +90,8 @@ def _info(log: mcaplog.RunLog, path: str, meta: dict, params: dict) -> RunInfo:
     config = {k: v.rsplit(" (", 1)[0] for k, v in log.metadata.get("config", {}).items()}
     limits = BenchLimits(*(float(config.get(f"limits.{k}", d)) for k, d in
                            (("travel_rad", 1.2), ("current_a", 15.0), ("load_torque_nm", 200.0))))
-    unit = log.metadata.get("ema_identity", {}).get("serial_number", "")
     return run_info(profile, meta.get("controller", "?"), dsp, limits, operator=meta.get("operator", ""),
-                    backend=meta.get("backend", ""), unit=unit, source=Path(path).name)
+                    backend=meta.get("backend", ""), source=Path(path).name)
 
 
 def _end(log: mcaplog.RunLog, info: RunInfo, events: list) -> RunEnd | None:
@@ -162,6 +163,8 @@ def feed(data: Recorded, sink, speed: float = 0.0, block_s: float = 0.1) -> None
     """Samples (as column blocks) and events to ``sink`` in device-time order; ``speed`` > 0 paces
     them to the wall clock, else everything goes at once."""
     t0 = time.perf_counter()
+    for device, identity in data.identities.items():
+        sink.on_identity(device, identity)
     events = sorted(data.events, key=lambda ev: ev[0])  # stable: same-time events keep the logged order
     t = data.ema["t_s"]
     t_load = data.load["t_s"] if data.load else np.zeros(0)

@@ -15,14 +15,14 @@ TIMELINE = "device_time"
 BLUE, ORANGE, GREEN, GREY = (31, 119, 180), (255, 127, 14), (44, 160, 44), (120, 120, 120)
 PURPLE, BROWN, RED = (148, 103, 189), (140, 86, 75), (214, 39, 40)
 TRAJECTORY = (230, 85, 13)  # the x-y trajectories: a colour the screenshot test looks for
-LINE_COLOURS = {"target": (44, 160, 44), "limit": (214, 39, 40), "soft": (120, 20, 20)}
+LINE_COLOURS = {"target": (120, 200, 120), "limit": (214, 39, 40), "soft": (120, 20, 20)}
 
 
 def series(controller_terms: tuple[str, str]) -> dict[str, tuple[str, tuple]]:
     """Entity path -> (legend name with unit, colour) of every time series."""
     a, b = controller_terms  # named with their unit (omega_ref_rad_s), or unitless (s1, s2)
     return {
-        "/flap/theta_s": ("θs, rad", BLUE), "/flap/theta_s_ref": ("θs*, rad", GREY),
+        "/flap/theta_s": ("θs, rad", BLUE), "/flap/theta_s_ref": ("θs*, rad", (40, 40, 40)),
         "/error/tracking": ("e = θs* − θs, rad", BLUE),
         "/current/i_q": ("i_q, A", BLUE), "/current/i_q_ref": ("i_q*, A", ORANGE), "/current/i_d": ("i_d, A", GREEN),
         "/voltage/u_q": ("u_q, V", BLUE), "/voltage/u_d": ("u_d, V", GREEN),
@@ -58,8 +58,8 @@ def blueprint(plan: ViewPlan, controller_terms):
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(plot("/flap", "flap angle θs against θs*"), rrb.Tabs(*tabs, active_tab=0), row_shares=[1.15, 1]),
-            rrb.Vertical(xy("/phase_plane", "phase plane: e against ė", plan.phase),
-                         xy("/backlash_loop", "backlash loop: θ/η − θs against θs", plan.loop)),
+            rrb.Vertical(xy("/phase_plane", "phase plane: ė against e = θs* − θs", plan.phase),
+                         xy("/backlash_loop", "backlash loop: δ = θ/η − θs against θs", plan.loop)),
             rrb.Vertical(rrb.TextDocumentView(origin="/verdict", name="verdict"),
                          rrb.TextLogView(origin="/events", name="events",
                                          columns=rrb.TextLogColumns(timeline_columns=[TIMELINE],

@@ -11,6 +11,7 @@ the verdict panel's text comes from :mod:`bench.rerun_verdict`.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import threading
 from typing import Callable
 
@@ -80,7 +81,8 @@ class RerunSink:
         self._events: collections.deque = collections.deque()
         self._blocks: collections.deque = collections.deque()
         self._ends: collections.deque = collections.deque()
-        self._last = None  # (t, e) of the last sample sent: where the next block's error rate starts
+        self._identities: collections.deque = collections.deque()
+        self._last = None  # (t, e or −θs) of the last sample sent: where the next block's error rate starts
         self._segment: list = []  # the x-y points of the current quarter second, not sent yet
         self._strip_start: dict = {}  # path -> the last point sent: where its next strip starts
         self._t_s = 0.0
@@ -109,6 +111,10 @@ class RerunSink:
     def on_event(self, t_s: float, source: str, kind: str, detail: str) -> None:
         self._events.append((t_s, source, kind, detail))
 
+    def on_identity(self, device: str, identity: dict) -> None:
+        """A device as it identified itself (the EMA's serial number names the unit under test)."""
+        self._identities.append((device, dict(identity)))
+
     def on_end(self, end: RunEnd) -> None:
         """The run's verdict: the metrics against the limits and the end cause, after the last sample."""
         self._ends.append(end)
@@ -121,6 +127,8 @@ class RerunSink:
     def flush(self) -> None:
         with self._lock:
             try:
+                for device, identity in _take(self._identities):
+                    self._send_identity(device, identity)
                 samples = _take(self._ema)
                 if samples:
                     self._send_ema(_from_rows(samples, EMA_FIELDS))
@@ -154,10 +162,13 @@ class RerunSink:
         err = ref - theta_s
         delta = theta / self.info.gear_ratio - theta_s
         last = self._last
-        # ė by differences that reach back to the previous block's last sample (central inside a block)
+        # ė by differences (central inside a block, reaching back to the previous block's last sample).
+        # A stepped reference is constant between its jumps: there ė = −dθs/dt, and the jumps (a
+        # whole step in one sample) are not a rate of the error.
+        q = -theta_s if self.info.profile.reference.kind in ("step", "multistep") else err
         tt = np.concatenate([[last[0]], t]) if last is not None else t
-        ee = np.concatenate([[last[1]], err]) if last is not None else err
-        rate = np.gradient(ee, tt)[-t.size:] if tt.size > 1 else np.zeros(1)
+        qq = np.concatenate([[last[1]], q]) if last is not None else q
+        rate = np.gradient(qq, tt)[-t.size:] if tt.size > 1 else np.zeros(1)
         a, b = self.terms
         for path, values in (("/flap/theta_s", theta_s), ("/flap/theta_s_ref", ref), ("/error/tracking", err),
                              ("/backlash/delta", delta), ("/current/i_q", c["i_q_a"]), ("/current/i_q_ref", c["i_q_ref_a"]),
@@ -169,7 +180,7 @@ class RerunSink:
                               np.column_stack([theta_s / lp.x.factor, delta / lp.y.factor]),
                               np.abs(c["i_q_a"]), np.abs(err)))
         self._send_segments()
-        self._last = (t[-1], err[-1])
+        self._last = (t[-1], q[-1])
         self._t_s = float(t[-1])
         step = self.plan.step
         if step is not None:
@@ -234,6 +245,13 @@ class RerunSink:
         self.rec.set_time(TIMELINE, duration=t_s)
         self.rec.log("/verdict", self.rr.TextDocument(markdown, media_type=self.rr.MediaType.MARKDOWN))
 
+    def _send_identity(self, device: str, identity: dict) -> None:
+        if device != "ema":
+            return
+        unit = f"EMA {identity.get('serial_number', '?')} (hw {identity.get('hw_revision', '?')}, fw {identity.get('firmware', '?')})"
+        self.info = dataclasses.replace(self.info, unit=unit)
+        self._document(self._t_s, rerun_verdict.identity(self.info) + "\n\n### waiting for START")
+
     def _send_end(self, end: RunEnd) -> None:
         self._document(self._t_s, rerun_verdict.verdict(self.info, end))
         for level, text in rerun_verdict.failures(end):
@@ -243,8 +261,8 @@ class RerunSink:
             return
         rr = self.rr
         overshoot, settling = end.metrics.get("overshoot_pct"), end.metrics.get("settling_time_s")
-        if overshoot is not None and self._peak[0] > -np.inf:
-            value = step["target"] + np.sign(step["amplitude"]) * max(self._peak[0], 0.0)
+        if overshoot and self._peak[0] > 0:  # a response that never passed its target has no peak to mark
+            value = step["target"] + np.sign(step["amplitude"]) * self._peak[0]
             self.rec.log("/flap/marks/overshoot", rr.SeriesPoints(names=f"overshoot {overshoot:.3g} %", colors=[RED],
                                                                   markers="Down", marker_sizes=6.0), static=True)
             self._columns("/flap/marks/overshoot", np.array([self._peak[1]]), np.array([value]))

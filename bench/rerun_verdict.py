@@ -27,9 +27,8 @@ class RunEnd:
 def identity(info: RunInfo) -> str:
     prof = info.profile
     rows = [f"**{prof.name}** · {info.controller} · {prof.duration_s:g} s", "", f"{prof.description}", ""]
-    facts = [("unit", info.unit or "—"), ("operator", info.operator or "—"), ("backend", info.backend or "—"),
-             ("source", info.source or "live")]
-    rows.append(" · ".join(f"{k}: {v}" for k, v in facts))
+    facts = [("unit", info.unit), ("operator", info.operator), ("backend", info.backend), ("source", info.source or "live")]
+    rows.append(" · ".join(f"{k}: {v}" for k, v in facts if v))
     rows.append("")
     if info.changed:
         rows.append("parameters changed from the defaults: " + ", ".join(

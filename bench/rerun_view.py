@@ -186,7 +186,7 @@ def _phase_plot(info: RunInfo, lo: float, hi: float, ref_rate: float, error_line
         e_range = (-2 * e_max, 2 * e_max)
         rate = max(ref_rate * 0.2, 10 * e_max)
     span_x = e_range[1] - e_range[0]
-    x = Axis("e = θs* − θs", "rad", engineering(span_x))
+    x = Axis("e", "rad", engineering(span_x))
     y = Axis("ė", "rad/s", decade_for(2 * rate, span_x / x.factor))
     x_lines = tuple(l for l in error_lines if l.kind == "target")
     return XYPlot(x, y, x_lines, (), e_range, (-rate, rate))
@@ -196,7 +196,7 @@ def _loop_plot(info: RunInfo, lo: float, hi: float) -> XYPlot:
     gap = info.alpha_rad / info.gear_ratio  # the half gap seen at the flap
     span_x = max(hi - lo, 1e-3)
     x = Axis("θs", "rad", engineering(span_x))
-    y = Axis("θ/η − θs", "rad", decade_for(4 * gap, span_x / x.factor))
+    y = Axis("δ", "rad", decade_for(4 * gap, span_x / x.factor))
     y_lines = (Line(f"half gap ±α/η = ±{gap * 1e3:.3g} mrad", gap, "target"), Line("", -gap, "target"))
     margin = 0.05 * span_x
     return XYPlot(x, y, (), y_lines, (lo - margin, hi + margin), (-2 * gap, 2 * gap))

@@ -120,7 +120,8 @@ class RunResult:
 class Runner:
     def __init__(self, devices: Devices, config: BenchConfig, recorder: Recorder, *, force_envelope: bool = False,
                  on_sample=None, sinks=()):
-        """``sinks``: listeners beside the recorder (the Rerun stream) with on_ema, on_load, on_event and on_end."""
+        """``sinks``: listeners beside the recorder (the Rerun stream) with on_identity, on_ema, on_load, on_event
+        and on_end."""
         self.devices = devices
         self.config = config
         self.recorder = recorder
@@ -249,12 +250,15 @@ class Runner:
         d = self.devices
         for label, client in (("ema", d.ema), ("load_sim", d.load)):
             ident = client.connect()
-            self.recorder.metadata(f"{label}_identity", {
+            identity = {
                 "device_type": ident.device_type.name.lower(), "protocol": "%d.%d" % ident.protocol,
                 "serial_number": f"0x{ident.serial_number:08X}", "hw_revision": ident.hw_revision,
                 "firmware": client.status.firmware_version, "boot_counter": client.status.boot_counter,
                 "link": client.link.name,
-            })
+            }
+            self.recorder.metadata(f"{label}_identity", identity)
+            for sink in self.sinks:
+                sink.on_identity(label, identity)
         self._set_state(RunState.CONNECTED)
 
     def _check_envelope(self, profile: Profile, params: SimParams) -> None:

@@ -45,7 +45,7 @@ class Capture:
     """A sink that keeps what it is given, and in which order (what a device sent before an event)."""
 
     def __init__(self):
-        self.ema, self.load, self.events, self.ends, self.order = [], [], [], [], []
+        self.ema, self.load, self.events, self.ends, self.order, self.identities = [], [], [], [], [], []
 
     def on_ema(self, s):
         self.ema.append(s)
@@ -61,6 +61,9 @@ class Capture:
 
     def on_end(self, end):
         self.ends.append(end)
+
+    def on_identity(self, device, identity):
+        self.identities.append((device, identity))
 
     def on_ema_columns(self, c):
         self.ema += [tuple(row) for row in zip(*c.values())]
@@ -115,6 +118,7 @@ def test_replay_feeds_the_sinks_what_the_live_run_fed_them(tmp_path):
         assert again.ema == [tuple(s) for s in live.ema]  # every field, host receive time included
         assert again.load == [tuple(s) for s in live.load]
         assert again.events == live.events  # at the same device times
+        assert again.identities == [(d, {k: str(v) for k, v in i.items()}) for d, i in live.identities]
         (want,), (got,) = live.ends, again.ends
         assert (got.end_cause, got.detail, got.passed, got.metrics) == (want.end_cause, want.detail, want.passed,
                                                                          want.metrics)
