@@ -30,6 +30,9 @@ def identity(info: RunInfo) -> str:
     facts = [("unit", info.unit), ("operator", info.operator), ("backend", info.backend), ("source", info.source or "live")]
     rows.append(" · ".join(f"{k}: {v}" for k, v in facts if v))
     rows.append("")
+    rows.append(f"soft limits (abort): \\|θs\\| ≤ {info.travel_rad:g} rad, \\|i_q\\| ≤ {info.current_a:g} A,"
+                f" \\|load torque\\| ≤ {info.load_torque_nm:g} N·m")
+    rows.append("")
     if info.changed:
         rows.append("parameters changed from the defaults: " + ", ".join(
             f"`{name}` = {_num(v)} (default {_num(d)})" for name, (v, d) in sorted(info.changed.items())))

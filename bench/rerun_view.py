@@ -23,6 +23,7 @@ from profiles.model import Profile
 from .metrics import SETTLING_BAND
 
 ASPECT = 0.6  # the x-y panels' height over width in the default layout at 1600x1000
+TRAVEL_SHOWN = 0.25  # the travel limit is drawn when the reference reaches this fraction of it
 
 
 @dataclass(frozen=True)
@@ -153,10 +154,11 @@ def plan(info: RunInfo) -> ViewPlan:
         lim = limits.get(metric)
         if lim is not None and lim.max is not None and not step:
             error += [Line(f"{metric} limit ±{lim.max:g} rad", lim.max, "limit"), Line("", -lim.max, "limit")]
-    # the travel limit on each side the reference goes to: the margin that matters, without halving the scale
-    if hi > 0:
+    # the travel limit on each side the reference goes to, when the motion comes within a quarter of it:
+    # further off it would only shrink the motion (the verdict panel lists the soft limits in any case)
+    if hi >= TRAVEL_SHOWN * info.travel_rad:
         flap.append(Line(f"travel limit +{info.travel_rad:g} rad (abort)", info.travel_rad, "soft"))
-    if lo < 0:
+    if lo <= -TRAVEL_SHOWN * info.travel_rad:
         flap.append(Line(f"travel limit −{info.travel_rad:g} rad (abort)", -info.travel_rad, "soft"))
     current = []
     if "peak_iq_a" in limits and limits["peak_iq_a"].max is not None:
@@ -164,8 +166,7 @@ def plan(info: RunInfo) -> ViewPlan:
         current += [Line(f"peak i_q limit ±{m:g} A", m, "limit"), Line("", -m, "limit")]
     current += [Line(f"i_q soft limit ±{info.current_a:g} A (abort)", info.current_a, "soft"), Line("", -info.current_a, "soft")]
     voltage = [Line(f"voltage limit ±{info.v_max_v:.4g} V (V_dc/√3)", info.v_max_v, "soft"), Line("", -info.v_max_v, "soft")]
-    load = [Line(f"load torque soft limit ±{info.load_torque_nm:g} N·m (abort)", info.load_torque_nm, "soft"),
-            Line("", -info.load_torque_nm, "soft")]
+    load = []  # the load's soft limit (200 N·m) is far off any profile's load: listed in the verdict panel
     return ViewPlan(info, prof.load.kind != "none", tuple(flap), tuple(error), tuple(current), tuple(voltage),
                     tuple(load), _phase_plot(info, lo, hi, ref_rate, error), _loop_plot(info, lo, hi))
 

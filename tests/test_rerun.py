@@ -41,6 +41,15 @@ def rows_per_entity(rrd) -> Counter:
     return rows
 
 
+ROOTS = ("/flap", "/error", "/current", "/voltage", "/controller", "/load", "/backlash", "/phase_plane", "/verdict",
+         "/events")
+
+
+def ours(rows: Counter) -> dict:
+    """The recording's entities (not the blueprint's, whose containers and views have random ids)."""
+    return {e: n for e, n in rows.items() if e.startswith(ROOTS)}
+
+
 class Capture:
     """A sink that keeps what it is given, and in which order (what a device sent before an event)."""
 
@@ -156,8 +165,9 @@ def test_replay_to_an_rrd_matches_the_live_rrd(tmp_path):
         res = CliRunner().invoke(cli, ["replay", path, "--rerun", f"save:{tmp_path / name}", *extra],
                                  env={"RERUN_ANALYTICS": "0"})
         assert res.exit_code == 0, res.output
-        got, want = rows_per_entity(tmp_path / name), rows_per_entity(live)
-        assert {e: got[e] for e in ENTITIES} == {e: want[e] for e in ENTITIES}
+        assert subprocess.run([RERUN, "rrd", "verify", str(tmp_path / name)], env=ENV, capture_output=True).returncode == 0
+        got, want = ours(rows_per_entity(tmp_path / name)), ours(rows_per_entity(live))
+        assert got == want  # every entity: series, limits, marks, strips, verdict documents, events
     # the raw frames, decoded again, give the very data the logged telemetry does
     compare = subprocess.run([RERUN, "rrd", "compare", "--unordered", str(tmp_path / "replay.rrd"), str(tmp_path / "raw.rrd")],
                              env=ENV, capture_output=True, text=True)
