@@ -23,7 +23,7 @@ from profiles.model import Profile
 from .metrics import SETTLING_BAND
 
 ASPECT = 0.6  # the x-y panels' height over width in the default layout at 1600x1000
-TRAVEL_SHOWN = 0.25  # the travel limit is drawn when the reference reaches this fraction of it
+TRAVEL_SHOWN = 0.5  # the travel limit is drawn when the reference reaches this fraction of it
 
 
 @dataclass(frozen=True)
@@ -154,7 +154,7 @@ def plan(info: RunInfo) -> ViewPlan:
         lim = limits.get(metric)
         if lim is not None and lim.max is not None and not step:
             error += [Line(f"{metric} limit ±{lim.max:g} rad", lim.max, "limit"), Line("", -lim.max, "limit")]
-    # the travel limit on each side the reference goes to, when the motion comes within a quarter of it:
+    # the travel limit on each side the reference goes to, when the motion comes within half of it:
     # further off it would only shrink the motion (the verdict panel lists the soft limits in any case)
     if hi >= TRAVEL_SHOWN * info.travel_rad:
         flap.append(Line(f"travel limit +{info.travel_rad:g} rad (abort)", info.travel_rad, "soft"))

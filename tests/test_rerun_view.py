@@ -47,8 +47,8 @@ def test_the_step_draws_its_settling_band_overshoot_limit_and_the_travel_limit_i
 def test_profiles_with_a_load_get_its_panel_and_tracking_profiles_their_error_limit():
     tri = plan_for("triangle")
     assert tri.has_load and plan_for("chirp").has_load
-    assert tri.flap_lines == ()  # ±0.2 rad: the travel limits (±1.2 rad) would only shrink the motion
-    assert sorted(line.value for line in plan_for("multistep").flap_lines) == [-1.2, 1.2]  # ±0.3 rad, both ways
+    assert tri.flap_lines == plan_for("multistep").flap_lines == ()  # ±0.2, ±0.3 rad: the travel limits
+    # (±1.2 rad) would only shrink the motion
     assert sorted(line.value for line in tri.error_lines) == [-0.01, 0.01]  # max_error_rad ≤ 0.01
     assert tri.step is None
 
