@@ -86,11 +86,11 @@ class RerunSink:
         self._segment: list = []  # the x-y points of the current quarter second, not sent yet
         self._strip_start: dict = {}  # path -> the last point sent: where its next strip starts
         self._t_s = 0.0
+        self._ended = False
         self._peak_iq = self._max_error = 0.0
         self._peak = (-np.inf, 0.0)  # step: the largest θs − target seen (signed by the step), and when
         self._stop = threading.Event()
         self._lock = threading.Lock()
-        self.rows_sent = 0
         self._thread = threading.Thread(target=self._run, name="rerun", daemon=True)
         self._thread.start()
 
@@ -139,8 +139,8 @@ class RerunSink:
                     (self._send_ema if kind == "ema" else self._send_load)(columns)
                 self._send_events(_take(self._events))
                 for end in _take(self._ends):
-                    self._send_segments(final=True)
                     self._send_end(end)
+                    self._ended = True
             except Exception as err:  # the viewer went away: the run goes on
                 self._warn_once(f"the Rerun stream stopped ({err}); the run goes on without it")
 
@@ -188,13 +188,12 @@ class RerunSink:
             i = int(np.argmax(past))
             if past[i] > self._peak[0]:
                 self._peak = (float(past[i]), float(t[i]))
-        self.rows_sent += t.size
 
     def _send_segments(self, final: bool = False) -> None:
         """The x-y trajectories as line strips, one per ``BATCH_S`` of device time, each logged at its
         last sample (the views show every strip up to the cursor), and the live status with each.
         Cut by device time, not by arrival, so that a replay draws the very strips the run drew; the
-        last, incomplete quarter second waits for the next block (or the end)."""
+        last, incomplete quarter second waits for the next block (or the stream's close)."""
         if not self._segment:
             return
         t, phase, loop, abs_iq, abs_e = (np.concatenate(parts) for parts in zip(*self._segment))
@@ -212,7 +211,7 @@ class RerunSink:
             self._strip_start[path] = start
             self._send_strips(path, t[np.array(bounds) - 1], strips)
         begin = 0
-        for end in bounds:
+        for end in bounds if not self._ended else ():  # after the verdict, the verdict stays on screen
             self._peak_iq = max(self._peak_iq, float(abs_iq[begin:end].max()))
             self._max_error = max(self._max_error, float(abs_e[begin:end].max()))
             self._document(float(t[end - 1]), rerun_verdict.status(self.info, float(t[end - 1]), self._peak_iq,
@@ -280,7 +279,8 @@ class RerunSink:
         self.flush()
         with self._lock:
             try:
-                self._send_segments(final=True)  # a run that ended without a verdict (a log cut short)
+                # the last quarter second: after the last sample, which may come after the verdict
+                self._send_segments(final=True)
             except Exception as err:
                 self._warn_once(f"the Rerun stream stopped ({err})")
         try:

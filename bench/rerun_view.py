@@ -32,13 +32,13 @@ class RunInfo:
 
     profile: Profile
     controller: str
-    gear_ratio: float = 30.0
-    alpha_rad: float = 0.02  # half backlash width at the motor side
-    v_max_v: float = 155.9
-    flap_speed_max_rad_s: float = 7.3  # no-load flap speed of the drive: v_max / back-EMF constant / gear ratio
-    travel_rad: float = 1.2  # the bench's soft limits
-    current_a: float = 15.0
-    load_torque_nm: float = 200.0
+    gear_ratio: float
+    alpha_rad: float  # half backlash width at the motor side
+    v_max_v: float
+    flap_speed_max_rad_s: float  # no-load flap speed of the drive: v_max / back-EMF constant / gear ratio
+    travel_rad: float  # the bench's soft limits
+    current_a: float
+    load_torque_nm: float
     changed: dict[str, tuple[object, object]] = field(default_factory=dict)  # parameter -> (value, default)
     operator: str = ""
     unit: str = ""  # the unit under test (the EMA's serial number)

@@ -133,7 +133,10 @@ def test_the_failing_cnftsmc_step_says_so_in_the_view(tmp_path):
                                    "--output-dir", str(tmp_path)], env={"RERUN_ANALYTICS": "0"})
     assert res.exit_code == 1, res.output
     documents = rrd_texts(rrd, "/verdict", "TextDocument:text")
-    assert "waiting for START" in documents[0][1] and "RUNNING" in documents[1][1]
+    assert "waiting for START" in documents[0][1]
+    assert any("unit: EMA 0x" in text and "waiting for START" in text for _, text in documents)  # once identified
+    running = [text for _, text in documents if "### RUNNING" in text]
+    assert len(running) == 7  # one status per quarter second of the 2 s run; at the last, the verdict
     assert "### FAILED" in documents[-1][1] and "**FAIL**" in documents[-1][1]
     levels = [lv for _, lv in rrd_texts(rrd, "/events", "TextLog:level")]
     texts = [tx for _, tx in rrd_texts(rrd, "/events", "TextLog:text")]
