@@ -45,10 +45,31 @@ LOG_CHANNELS = (
 )
 COL = {name: i for i, name in enumerate(LOG_CHANNELS)}
 N_LOG = len(LOG_CHANNELS)
+# A load torque given as samples (a recorded run's measured torque, for bench validate and identify):
+# simulation only, never uploaded, so its code lies outside the wire's load kinds.
+LOAD_TABLE = -1
+# Plant RK4 steps per compiled call: about 10 ms of work here (88 ns a step plus the loops, docs/
+# PERFORMANCE.md), so that a signal waits about that long, well within 100 ms on a loaded machine too
+# (benchmarks/signal_latency.py measures it); the call itself costs microseconds, so chunks are free.
+CHUNK_RK4_STEPS = 100_000
 
 
 @njit(cache=True)
-def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k0, n_periods, log, log_every):
+def table_torque(table, rate_hz, t_s):
+    """The tabulated torque at t_s, linear between samples (sample k at k / rate_hz), held past the end."""
+    x = t_s * rate_hz
+    k = int(math.floor(x))
+    if k < 0:
+        return table[0]
+    if k >= table.shape[0] - 1:
+        return table[table.shape[0] - 1]
+    f = x - k
+    return table[k] + f * (table[k + 1] - table[k])
+
+
+@njit(cache=True)
+def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, load_table, table_rate_hz, k0, n_periods,
+         log, log_every):
     """Advance ``n_periods`` current-loop periods from period index ``k0``; returns rows logged.
 
     ``p``: the simulated hardware (plant, sensors, inverter); ``m``: the parameters the DSP holds
@@ -76,7 +97,10 @@ def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k0, 
                 iq = pid.update(m, c, d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], ref, t_p)
             dsp.set_current_reference(m, d, iq)
         dsp.current_loop(m, d, t_i)
-        t_load = waveforms.load_torque(load_kind, load_p, t, x[plant.THETA_S], x[plant.OMEGA_S])
+        if load_kind == LOAD_TABLE:
+            t_load = table_torque(load_table, table_rate_hz, t)
+        else:
+            t_load = waveforms.load_torque(load_kind, load_p, t, x[plant.THETA_S], x[plant.OMEGA_S])
         if k % log_every == 0 and row < log.shape[1]:
             r = log[:, row]
             r[0] = t
@@ -109,6 +133,8 @@ def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, k0, 
         for i in range(n_sub):
             if i > 0 and (load_kind == 2 or load_kind == 4):  # spring and damper follow the flap within the period
                 t_load = waveforms.load_torque(load_kind, load_p, t + i * h, x[plant.THETA_S], x[plant.OMEGA_S])
+            elif i > 0 and load_kind == LOAD_TABLE:
+                t_load = table_torque(load_table, table_rate_hz, t + i * h)
             plant.rk4_step(p, x, u_d, u_q, t_load, True, h)
         dsp.end_period(d)
     return row
@@ -122,6 +148,19 @@ class Scenario:
     reference_params: np.ndarray
     load_kind: int = 0
     load_params: np.ndarray = field(default_factory=lambda: np.zeros(waveforms.MAX_PARAMS))
+    load_table_nm: np.ndarray = field(default_factory=lambda: np.zeros(1))  # for load_kind LOAD_TABLE
+    load_table_rate_hz: float = 0.0
+
+    @classmethod
+    def with_recorded_load(cls, reference_kind: int, reference_params: np.ndarray, torque_nm: np.ndarray,
+                           rate_hz: float) -> "Scenario":
+        """A scenario whose load is a recorded torque, sample k at k / rate_hz."""
+        table = np.ascontiguousarray(torque_nm, dtype=float)
+        if table.size == 0 or not rate_hz > 0:
+            from .errors import ParameterError
+
+            raise ParameterError("expected a recorded load of at least one sample and a rate > 0")
+        return cls(reference_kind, reference_params, LOAD_TABLE, np.zeros(waveforms.MAX_PARAMS), table, float(rate_hz))
 
 
 @dataclass(frozen=True)
@@ -178,18 +217,39 @@ class Simulation:
         return int(round(duration_s * self.dsp_params.current_loop_hz))
 
     def advance(self, n_periods: int) -> np.ndarray:
-        """Run ``n_periods`` current-loop periods; returns the log, shape (N_LOG, rows), one row per channel."""
+        """Run ``n_periods`` current-loop periods; returns the log, shape (N_LOG, rows), one row per channel.
+
+        The work goes to the compiled kernel in calls of at most CHUNK_RK4_STEPS plant steps, because
+        Python runs signal handlers (Ctrl-C, SIGTERM) and switches threads only between calls.
+        """
         first = self.period_index
         n_rows = len(range(-first % self.log_every, n_periods, self.log_every))
         log = np.empty((N_LOG, n_rows))
-        s = self.scenario
-        rows = _run(
-            self._p, self._m, self._x, self._d, self._c, self._rng, self._ctrl_kind,
-            s.reference_kind, s.reference_params, self.load_kind, self.load_params,
-            first, n_periods, log, self.log_every,
-        )
+        if n_periods <= self.periods_per_call:  # the common case: one call, straight into the log
+            rows = self._call(first, n_periods, log)
+        else:
+            rows = done = 0
+            while done < n_periods:
+                n = min(self.periods_per_call, n_periods - done)
+                part = np.empty((N_LOG, len(range(-(first + done) % self.log_every, n, self.log_every))))
+                got = self._call(first + done, n, part)
+                log[:, rows:rows + got] = part[:, :got]
+                rows += got
+                done += n
         self.period_index += n_periods
         return log[:, :rows]
+
+    @property
+    def periods_per_call(self) -> int:
+        return max(1, CHUNK_RK4_STEPS // int(self.params.substeps))
+
+    def _call(self, k0: int, n_periods: int, log: np.ndarray) -> int:
+        s = self.scenario
+        return _run(
+            self._p, self._m, self._x, self._d, self._c, self._rng, self._ctrl_kind,
+            s.reference_kind, s.reference_params, self.load_kind, self.load_params,
+            s.load_table_nm, s.load_table_rate_hz, k0, n_periods, log, self.log_every,
+        )
 
     def set_load(self, kind: int, params: np.ndarray) -> None:
         """Change the load torque from the next period on (a load simulator that stops or faults)."""

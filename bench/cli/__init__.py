@@ -11,6 +11,11 @@ from ..errors import USER_ERRORS
 EXIT_PASSED, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_ABORTED = 0, 1, 2, 3
 
 
+def one_line(text: str) -> str:
+    """``text`` with every character that could break or reorder the line escaped (a user's bytes echoed back)."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 class Context:
     def __init__(self, debug: bool):
         self.debug = debug
@@ -25,7 +30,20 @@ class BenchGroup(click.Group):
         except USER_ERRORS as err:
             if ctx.obj is not None and ctx.obj.debug:
                 raise
-            click.echo(f"error: {err}", err=True)
+            click.echo(f"error: {one_line(str(err))}", err=True)
+            ctx.exit(EXIT_BAD_INPUT)
+        except click.UsageError as err:  # click's own four-line usage message, as one line
+            where = err.ctx.command_path if err.ctx is not None else ctx.command_path
+            message = " ".join(err.format_message().split())
+            click.echo(f"error: {one_line(message)} (see '{where} --help')", err=True)
+            ctx.exit(EXIT_BAD_INPUT)
+        except OSError as err:
+            # the last net: a file the operating system would not read or write (a read-only folder, a
+            # full disk) is the OS's reason in one line, never a traceback; commands say more where they can
+            if ctx.obj is not None and ctx.obj.debug:
+                raise
+            where = f"'{err.filename}': " if err.filename else ""
+            click.echo(f"error: {one_line(where + str(err.strerror or err))}", err=True)
             ctx.exit(EXIT_BAD_INPUT)
 
 
@@ -39,12 +57,15 @@ def cli(ctx: click.Context, debug: bool) -> None:
 
 
 def _register() -> None:
-    from . import config_cmd, devices_cmd, logs, profiles_cmd, replay, report_cmd, run, sim, sim_device
+    from . import config_cmd, devices_cmd, logs, model_cmd, profiles_cmd, replay, report_cmd, run, sim, sim_device
 
     for command in (sim.sim, run.run, profiles_cmd.profiles, config_cmd.config, devices_cmd.devices, logs.inspect,
                     logs.recover, report_cmd.report, report_cmd.compare, report_cmd.export, replay.replay,
-                    sim_device.sim_device):
+                    sim_device.sim_device, model_cmd.validate, model_cmd.identify):
         cli.add_command(command)
+    from . import dbc_cmd
+
+    cli.add_command(dbc_cmd.dbc)
 
 
 _register()
