@@ -13,6 +13,8 @@ writes each bus in one append.
 
 from __future__ import annotations
 
+import sys
+
 import hashlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,12 +44,19 @@ class Mdf4Export:
     start_ns: int  # host time (ns since the epoch) of the START frame: the file's start time
 
 
+def allow_asammdf() -> None:
+    """Take away the CLI's start-up sentinel (bench/cli/__init__.py: _defer_asammdf) so asammdf can load."""
+    if "asammdf" in sys.modules and sys.modules["asammdf"] is None:
+        del sys.modules["asammdf"]
+
+
 def export(src: str | Path, dst: str | Path) -> Mdf4Export:
     """Write ``src``'s telemetry and raw frames to ``dst`` (which must end in .mf4)."""
     dst = Path(dst)
     if dst.suffix.lower() != ".mf4":
         raise BenchError(f"expected an output file ending in .mf4, but got '{dst}'; asammdf writes MDF4 under"
                          " that name only")
+    allow_asammdf()
     try:
         from asammdf import MDF
     except ImportError as err:

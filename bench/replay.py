@@ -23,7 +23,7 @@ from . import mcaplog, rundata
 from .errors import BenchError
 from .metrics import Metrics
 from .rerun_verdict import RunEnd, event_text
-from .rerun_view import RunInfo, run_info
+from .rerun_view import RunInfo, describe_unit, run_info
 from .simrun import judge
 
 
@@ -91,7 +91,8 @@ def _info(log: mcaplog.RunLog, path: str, meta: dict, params: dict) -> RunInfo:
     limits = BenchLimits(*(float(config.get(f"limits.{k}", d)) for k, d in
                            (("travel_rad", 1.2), ("current_a", 15.0), ("load_torque_nm", 200.0))))
     return run_info(profile, meta.get("controller", "?"), dsp, limits, operator=meta.get("operator", ""),
-                    backend=meta.get("backend", ""), source=Path(path).name)
+                    backend=meta.get("backend", ""), unit=describe_unit(log.metadata.get("unit", {})),
+                    source=Path(path).name)
 
 
 def _end(log: mcaplog.RunLog, info: RunInfo, events: list) -> RunEnd | None:

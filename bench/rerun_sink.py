@@ -114,7 +114,7 @@ class RerunSink:
         self._events.append((t_s, source, kind, detail))
 
     def on_identity(self, device: str, identity: dict) -> None:
-        """A device as it identified itself (the EMA's serial number names the unit under test)."""
+        """A device as it identified itself (the verdict panel names the EMA's serial number)."""
         self._identities.append((device, dict(identity)))
 
     def on_end(self, end: RunEnd) -> None:
@@ -249,8 +249,8 @@ class RerunSink:
     def _send_identity(self, device: str, identity: dict) -> None:
         if device != "ema":
             return
-        unit = f"EMA {identity.get('serial_number', '?')} (hw {identity.get('hw_revision', '?')}, fw {identity.get('firmware', '?')})"
-        self.info = dataclasses.replace(self.info, unit=unit)
+        device = f"{identity.get('serial_number', '?')} (hw {identity.get('hw_revision', '?')}, fw {identity.get('firmware', '?')})"
+        self.info = dataclasses.replace(self.info, device=device)
         self._document(self._t_s, rerun_verdict.identity(self.info) + "\n\n### waiting for START")
 
     def _send_end(self, end: RunEnd) -> None:

@@ -27,7 +27,8 @@ class RunEnd:
 def identity(info: RunInfo) -> str:
     prof = info.profile
     rows = [f"**{prof.name}** · {info.controller} · {prof.duration_s:g} s", "", f"{prof.description}", ""]
-    facts = [("unit", info.unit), ("operator", info.operator), ("backend", info.backend), ("source", info.source or "live")]
+    facts = [("unit", info.unit), ("EMA", info.device), ("operator", info.operator), ("backend", info.backend),
+             ("source", info.source or "live")]
     rows.append(" · ".join(f"{k}: {v}" for k, v in facts if v))
     rows.append("")
     rows.append(f"soft limits (abort): \\|θs\\| ≤ {info.travel_rad:g} rad, \\|i_q\\| ≤ {info.current_a:g} A,"

@@ -41,7 +41,8 @@ class RunInfo:
     load_torque_nm: float
     changed: dict[str, tuple[object, object]] = field(default_factory=dict)  # parameter -> (value, default)
     operator: str = ""
-    unit: str = ""  # the unit under test (the EMA's serial number)
+    unit: str = ""  # the unit under test as declared (bench run --unit serial=... part_number=...)
+    device: str = ""  # the EMA as it identified itself (serial number, hardware, firmware)
     backend: str = ""
     source: str = ""  # "live" or the replayed file
 
@@ -210,6 +211,11 @@ def run_info(profile: Profile, controller: str, params, limits, **more) -> RunIn
     return RunInfo(profile, controller, p.gear_ratio, p.alpha_rad, p.v_max_v,
                    p.v_max_v / (p.pole_pairs * p.flux_wb) / p.gear_ratio,
                    limits.travel_rad, limits.current_a, limits.load_torque_nm, changed_parameters(values), **more)
+
+
+def describe_unit(unit: dict[str, str]) -> str:
+    """``bench run --unit`` fields as one line: 'serial SN-0042, part_number EMA-3'."""
+    return ", ".join(f"{k} {v}" for k, v in unit.items())
 
 
 def changed_parameters(values: dict[str, object]) -> dict[str, tuple[object, object]]:

@@ -129,13 +129,15 @@ def rrd_texts(rrd: Path, entity: str, column: str) -> list:
 @pytest.mark.skipif(shutil.which("rerun") is None, reason="the rerun CLI (rerun-sdk) is not installed")
 def test_the_failing_cnftsmc_step_says_so_in_the_view(tmp_path):
     rrd = tmp_path / "cnftsmc.rrd"
-    res = CliRunner().invoke(cli, ["run", "step", "--controller", "cnftsmc", "--rerun", f"save:{rrd}", "--json",
-                                   "--output-dir", str(tmp_path)], env={"RERUN_ANALYTICS": "0"})
+    res = CliRunner().invoke(cli, ["run", "step", "--controller", "cnftsmc", "--unit", "serial=SN-0042", "--unit",
+                                   "batch=B7", "--rerun", f"save:{rrd}", "--json", "--output-dir", str(tmp_path)],
+                             env={"RERUN_ANALYTICS": "0"})
     # it fails its limits (exit 1); on a machine loaded enough to starve the telemetry it aborts (exit 3)
     assert res.exit_code in (1, 3), res.output
     documents = rrd_texts(rrd, "/verdict", "TextDocument:text")
     assert "waiting for START" in documents[0][1]
-    assert any("unit: EMA 0x" in text and "waiting for START" in text for _, text in documents)  # once identified
+    assert any("EMA: 0x" in text and "waiting for START" in text for _, text in documents)  # once identified
+    assert "unit: serial SN-0042, batch B7" in documents[-1][1]
     running = [text for _, text in documents if "### RUNNING" in text]
     assert len(running) >= 6  # one status per quarter second of the 2 s run; at the last, the verdict
     events = list(zip((lv for _, lv in rrd_texts(rrd, "/events", "TextLog:level")),

@@ -57,17 +57,28 @@ def cli(ctx: click.Context, debug: bool) -> None:
 
 
 def _register() -> None:
-    from . import config_cmd, devices_cmd, logs, model_cmd, profiles_cmd, replay, report_cmd, run, sim, sim_device
+    from . import config_cmd, devices_cmd, history_cmd, logs, model_cmd, plan_cmd, profiles_cmd, replay, report_cmd, run, sim, sim_device
 
     for command in (sim.sim, run.run, profiles_cmd.profiles, config_cmd.config, devices_cmd.devices, logs.inspect,
                     logs.recover, report_cmd.report, report_cmd.compare, report_cmd.export, replay.replay,
-                    sim_device.sim_device, model_cmd.validate, model_cmd.identify):
+                    sim_device.sim_device, model_cmd.validate, model_cmd.identify, history_cmd.history,
+                    plan_cmd.plan):
         cli.add_command(command)
     from . import dbc_cmd
 
     cli.add_command(dbc_cmd.dbc)
 
 
+def _defer_asammdf() -> None:
+    """Keep python-can's eager ``import asammdf`` (for its MF4 log format, which bench never uses) out of
+    every command: with the mf4 extra installed it costs about 1.5 s of each start-up (python -X importtime,
+    bench --help: 1.52 of 2.54 s). The sentinel makes python-can treat asammdf as absent;
+    bench/mdf4.py takes it away before it imports asammdf itself for ``bench export --format mf4``. It has to
+    run before the commands are imported, which import python-can (until the commands load lazily, issue 14)."""
+    sys.modules.setdefault("asammdf", None)
+
+
+_defer_asammdf()
 _register()
 
 
