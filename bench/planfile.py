@@ -58,13 +58,7 @@ def builtin_names() -> list[str]:
 
 
 def resolve(name_or_path: str) -> Path:
-    builtin = BUILTIN_DIR / f"{name_or_path}.toml"
-    if "/" not in name_or_path and not name_or_path.endswith(".toml") and builtin.is_file():
-        return builtin
-    path = Path(name_or_path)
-    if path.is_file():
-        return path
-    raise BenchError(f"no plan '{name_or_path}': expected a built-in name ({', '.join(builtin_names())}) or a TOML file path")
+    return model.resolve_in(BUILTIN_DIR, name_or_path, "plan", BenchError)
 
 
 def load(name_or_path: str) -> Plan:

@@ -155,15 +155,19 @@ def builtin_names() -> list[str]:
 
 def resolve(name_or_path: str) -> Path:
     """A built-in name (``step``) or a path to a TOML file."""
-    builtin = BUILTIN_DIR / f"{name_or_path}.toml"
+    return resolve_in(BUILTIN_DIR, name_or_path, "profile", ProfileError)
+
+
+def resolve_in(folder: Path, name_or_path: str, what: str, error: type[Exception]) -> Path:
+    """A built-in file of ``folder`` by its name, or a path to a TOML file; ``error`` lists the built-ins."""
+    builtin = folder / f"{name_or_path}.toml"
     if "/" not in name_or_path and not name_or_path.endswith(".toml") and builtin.is_file():
         return builtin
     path = Path(name_or_path)
     if path.is_file():
         return path
-    raise ProfileError(
-        f"no profile '{name_or_path}': expected a built-in name ({', '.join(builtin_names())}) or a TOML file path"
-    )
+    names = ", ".join(sorted(p.stem for p in folder.glob("*.toml")))
+    raise error(f"no {what} '{name_or_path}': expected a built-in name ({names}) or a TOML file path")
 
 
 def load(name_or_path: str) -> Profile:
@@ -313,25 +317,13 @@ def from_dict(data: dict, where: str = "<profile>") -> Profile:
 def to_toml(profile: Profile) -> str:
     """The profile as a TOML file that ``load`` reads back to an equal profile (for plans: the profile a
     step ran, with its overrides, is what its log attaches)."""
+    from .toml_out import dumps
 
-    def value(v) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-        return repr(float(v))
-
-    lines = [f"name = {value(profile.name)}", f"description = {value(profile.description)}",
-             f"duration_s = {value(profile.duration_s)}", f"controller = {value(profile.controller)}", "",
-             "[reference]", f"kind = {value(profile.reference.kind)}"]
-    lines += [f"{k} = {value(v)}" for k, v in profile.reference.params.items()]
-    lines += ["", "[load]", f"kind = {value(profile.load.kind)}"]
-    lines += [f"{k} = {value(v)}" for k, v in profile.load.params.items()]
+    data: dict = {"name": profile.name, "description": profile.description, "duration_s": float(profile.duration_s),
+                  "controller": profile.controller,
+                  "reference": {"kind": profile.reference.kind, **{k: float(v) for k, v in profile.reference.params.items()}},
+                  "load": {"kind": profile.load.kind, **{k: float(v) for k, v in profile.load.params.items()}}}
     if profile.limits:
-        lines += ["", "[limits]"]
-        for metric, lim in profile.limits.items():
-            parts = [f"{k} = {value(getattr(lim, k))}" for k in ("min", "max") if getattr(lim, k) is not None]
-            if lim.abs:
-                parts.append("abs = true")
-            lines.append(f"{metric} = {{ {', '.join(parts)} }}")
-    return "\n".join(lines) + "\n"
+        data["limits"] = {m: {**{k: float(getattr(lim, k)) for k in ("min", "max") if getattr(lim, k) is not None},
+                              **({"abs": True} if lim.abs else {})} for m, lim in profile.limits.items()}
+    return dumps(data)

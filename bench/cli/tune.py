@@ -68,7 +68,7 @@ def tune(study_file: str, out: str | None, best_file: str | None, force: bool, r
 
 def best_toml(study, spec, best, n_trials: int) -> str:
     """A parameter file (bench/paramfile.py's [set] table): the study's fixed values and the tuned ones."""
-    from ..study import tomlout
+    from profiles import toml_out as tomlout
 
     header = (f"bench tune {study.path}: trial {best.number} of {n_trials}, objective {best.objective:.6g}\n"
               f"controller {spec.controller}; use: bench sim PROFILE --controller {spec.controller} --params THIS.toml")

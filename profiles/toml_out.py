@@ -1,4 +1,4 @@
-"""Writing the small TOML files studies produce (a tuned parameter set; profiles have profiles.model.to_toml).
+"""Writing small TOML files: profiles (profiles.model.to_toml), tuned parameter sets, study outputs.
 
 Python reads TOML but does not write it; these files hold only strings, numbers, booleans and tables,
 and floats are written with ``repr`` so that reading them back gives the same bits.
