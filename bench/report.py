@@ -65,16 +65,22 @@ def _fmt(v) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
-def write_report(rep: Report, out_dir: Path) -> tuple[list[Path], Path]:
+def write_pngs(figures: dict[str, object], out_dir: Path, stem: str) -> tuple[list[Path], list[tuple[str, bytes]]]:
+    """Each figure as ``out_dir/stem_name.png``; returns the paths and (name, PNG bytes) for the page."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    stem = rep.run.path.stem
     pngs, images = [], []
-    for name, fig in rep.figures.items():
+    for name, fig in figures.items():
         data = _png(fig)
         path = out_dir / f"{stem}_{name}.png"
         path.write_bytes(data)
         pngs.append(path)
         images.append((name, data))
+    return pngs, images
+
+
+def write_report(rep: Report, out_dir: Path) -> tuple[list[Path], Path]:
+    stem = rep.run.path.stem
+    pngs, images = write_pngs(rep.figures, out_dir, stem)
     page = out_dir / f"{stem}.html"
     page.write_text(_html(rep, images))
     return pngs, page
@@ -167,13 +173,7 @@ def write_comparison(cmp: Comparison, out_dir: Path) -> tuple[list[Path], Path]:
     figs = {"tracking": figures.tracking(cmp.runs), "error": figures.error(cmp.runs),
             "currents": figures.currents(cmp.runs), "phase_plane": figures.phase_plane(cmp.runs)}
     stem = "compare_" + "_vs_".join(r.path.stem.split("_", 1)[-1] for r in cmp.runs)[:120]
-    pngs, images = [], []
-    for name, fig in figs.items():
-        data = _png(fig)
-        path = out_dir / f"{stem}_{name}.png"
-        path.write_bytes(data)
-        pngs.append(path)
-        images.append((name, data))
+    pngs, images = write_pngs(figs, out_dir, stem)
     headers = ["metric"] + [f"{i}: {r.label}" for i, r in enumerate(cmp.runs)] + \
               [f"Δ {i} − 0" for i in range(1, len(cmp.runs))]
     rows = [[name] + [_fmt(v) for v in values] + [_fmt(d) for d in deltas[1:]] for name, values, deltas in cmp.rows()]

@@ -140,18 +140,11 @@ def write_validation(v: Validation, out_dir) -> tuple[list, object]:
     import html
     from pathlib import Path
 
-    from .report import STYLE, _fmt, _png, _table
+    from .report import STYLE, _fmt, _table, write_pngs
 
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     stem = f"{v.run.path.stem}_validate"
-    pngs, images = [], []
-    for name, fig in figures(v).items():
-        data = _png(fig)
-        path = out_dir / f"{stem}_{name}.png"
-        path.write_bytes(data)
-        pngs.append(path)
-        images.append((name, data))
+    pngs, images = write_pngs(figures(v), out_dir, stem)
     signal_rows = [[html.escape(f.label), f.unit, _fmt(f.rms_residual), _fmt(f.spread), _fmt(f.relative),
                     "never" if f.parting_time_s is None else f"{f.parting_time_s:.3f} s"] for f in v.fits]
     meas, sim = v.metrics_measured.as_dict(), v.metrics_simulated.as_dict()

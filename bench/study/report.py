@@ -20,7 +20,7 @@ import pyarrow as pa
 
 from profiles import model as profile_model
 
-from ..report import STYLE, _fmt, _png, _table
+from ..report import STYLE, _fmt, _table, write_pngs
 from .errors import StudyError
 from .limits import excess, from_table
 from .model import is_profile_field, profile_to_dict, with_fields
@@ -195,15 +195,8 @@ def _reproduce(rep: SweepReport, cols: dict, i: int, limit: str, value, passed, 
 def write(rep: SweepReport, out_dir: Path, stem: str) -> tuple[list[Path], Path]:
     from . import plots
 
-    out_dir.mkdir(parents=True, exist_ok=True)
     rep.figures = plots.all_figures(rep)
-    pngs, images = [], []
-    for name, fig in rep.figures.items():
-        data = _png(fig)
-        path = out_dir / f"{stem}_{name}.png"
-        path.write_bytes(data)
-        pngs.append(path)
-        images.append((name, data))
+    pngs, images = write_pngs(rep.figures, out_dir, stem)
     for path, text in rep.point_files.items():
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(text)
