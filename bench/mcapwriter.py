@@ -9,6 +9,7 @@ finishes the file: it is then complete up to the last batch received.
 from __future__ import annotations
 
 import pickle
+import signal
 import time
 from pathlib import Path
 
@@ -20,6 +21,7 @@ from drivers.telemetry import EmaSample, LoadSample
 from drivers.transport import Frame
 
 from .schemas import message_classes
+from .signals import STOP_SIGNALS
 
 FLUSH_S = 0.5
 TOPICS = {"/frames": "RawFrames", "/ema/telemetry": "EmaTelemetry", "/load_sim/telemetry": "LoadTelemetry",
@@ -110,7 +112,14 @@ class McapSink:
 
 
 def serve(path: str, library: str, conn, parent_end=None) -> None:
-    """The child process: batches from ``conn`` until ``close`` or the end of the pipe."""
+    """The child process: batches from ``conn`` until ``close`` or the end of the pipe.
+
+    It ignores SIGINT, SIGTERM and SIGHUP (blocked by the parent across the fork): the bench closes
+    the log after a stop signal. It still ends with the bench: the pipe's end finishes the file.
+    """
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
     if parent_end is not None:
         parent_end.close()  # the fork copied the bench's end too: hold it and the pipe never ends
     start_cpu = time.process_time()

@@ -21,6 +21,7 @@ import collections
 import multiprocessing
 import os
 import pickle
+import signal
 import struct
 import tempfile
 import threading
@@ -34,6 +35,7 @@ from drivers.telemetry import EmaSample
 
 from . import mcapwriter
 from .errors import BenchError
+from .signals import STOP_SIGNALS
 
 BATCH_S = 0.02
 SYNC_TIMEOUT_S = 30.0
@@ -52,7 +54,13 @@ class Recorder:
         self._conn, child_conn = ctx.Pipe()
         self._process = ctx.Process(target=mcapwriter.serve, args=(str(self.path), library, child_conn, self._conn),
                                     name="ema-bench recorder", daemon=True)
-        self._process.start()
+        # The writer ignores the stop signals (a Ctrl-C reaches the whole process group): the bench
+        # closes the log. Blocked across the fork, so that none reaches the child before it ignores them.
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+        try:
+            self._process.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         child_conn.close()
         self._status = self._expect("ready")
         # The EMA's samples, also as raw float64 rows in a temporary file: the run's metrics read them

@@ -1,8 +1,8 @@
 """One test run, as DESIGN.md's state machine: connect, identify, configure with readback, arm, one
 synchronous start, monitor, stop, safe; recorded to one MCAP file.
 
-Every way out of *running* (the profile's end, a monitor, Ctrl-C, SIGTERM, an exception anywhere)
-goes through :meth:`Runner._finish`: ABORT on every link, wait for the safe state, record why the
+Every way out of *running* (the profile's end, a monitor, Ctrl-C, SIGTERM, SIGHUP, an exception
+anywhere) goes through :meth:`Runner._finish`: ABORT on every link, wait for the safe state, record why the
 run ended, close the log readable. Monitors run on the link threads as samples arrive and raise a
 flag; the main thread acts on the first one.
 """
@@ -30,6 +30,7 @@ from .devices import Devices
 from .errors import BenchError
 from .metrics import Metrics
 from .recorder import Recorder
+from .signals import Interrupted, StopSignals
 from .simrun import Verdict, judge, metrics_for_signals, verdicts_json
 from .upload import upload
 
@@ -51,8 +52,8 @@ class EndCause(str, enum.Enum):
     TELEMETRY_TIMEOUT = "telemetry_timeout"
     DEVICE_FAULT = "device_fault"
     DROPPED_SAMPLES = "dropped_samples"
-    OPERATOR = "operator"  # Ctrl-C
-    TERMINATED = "terminated"  # SIGTERM
+    OPERATOR = "operator"  # Ctrl-C (SIGINT)
+    TERMINATED = "terminated"  # SIGTERM, SIGHUP
     HOST_ERROR = "host_error"  # an exception in the host
     REFUSED = "refused"  # the envelope check refused the profile: nothing moved
 
@@ -66,10 +67,6 @@ ABORT_REASON = {
 }
 SAFE_WAIT_S = 2.0
 START_GRACE_S = 0.5  # the first sample may take this long after START (a device loading its kernel)
-
-
-class Terminated(Exception):
-    """SIGTERM, raised in the main thread by the CLI's handler."""
 
 
 class EnvelopeRefused(BenchError):
@@ -118,8 +115,10 @@ class RunResult:
 
 class Runner:
     def __init__(self, devices: Devices, config: BenchConfig, recorder: Recorder, *, force_envelope: bool = False,
-                 on_sample=None, sinks=()):
-        """``sinks``: listeners beside the recorder (the Rerun stream) with on_ema, on_load and on_event."""
+                 on_sample=None, sinks=(), signals: StopSignals | None = None):
+        """``sinks``: listeners beside the recorder (the Rerun stream) with on_ema, on_load and on_event.
+        ``signals``: the CLI's stop signals, held while the run is finished."""
+        self.signals = signals
         self.devices = devices
         self.config = config
         self.recorder = recorder
@@ -134,6 +133,7 @@ class Runner:
         self.ema_samples = 0
         self.load_samples = 0
         self.readback: dict[str, float] = {}
+        self.expected = 0  # samples the profile should yield, known once the telemetry rate is read back
         limits = config.limits
         self._travel, self._current, self._torque = limits.travel_rad, limits.current_a, limits.load_torque_nm
 
@@ -190,43 +190,22 @@ class Runner:
     # --- the run
     def run(self, profile: Profile, params: SimParams, controller: str | None = None) -> RunResult:
         controller = controller or profile.controller
-        d = self.devices
         t0 = time.perf_counter()
-        expected = 0
-        readback: dict[str, float] = {}
         cause, detail = EndCause.HOST_ERROR, ""
-        d.ema.add_sample_listener(self._on_ema)
-        d.load.add_sample_listener(self._on_load)
-        d.ema.add_listener(self._device_event("ema"))
-        d.load.add_listener(self._device_event("load_sim"))
-        for link in d.links.values():
-            self.recorder.attach(link, link.name)
         reraise: BaseException | None = None
         try:
-            self._connect()
-            self._check_envelope(profile, params)
-            readback = upload(d.ema, d.load, profile, params, controller)
-            self.readback = readback
-            self.recorder.metadata("parameters", readback)
-            expected = int(round(profile.duration_s * d.ema.telemetry_hz))
-            self._set_state(RunState.CONFIGURED)
-            token = random.getrandbits(32)
-            d.ema.arm(token)
-            d.load.arm(token)
-            self._set_state(RunState.ARMED)
-            # Full garbage-collector passes over everything set up so far took 40-70 ms here, long
-            # enough to look like a telemetry timeout: freeze those objects out of its sight.
-            gc.freeze()
-            self._last_sample = time.monotonic() + START_GRACE_S
-            self._set_state(RunState.RUNNING)
-            start_all([d.ema, d.load], token)
-            cause, detail = self._monitor(expected)
+            try:
+                self._start(profile, params, controller)
+                cause, detail = self._monitor(self.expected)
+            finally:  # from here on a signal is only remembered: nothing may cut the finishing short
+                if self.signals is not None:
+                    self.signals.hold()
         except EnvelopeRefused as err:
             cause, detail, reraise = EndCause.REFUSED, str(err), err
-        except KeyboardInterrupt:
-            cause, detail = EndCause.OPERATOR, "interrupted (Ctrl-C)"
-        except Terminated:
-            cause, detail = EndCause.TERMINATED, "terminated (SIGTERM)"
+        except Interrupted as err:
+            cause, detail = (EndCause.OPERATOR if err.by_operator else EndCause.TERMINATED), err.describe()
+        except KeyboardInterrupt:  # no handler installed (a library caller): Python's own Ctrl-C
+            cause, detail = EndCause.OPERATOR, "interrupted (Ctrl-C, SIGINT)"
         except DriverError as err:
             cause, detail = EndCause.HOST_ERROR, str(err)
             if self.state in (RunState.IDLE, RunState.CONNECTED, RunState.CONFIGURED):
@@ -235,10 +214,36 @@ class Runner:
             cause, detail = EndCause.HOST_ERROR, f"{type(err).__name__}: {err}"
             self._event("host", "exception", traceback.format_exc())
         gc.unfreeze()
-        result = self._finish(cause, detail, profile, controller, expected, t0, readback)
+        result = self._finish(cause, detail, profile, controller, self.expected, t0, self.readback)
         if reraise is not None:
             raise reraise
         return result
+
+    def _start(self, profile: Profile, params: SimParams, controller: str) -> None:
+        """Everything before the monitor: listeners, connect, envelope, upload with readback, arm, START."""
+        d = self.devices
+        d.ema.add_sample_listener(self._on_ema)
+        d.load.add_sample_listener(self._on_load)
+        d.ema.add_listener(self._device_event("ema"))
+        d.load.add_listener(self._device_event("load_sim"))
+        for link in d.links.values():
+            self.recorder.attach(link, link.name)
+        self._connect()
+        self._check_envelope(profile, params)
+        self.readback = upload(d.ema, d.load, profile, params, controller)
+        self.recorder.metadata("parameters", self.readback)
+        self.expected = int(round(profile.duration_s * d.ema.telemetry_hz))
+        self._set_state(RunState.CONFIGURED)
+        token = random.getrandbits(32)
+        d.ema.arm(token)
+        d.load.arm(token)
+        self._set_state(RunState.ARMED)
+        # Full garbage-collector passes over everything set up so far took 40-70 ms here, long
+        # enough to look like a telemetry timeout: freeze those objects out of its sight.
+        gc.freeze()
+        self._last_sample = time.monotonic() + START_GRACE_S
+        self._set_state(RunState.RUNNING)
+        start_all([d.ema, d.load], token)
 
     def _connect(self) -> None:
         d = self.devices

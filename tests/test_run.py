@@ -4,8 +4,6 @@ import _thread
 import json
 import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 
@@ -23,6 +21,7 @@ from bench.simrun import run_profile
 from drivers.catalogue import Fault, State
 from drivers.link import default_codec
 from profiles import model
+from run_helpers import kill_group, spawn_run, wait_for_file
 from sim_backend.params import SimParams
 
 ENV = {"RERUN_ANALYTICS": "0"}
@@ -155,27 +154,9 @@ def test_an_exception_in_the_host_aborts_safe(tmp_path, monkeypatch):
     assert any(e.kind == "exception" and "RuntimeError" in e.detail for e in log.events())
 
 
-def _spawn_run(tmp_path, *args):
-    return subprocess.Popen(
-        [sys.executable, "-m", "bench", "run", "step", "--realtime", "--output-dir", str(tmp_path), "--json", *args],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, **ENV},
-        start_new_session=True,  # its own process group: the bench and its log writer, killed together
-    )
-
-
-def _wait_for_file(tmp_path, timeout_s=60.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        files = list(tmp_path.glob("*.mcap"))
-        if files and files[0].stat().st_size > 200_000:  # well into the run
-            return files[0]
-        time.sleep(0.05)
-    raise AssertionError("the run did not get going")
-
-
 def test_sigterm_aborts_safe_and_closes_the_log(tmp_path):
-    proc = _spawn_run(tmp_path, "--duration", "20")
-    path = _wait_for_file(tmp_path)
+    proc = spawn_run(tmp_path, "--duration", "20")
+    path = wait_for_file(tmp_path)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 3, err
@@ -184,16 +165,11 @@ def test_sigterm_aborts_safe_and_closes_the_log(tmp_path):
     assert log.complete and log.end_cause == "terminated"
 
 
-def _kill_all(proc):
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=10)
-
-
 def test_a_killed_bench_and_writer_lose_at_most_a_second(tmp_path):
-    proc = _spawn_run(tmp_path, "--duration", "20")
-    path = _wait_for_file(tmp_path)
+    proc = spawn_run(tmp_path, "--duration", "20")
+    path = wait_for_file(tmp_path)
     time.sleep(1.5)
-    _kill_all(proc)
+    kill_group(proc)
     # what the device had sent by the kill: its sample counter in the last telemetry we logged, plus < 1 s
     log = mcaplog.read(path)
     assert not log.complete
@@ -215,18 +191,18 @@ def test_a_killed_bench_and_writer_lose_at_most_a_second(tmp_path):
 
 def test_killed_file_message_loss_is_bounded_by_the_flush_interval(tmp_path):
     """Compare the last logged sample with the wall clock of the kill: under 1 s is lost."""
-    proc = _spawn_run(tmp_path, "--duration", "20")
-    path = _wait_for_file(tmp_path)
+    proc = spawn_run(tmp_path, "--duration", "20")
+    path = wait_for_file(tmp_path)
     time.sleep(1.0)
     killed_ns = time.time_ns()
-    _kill_all(proc)
+    kill_group(proc)
     last = max(t for t, _ in mcaplog.read(path).messages["/ema/telemetry"])
     assert (killed_ns - last) / 1e9 < 1.0
 
 
 def test_a_killed_bench_leaves_its_writer_to_finish_the_file(tmp_path):
-    proc = _spawn_run(tmp_path, "--duration", "20")
-    path = _wait_for_file(tmp_path)
+    proc = spawn_run(tmp_path, "--duration", "20")
+    path = wait_for_file(tmp_path)
     proc.kill()  # the bench alone: its log writer sees the pipe end and completes the file
     proc.wait(timeout=10)
     deadline = time.monotonic() + 10

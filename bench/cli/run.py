@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import datetime
+import functools
 import json
+import os
 import platform
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -20,6 +21,7 @@ from sim_backend.params import SimParams, parse_assignments
 
 from ..config import BenchConfig, load_config
 from ..errors import BenchError
+from ..signals import Interrupted, StopSignals
 from . import EXIT_ABORTED, EXIT_FAILED, EXIT_PASSED
 from .options import transport_options
 
@@ -76,6 +78,38 @@ def run_path(config: BenchConfig, profile: str, controller: str) -> Path:
     return Path(config["run.output_dir"]) / f"{stamp}_{profile}_{controller}.mcap"
 
 
+def stop_signals(command):
+    """SIGINT, SIGTERM and SIGHUP end the command as an abort (exit 3, one line); the runner finishes
+    a run they interrupt (bench/signals.py). ``command`` gets the handlers as ``signals``."""
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        with StopSignals() as signals:
+            try:
+                return command(*args, signals=signals, **kwargs)
+            except Interrupted as err:
+                _say_aborted(f"{err.describe()} before the devices were started; nothing moved")
+                raise SystemExit(EXIT_ABORTED) from None
+    return wrapper
+
+
+def _say_aborted(text: str) -> None:
+    """The one line of an abort, on stderr; a hung-up terminal (SIGHUP) must not turn it into a traceback."""
+    try:
+        click.echo(f"aborted: {text}", err=True)
+        sys.stdout.flush()
+    except OSError:
+        _silence_output()
+
+
+def _silence_output() -> None:
+    """stdout and stderr to /dev/null: the terminal is gone, and flushing into it at exit would fail."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    for fd in (1, 2):
+        os.dup2(devnull, fd)
+    os.close(devnull)
+
+
 @click.command()
 @click.argument("profile")
 @click.option("--controller", type=click.Choice(CONTROLLERS), help="Override the profile's controller.")
@@ -90,17 +124,19 @@ def run_path(config: BenchConfig, profile: str, controller: str) -> Path:
 @click.option("--rerun", "rerun_spec", default="off", show_default=True, metavar="MODE",
               help="Live view: spawn | serve[:PORT] (on 127.0.0.1) | connect:URL | save:FILE.rrd | off.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object (bench sim's, plus mcap and end_cause).")
+@stop_signals
 def run(profile: str, controller: str | None, assignments: tuple[str, ...], duration: float | None,
         config_path, backend, ema_transport, load_transport, realtime, output_dir, operator,
-        force_envelope: bool, rerun_spec: str, as_json: bool) -> None:
+        force_envelope: bool, rerun_spec: str, as_json: bool, signals: StopSignals) -> None:
     """Run PROFILE (a built-in name or a TOML file): connect, configure with readback, arm, start,
     monitor, stop safe; record everything to one MCAP file and judge the metrics.
 
-    Exit codes: 0 passed, 1 a limit failed, 2 bad input (nothing moved), 3 aborted.
+    Exit codes: 0 passed, 1 a limit failed, 2 bad input (nothing moved), 3 aborted (a monitor, a device
+    fault, Ctrl-C, SIGTERM or SIGHUP: the devices were stopped and left safe, the log is complete).
     """
     from ..devices import open_devices
     from ..recorder import Recorder
-    from ..runner import Runner, Terminated
+    from ..runner import Runner
 
     config = resolve_config(config_path, backend, ema_transport, load_transport, **{
         "backend.realtime": realtime, "run.output_dir": output_dir, "run.operator": operator})
@@ -116,12 +152,12 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
 
     rerun_mode, rerun_target = parse_mode(rerun_spec)
     path = run_path(config, prof.name, controller)
-    recorder = Recorder(path, library=f"ema-bench {software_version()}")
-    _describe_run(recorder, config, prof, controller)
+    with signals.deferred():  # a fork and a handshake: not to be cut in two
+        recorder = Recorder(path, library=f"ema-bench {software_version()}")
     devices = None
     sinks = []
-    previous = signal.signal(signal.SIGTERM, _raise_terminated(Terminated))
     try:
+        _describe_run(recorder, config, prof, controller)
         if rerun_mode != "off":
             sinks.append(_rerun_sink(rerun_mode, rerun_target, controller, params, f"{prof.name} · {controller}"))
         devices = open_devices(config, rig=params if config.simulation else None)
@@ -131,12 +167,15 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
 
             with LiveProgress(console, f"{prof.name} · {controller}", prof.duration_s) as live:
                 result = Runner(devices, config, recorder, force_envelope=force_envelope,
-                                on_sample=live.on_sample, sinks=sinks).run(prof, params, controller)
+                                on_sample=live.on_sample, sinks=sinks, signals=signals).run(prof, params, controller)
         else:
             result = Runner(devices, config, recorder, force_envelope=force_envelope,
-                            sinks=sinks).run(prof, params, controller)
+                            sinks=sinks, signals=signals).run(prof, params, controller)
+    except Interrupted as err:  # before the runner had the devices: nothing moved
+        recorder.event("host", "end", "operator" if err.by_operator else "terminated", err.describe())
+        raise
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        signals.hold()
         try:
             if devices is not None:
                 devices.close()
@@ -144,8 +183,13 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
                 sink.close()
         finally:
             recorder.close()
-    _report(result, as_json)
+    try:
+        _report(result, as_json)
+    except OSError:  # stdout is a terminal that hung up, or a closed pipe: the log holds the result
+        _silence_output()
     if result.end_cause.value != "complete":
+        _say_aborted(f"{result.end_cause.value}: {result.detail}; the devices were stopped and left safe;"
+                     f" log: {result.mcap}")
         raise SystemExit(EXIT_ABORTED)
     raise SystemExit(EXIT_PASSED if result.passed else EXIT_FAILED)
 
@@ -158,12 +202,6 @@ def _rerun_sink(mode: str, target: str | None, controller: str, params: SimParam
     if sink.url:
         click.echo(f"Rerun: serving on {sink.url} (rerun --connect {sink.url})", err=True)
     return sink
-
-
-def _raise_terminated(exc):
-    def handler(signum, frame):
-        raise exc()
-    return handler
 
 
 def _console(as_json: bool):

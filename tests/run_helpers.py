@@ -1,0 +1,52 @@
+"""Test helpers: ``bench run`` as a real subprocess in a process group of its own, as a terminal runs it,
+and what its log says about how the run ended."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from bench import mcaplog
+from drivers.link import default_codec
+
+ENV = {"RERUN_ANALYTICS": "0"}
+
+
+def spawn_run(tmp_path, *args, profile="step"):
+    """``python -m bench run`` with this interpreter (and PYTHONPATH: the code under test)."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "bench", "run", profile, "--realtime", "--output-dir", str(tmp_path), "--json", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, **ENV},
+        start_new_session=True,  # its own process group: the bench and its log writer, as in a terminal
+    )
+
+
+def wait_for_file(tmp_path, timeout_s=60.0, min_bytes=200_000):
+    """The run's log once it holds ``min_bytes`` (well into the run)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        files = list(tmp_path.glob("*.mcap"))
+        if files and files[0].stat().st_size > min_bytes:
+            return files[0]
+        time.sleep(0.05)
+    raise AssertionError("the run did not get going")
+
+
+def kill_group(proc, signum=signal.SIGKILL):
+    os.killpg(proc.pid, signum)
+    proc.wait(timeout=10)
+
+
+def samples_after_abort(log: mcaplog.RunLog) -> int:
+    """EMA samples received after the host's first ABORT frame (at 1 kHz: milliseconds of device time)."""
+    abort_id = default_codec()["ABORT"].frame_id
+    sent = [t for _, is_rx, fid, _, t in log.frames() if fid == abort_id and not is_rx]
+    assert sent, "no ABORT frame was recorded"
+    return sum(1 for t, _ in log.messages["/ema/telemetry"] if t > sent[0])
+
+
+def host_states(log: mcaplog.RunLog) -> list[str]:
+    return [e.state for e in log.events() if e.source == "host" and e.kind == "state"]
