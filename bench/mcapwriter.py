@@ -8,6 +8,9 @@ finishes the file: it is then complete up to the last batch received.
 
 from __future__ import annotations
 
+import errno
+import io
+import os
 import pickle
 import signal
 import time
@@ -30,9 +33,45 @@ QUIET = {"HOST_HEARTBEAT"}  # sent every 50 ms: raw frames only, not /commands
 EMA_FIELDS, LOAD_FIELDS = EmaSample._fields, LoadSample._fields
 
 
+class DiskQuota(io.RawIOBase):
+    """A file that takes at most ``limit`` bytes, then fails as a full disk does (ENOSPC): the fault
+    plan's "log's disk filling", and the tests of a logging failure."""
+
+    def __init__(self, path: Path, limit: int):
+        self._raw = io.FileIO(path, "wb")
+        self._left = limit
+
+    def writable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def write(self, data) -> int:
+        n = min(len(data), self._left)
+        if n == 0 and len(data):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        written = self._raw.write(memoryview(data)[:n])
+        self._left -= written
+        return written
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        return self._raw.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._raw.tell()
+
+    def fileno(self) -> int:
+        return self._raw.fileno()
+
+    def close(self) -> None:
+        self._raw.close()
+        super().close()
+
+
 class McapSink:
-    def __init__(self, path: Path, library: str):
-        self._file = open(path, "wb")
+    def __init__(self, path: Path, library: str, quota_bytes: int | None = None):
+        self._file = open(path, "wb") if quota_bytes is None else io.BufferedWriter(DiskQuota(path, quota_bytes))
         self._writer = Writer(self._file, chunk_size=4 * 2**20, compression=CompressionType.ZSTD)
         self._writer.start(profile="ema-bench", library=library)
         self._classes = message_classes()
@@ -110,12 +149,21 @@ class McapSink:
         finally:
             self._file.close()
 
+    def abandon(self) -> None:
+        """After a failed write: close the file as it is (what reached the disk is read up to the cut)."""
+        try:
+            self._file.close()  # its flush fails again; the descriptor is closed all the same
+        except OSError:
+            pass
 
-def serve(path: str, library: str, conn, parent_end=None) -> None:
+
+def serve(path: str, library: str, conn, parent_end=None, quota_bytes: int | None = None) -> None:
     """The child process: batches from ``conn`` until ``close`` or the end of the pipe.
 
     It ignores SIGINT, SIGTERM and SIGHUP (blocked by the parent across the fork): the bench closes
     the log after a stop signal. It still ends with the bench: the pipe's end finishes the file.
+    A write that fails (no space, an I/O error) is reported at once as ``failed`` with the OS's
+    reason, and the file is left as it is: every record before the failing one stays readable.
     """
     for signum in STOP_SIGNALS:
         signal.signal(signum, signal.SIG_IGN)
@@ -125,44 +173,62 @@ def serve(path: str, library: str, conn, parent_end=None) -> None:
     start_cpu = time.process_time()
     status = {"messages_written": 0, "frames_written": 0, "cpu_s": 0.0, "error": None}
     sink = None
+    final = "closed"
     try:
-        sink = McapSink(Path(path), library)
+        sink = McapSink(Path(path), library, quota_bytes)
+        sink.flush()  # the header on disk before anything moves: a log that cannot be written stops the run
         conn.send(("ready", status))
-        last_flush = time.monotonic()
-        while True:
-            if not conn.poll(FLUSH_S / 5):
-                message = None
-            else:
-                try:
-                    message = pickle.loads(conn.recv_bytes())
-                except (EOFError, OSError):
-                    break  # the bench is gone: finish what we have
-            if message is not None:
-                kind, payload = message
-                sink.write_batch(payload)
-                if kind in ("sync", "close"):
-                    sink.flush()
-                    last_flush = time.monotonic()
-                    status.update(messages_written=sink.messages_written, frames_written=sink.frames_written,
-                                  cpu_s=time.process_time() - start_cpu)
-                    if kind == "close":
-                        break
-                    conn.send(("synced", status))
-            if time.monotonic() - last_flush >= FLUSH_S:
-                sink.flush()
-                last_flush = time.monotonic()
+        _loop(sink, conn, status, start_cpu)
     except Exception as err:  # reported to the parent, which turns it into one line
-        status["error"] = f"{type(err).__name__}: {err}"
+        status["error"] = write_error(err)
+        final = "failed"
     finally:
         if sink is not None:
             try:
-                sink.finish()
+                if final == "failed":
+                    sink.abandon()
+                else:
+                    sink.finish()
             except Exception as err:
-                status["error"] = status["error"] or f"{type(err).__name__}: {err}"
+                status["error"] = status["error"] or write_error(err)
+                final = "failed"
         status.update(cpu_s=time.process_time() - start_cpu)
         if sink is not None:
             status.update(messages_written=sink.messages_written, frames_written=sink.frames_written)
         try:
-            conn.send(("closed", status))
+            conn.send((final, status))
         except (OSError, EOFError):
             pass
+
+
+def _loop(sink: McapSink, conn, status: dict, start_cpu: float) -> None:
+    last_flush = time.monotonic()
+    while True:
+        if not conn.poll(FLUSH_S / 5):
+            message = None
+        else:
+            try:
+                message = pickle.loads(conn.recv_bytes())
+            except (EOFError, OSError):
+                return  # the bench is gone: finish what we have
+        if message is not None:
+            kind, payload = message
+            sink.write_batch(payload)
+            if kind in ("sync", "close"):
+                sink.flush()
+                last_flush = time.monotonic()
+                status.update(messages_written=sink.messages_written, frames_written=sink.frames_written,
+                              cpu_s=time.process_time() - start_cpu)
+                if kind == "close":
+                    return
+                conn.send(("synced", status))
+        if time.monotonic() - last_flush >= FLUSH_S:
+            sink.flush()
+            last_flush = time.monotonic()
+
+
+def write_error(err: BaseException) -> str:
+    """One line: the OS's reason for an OSError ("No space left on device (ENOSPC)"), else the exception."""
+    if isinstance(err, OSError) and err.errno:
+        return f"{err.strerror or os.strerror(err.errno)} ({errno.errorcode.get(err.errno, err.errno)})"
+    return f"{type(err).__name__}: {err}"

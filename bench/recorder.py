@@ -42,17 +42,20 @@ SYNC_TIMEOUT_S = 30.0
 
 
 class Recorder:
-    def __init__(self, path: str | Path, *, library: str = "ema-bench"):
+    def __init__(self, path: str | Path, *, library: str = "ema-bench", quota_bytes: int | None = None):
+        """``quota_bytes``: the log file takes no more than this, then fails as a full disk (fault injection)."""
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self.path.touch()
         except OSError as err:
             raise BenchError(f"cannot write the run log '{self.path}': {err.strerror or err}; check run.output_dir") from err
+        self.error: str | None = None  # why the log could not be written, once it could not
+        self.on_failure = None  # called once, from any thread, with the reason in one line
         # fork: the child needs no imports of its own and starts at once; it touches no thread of ours
         ctx = multiprocessing.get_context("fork")
         self._conn, child_conn = ctx.Pipe()
-        self._process = ctx.Process(target=mcapwriter.serve, args=(str(self.path), library, child_conn, self._conn),
+        self._process = ctx.Process(target=mcapwriter.serve, args=(str(self.path), library, child_conn, self._conn, quota_bytes),
                                     name="ema-bench recorder", daemon=True)
         # The writer ignores the stop signals (a Ctrl-C reaches the whole process group): the bench
         # closes the log. Blocked across the fork, so that none reaches the child before it ignores them.
@@ -77,7 +80,6 @@ class Recorder:
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._closed = False
-        self.error: str | None = None
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
 
@@ -96,16 +98,43 @@ class Recorder:
 
     def _expect(self, what: str) -> dict:
         if not self._conn.poll(SYNC_TIMEOUT_S):
-            raise BenchError(f"the run log writer for '{self.path}' did not answer within {SYNC_TIMEOUT_S:g} s")
+            raise self._fail(f"the log writer did not answer within {SYNC_TIMEOUT_S:g} s")
         try:
             kind, status = self._conn.recv()
-        except (EOFError, OSError) as err:
-            raise BenchError(f"the run log writer for '{self.path}' died") from err
+        except (EOFError, OSError):
+            raise self._fail(self._writer_gone()) from None
         if status.get("error"):
-            raise BenchError(f"the run log '{self.path}' could not be written: {status['error']}")
+            raise self._fail(status["error"])
         if kind != what:
-            raise BenchError(f"the run log writer said '{kind}', expected '{what}'")
+            raise self._fail(f"the log writer said '{kind}', expected '{what}'")
         return status
+
+    def _fail(self, reason: str) -> BenchError:
+        """The first failure is the run's: kept in ``error``, told to ``on_failure`` (the runner aborts)."""
+        if self.error is None:
+            self.error = reason
+            if self.on_failure is not None:
+                self.on_failure(f"the run log '{self.path}' could not be written: {reason}")
+        return BenchError(f"the run log '{self.path}' could not be written: {self.error}")
+
+    def _writer_gone(self) -> str:
+        """Why the pipe broke: the writer's last words if it left any (its failure), else how it ended."""
+        try:
+            if self._conn.poll(0):
+                _, status = self._conn.recv()
+                if status.get("error"):
+                    return status["error"]
+        except (EOFError, OSError):
+            pass
+        self._process.join(timeout=1.0)
+        code = self._process.exitcode
+        how = "still running" if code is None else (f"killed by signal {-code}" if code < 0 else f"exit code {code}")
+        return f"the log writer process is gone ({how})"
+
+    def check(self) -> None:
+        """Is everything so far on disk, and is the writer well? Raises BenchError if not: a run that
+        cannot be recorded must not move."""
+        self.sync()
 
     # --- producers: any thread, never blocking
     def attach(self, link: Link, bus: str) -> None:
@@ -128,29 +157,43 @@ class Recorder:
 
     def sync(self) -> None:
         """Wait until everything queued so far is in the file (a chunk closed and flushed)."""
-        self._send("sync")
-        self._status = self._expect("synced")
+        if self.error is not None:
+            raise self._fail(self.error)
+        with self._send_lock:  # the sender thread reads the pipe too, between batches
+            try:
+                self._send("sync")
+            except OSError:
+                raise self._fail(self._writer_gone()) from None
+            self._status = self._expect("synced")
 
     # --- the sender thread
     def _run(self) -> None:
         while not self._stop.wait(BATCH_S):
             try:
-                self._send("batch")
-            except (OSError, BenchError) as err:  # the writer is gone: say so at close, keep acquiring
-                self.error = str(err)
+                with self._send_lock:
+                    self._send("batch")
+                    if self._conn.poll(0):  # the writer speaks unasked only when it failed
+                        self._expect("nothing")
+            except OSError:
+                self._fail(self._writer_gone())
+                return
+            except BenchError:
                 return
 
     def _send(self, kind: str) -> None:
-        with self._send_lock:
-            # plain tuples: pickling a NamedTuple costs five times as much
-            batch = {"other": _take(self._queue), "ema": [tuple(s) for s in _take(self._ema)],
-                     "load": [tuple(s) for s in _take(self._load)],
-                     "frames": {bus: [tuple(f) for f in _take(q)] for bus, q in self._frames.items()}}
-            if batch["ema"]:
-                pack = self._row.pack
+        """Hand over what is queued (call with ``_send_lock`` held)."""
+        # plain tuples: pickling a NamedTuple costs five times as much
+        batch = {"other": _take(self._queue), "ema": [tuple(s) for s in _take(self._ema)],
+                 "load": [tuple(s) for s in _take(self._load)],
+                 "frames": {bus: [tuple(f) for f in _take(q)] for bus, q in self._frames.items()}}
+        if batch["ema"]:
+            pack = self._row.pack
+            try:
                 self._spool.write(b"".join([pack(*row) for row in batch["ema"]]))
-            if kind != "batch" or any(batch.values()):
-                self._conn.send_bytes(pickle.dumps((kind, batch), protocol=pickle.HIGHEST_PROTOCOL))
+            except OSError as err:
+                raise self._fail(f"the sample spool (for the metrics): {mcapwriter.write_error(err)}") from None
+        if kind != "batch" or any(batch.values()):
+            self._conn.send_bytes(pickle.dumps((kind, batch), protocol=pickle.HIGHEST_PROTOCOL))
 
     def ema_telemetry(self) -> dict[str, np.ndarray]:
         """Every EMA sample recorded so far, channel-major, in sample order (call :meth:`sync` first)."""
@@ -169,7 +212,8 @@ class Recorder:
         return len(self._queue) + len(self._ema) + len(self._load) + sum(len(q) for q in self._frames.values())
 
     def close(self) -> None:
-        """Write what is queued, the summary and the footer; the file is complete. Twice is harmless."""
+        """Write what is queued, the summary and the footer; the file is complete. Twice is harmless.
+        If the log could not be written, ``error`` says why (the file holds what reached the disk)."""
         if self._closed:
             return
         self._closed = True
@@ -177,14 +221,16 @@ class Recorder:
         self._thread.join()
         try:
             if self.error is None:
-                self._send("close")
-                self._status = self._expect("closed")
+                with self._send_lock:
+                    self._send("close")
+                    self._status = self._expect("closed")
+        except (OSError, BenchError) as err:
+            if self.error is None:
+                self._fail(self._writer_gone() if isinstance(err, OSError) else str(err))
         finally:
             self._process.join(timeout=SYNC_TIMEOUT_S)
             self._conn.close()
             self._spool.close()
-        if self.error is not None:
-            raise BenchError(f"the run log '{self.path}' could not be written: {self.error}")
 
 
 def _take(queue: collections.deque) -> list:

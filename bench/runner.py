@@ -55,6 +55,7 @@ class EndCause(str, enum.Enum):
     OPERATOR = "operator"  # Ctrl-C (SIGINT)
     TERMINATED = "terminated"  # SIGTERM, SIGHUP
     HOST_ERROR = "host_error"  # an exception in the host
+    LOG_FAILED = "log_failed"  # the run log could not be written (no space, an I/O error, the writer gone)
     REFUSED = "refused"  # the envelope check refused the profile: nothing moved
 
 
@@ -63,6 +64,7 @@ ABORT_REASON = {
     EndCause.TELEMETRY_TIMEOUT: AbortReason.TELEMETRY_TIMEOUT, EndCause.DEVICE_FAULT: AbortReason.DEVICE_FAULT,
     EndCause.DROPPED_SAMPLES: AbortReason.DROPPED_SAMPLES, EndCause.OPERATOR: AbortReason.OPERATOR,
     EndCause.TERMINATED: AbortReason.OPERATOR, EndCause.HOST_ERROR: AbortReason.HOST_ERROR,
+    EndCause.LOG_FAILED: AbortReason.HOST_ERROR,
     EndCause.REFUSED: AbortReason.UNSPECIFIED,
 }
 SAFE_WAIT_S = 2.0
@@ -71,6 +73,10 @@ START_GRACE_S = 0.5  # the first sample may take this long after START (a device
 
 class EnvelopeRefused(BenchError):
     pass
+
+
+class LogUnwritable(BenchError):
+    """The log could not be written before anything moved: the run is refused."""
 
 
 def actuator_of(params: SimParams) -> envelope.Actuator:
@@ -136,6 +142,7 @@ class Runner:
         self.expected = 0  # samples the profile should yield, known once the telemetry rate is read back
         limits = config.limits
         self._travel, self._current, self._torque = limits.travel_rad, limits.current_a, limits.load_torque_nm
+        recorder.on_failure = lambda reason: self._stop_for(EndCause.LOG_FAILED, reason)  # a run not recorded stops
 
     # --- monitors (link threads)
     def _stop_for(self, cause: EndCause, detail: str) -> None:
@@ -202,6 +209,8 @@ class Runner:
                     self.signals.hold()
         except EnvelopeRefused as err:
             cause, detail, reraise = EndCause.REFUSED, str(err), err
+        except LogUnwritable as err:
+            cause, detail, reraise = EndCause.LOG_FAILED, str(err), err
         except Interrupted as err:
             cause, detail = (EndCause.OPERATOR if err.by_operator else EndCause.TERMINATED), err.describe()
         except KeyboardInterrupt:  # no handler installed (a library caller): Python's own Ctrl-C
@@ -234,6 +243,10 @@ class Runner:
         self.recorder.metadata("parameters", self.readback)
         self.expected = int(round(profile.duration_s * d.ema.telemetry_hz))
         self._set_state(RunState.CONFIGURED)
+        try:  # everything so far on disk: a run that cannot be recorded must not move
+            self.recorder.check()
+        except BenchError as err:
+            raise LogUnwritable(f"{err}; nothing moved") from err
         token = random.getrandbits(32)
         d.ema.arm(token)
         d.load.arm(token)
@@ -324,8 +337,11 @@ class Runner:
             dropped += max(expected - received - d.ema.dropped_samples, 0)
         self._event("host", "end", cause.value, detail)
         metrics, verdicts = None, []
-        if cause == EndCause.COMPLETE or received > 10:
-            metrics = self._metrics(profile, controller)
+        if (cause == EndCause.COMPLETE or received > 10) and self.recorder.error is None:
+            try:
+                metrics = self._metrics(profile, controller)
+            except BenchError:  # the log failed as the run ended: the CLI reports log_failed
+                metrics = None
             verdicts = judge(metrics, profile.limits) if metrics else []
         wall = time.perf_counter() - t0
         result = RunResult(profile, controller, cause, detail, str(self.recorder.path), metrics, verdicts,

@@ -7,10 +7,17 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 from bench import mcaplog
+from bench.config import load_config
+from bench.devices import open_devices
+from bench.recorder import Recorder
+from bench.runner import Runner
 from drivers.link import default_codec
+from profiles import model
+from sim_backend.params import SimParams
 
 ENV = {"RERUN_ANALYTICS": "0"}
 
@@ -50,3 +57,29 @@ def samples_after_abort(log: mcaplog.RunLog) -> int:
 
 def host_states(log: mcaplog.RunLog) -> list[str]:
     return [e.state for e in log.events() if e.source == "host" and e.kind == "state"]
+
+
+def runner_run(tmp_path, profile="step", duration_s=3.0, realtime=True, overrides=None, during=None, after=50,
+               quota_bytes=None):
+    """A run through :class:`Runner` in this process; ``during(devices)`` runs on a thread of its own
+    once ``after`` samples have arrived. Returns the result, the runner, the devices' final states, the log."""
+    config = load_config(None, env={}, overrides={"backend.realtime": realtime, "run.output_dir": str(tmp_path),
+                                                  **(overrides or {})})
+    recorder = Recorder(tmp_path / "run.mcap", quota_bytes=quota_bytes)
+    devices = open_devices(config)
+    fired = threading.Event()
+
+    def watch(sample):
+        if sample.sample_counter >= after and not fired.is_set() and during is not None:
+            fired.set()
+            threading.Thread(target=during, args=(devices,), daemon=True).start()
+
+    runner = Runner(devices, config, recorder, on_sample=watch)
+    try:
+        result = runner.run(model.load(profile).with_duration(duration_s), SimParams())
+        states = (devices.ema.status.state, devices.load.status.state)
+    finally:
+        devices.close()
+        recorder.close()
+    log = mcaplog.read(tmp_path / "run.mcap")
+    return result, runner, states, log

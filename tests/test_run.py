@@ -4,7 +4,6 @@ import _thread
 import json
 import os
 import signal
-import threading
 import time
 
 import numpy as np
@@ -14,14 +13,12 @@ from click.testing import CliRunner
 from bench import mcaplog
 from bench.cli import cli
 from bench.config import load_config
-from bench.devices import open_devices
-from bench.recorder import Recorder
 from bench.runner import EndCause, Runner, RunState
 from bench.simrun import run_profile
 from drivers.catalogue import Fault, State
 from drivers.link import default_codec
 from profiles import model
-from run_helpers import kill_group, spawn_run, wait_for_file
+from run_helpers import kill_group, runner_run, spawn_run, wait_for_file
 from sim_backend.params import SimParams
 
 ENV = {"RERUN_ANALYTICS": "0"}
@@ -77,31 +74,8 @@ def test_json_has_the_log_and_the_end_cause(tmp_path):
 
 # --- every way out of a run ends safe, with a readable log that names the cause
 
-def _runner_run(tmp_path, profile="step", duration_s=3.0, realtime=True, overrides=None, during=None, after=50):
-    config = load_config(None, env={}, overrides={"backend.realtime": realtime, "run.output_dir": str(tmp_path),
-                                                  **(overrides or {})})
-    recorder = Recorder(tmp_path / "run.mcap")
-    devices = open_devices(config)
-    fired = threading.Event()
-
-    def watch(sample):
-        if sample.sample_counter >= after and not fired.is_set() and during is not None:
-            fired.set()
-            threading.Thread(target=during, args=(devices,), daemon=True).start()
-
-    runner = Runner(devices, config, recorder, on_sample=watch)
-    try:
-        result = runner.run(model.load(profile).with_duration(duration_s), SimParams())
-        states = (devices.ema.status.state, devices.load.status.state)
-    finally:
-        devices.close()
-        recorder.close()
-    log = mcaplog.read(tmp_path / "run.mcap")
-    return result, runner, states, log
-
-
 def test_soft_limit_aborts_safe(tmp_path):
-    result, runner, states, log = _runner_run(tmp_path, overrides={"limits.current_a": 5.0}, during=None)
+    result, runner, states, log = runner_run(tmp_path, overrides={"limits.current_a": 5.0}, during=None)
     assert result.end_cause == EndCause.SOFT_LIMIT and "i_q" in result.detail
     assert runner.state == RunState.SAFE and states == (State.SAFE, State.SAFE)
     assert log.complete and log.end_cause == "soft_limit"
@@ -111,7 +85,7 @@ def test_telemetry_timeout_aborts_safe(tmp_path):
     def cut(devices):
         devices.virtual.ema.inject["mute"] = True
 
-    result, runner, states, log = _runner_run(tmp_path, during=cut)
+    result, runner, states, log = runner_run(tmp_path, during=cut)
     assert result.end_cause == EndCause.TELEMETRY_TIMEOUT
     assert states == (State.SAFE, State.SAFE) and log.end_cause == "telemetry_timeout"
 
@@ -120,7 +94,7 @@ def test_dropped_samples_abort(tmp_path):
     def lossy(devices):
         devices.virtual.ema.inject["drop_every"] = 7
 
-    result, runner, states, log = _runner_run(tmp_path, during=lossy, overrides={"run.dropped_sample_budget": 5})
+    result, runner, states, log = runner_run(tmp_path, during=lossy, overrides={"run.dropped_sample_budget": 5})
     assert result.end_cause == EndCause.DROPPED_SAMPLES
     assert states == (State.SAFE, State.SAFE) and log.end_cause == "dropped_samples"
 
@@ -129,7 +103,7 @@ def test_device_fault_aborts_and_is_recorded(tmp_path):
     def fault(devices):
         devices.virtual.ema.trip(Fault.OVERCURRENT)
 
-    result, runner, states, log = _runner_run(tmp_path, during=fault)
+    result, runner, states, log = runner_run(tmp_path, during=fault)
     assert result.end_cause == EndCause.DEVICE_FAULT and "overcurrent" in result.detail
     assert runner.state == RunState.FAULTED and states[0] == State.FAULT and states[1] == State.SAFE
     assert log.end_cause == "device_fault"
@@ -137,7 +111,7 @@ def test_device_fault_aborts_and_is_recorded(tmp_path):
 
 
 def test_ctrl_c_aborts_safe(tmp_path):
-    result, runner, states, log = _runner_run(tmp_path, during=lambda d: _thread.interrupt_main())
+    result, runner, states, log = runner_run(tmp_path, during=lambda d: _thread.interrupt_main())
     assert result.end_cause == EndCause.OPERATOR
     assert states == (State.SAFE, State.SAFE) and log.end_cause == "operator"
 
@@ -148,7 +122,7 @@ def test_an_exception_in_the_host_aborts_safe(tmp_path, monkeypatch):
         raise RuntimeError("a bug in the host")
 
     monkeypatch.setattr(Runner, "_monitor", broken_monitor)
-    result, runner, states, log = _runner_run(tmp_path)
+    result, runner, states, log = runner_run(tmp_path)
     assert result.end_cause == EndCause.HOST_ERROR and "a bug in the host" in result.detail
     assert states == (State.SAFE, State.SAFE) and log.end_cause == "host_error"
     assert any(e.kind == "exception" and "RuntimeError" in e.detail for e in log.events())

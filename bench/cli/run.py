@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import functools
 import json
@@ -183,6 +184,9 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
                 sink.close()
         finally:
             recorder.close()
+    if recorder.error is not None and result.end_cause.value != "log_failed":  # it failed as the run ended
+        result = dataclasses.replace(result, end_cause=type(result.end_cause)("log_failed"),
+                                     detail=f"the run log '{path}' could not be written: {recorder.error}")
     try:
         _report(result, as_json)
     except OSError:  # stdout is a terminal that hung up, or a closed pipe: the log holds the result
