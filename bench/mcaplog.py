@@ -1,26 +1,29 @@
-"""Reading a run's MCAP file back, whole or cut short by a killed writer, and recovering the latter.
+"""Reading a run's MCAP file back: whole, cut short by a killed writer, or damaged.
 
 A file whose writer was killed has no summary and ends inside a record; the mcap package's default
-reader recovers nothing from it. Here the file is read as a stream of records (``StreamReader``),
-chunk by chunk, until the first incomplete record: everything before it is kept.
+reader recovers nothing from it. Here the file is walked record by record up to the first incomplete
+one: everything before it is kept, from the header, metadata and attachments written in the first
+second on. CRCs are checked where the file has them (chunks, attachments, the data section, the
+summary): a damaged record is reported as corruption at its byte offset and skipped, and only a file
+that ends inside a record is called truncated. Messages of topics a caller does not keep in memory
+can be streamed to a handler (``bench inspect``) or copied raw (``bench recover``).
 """
 
 from __future__ import annotations
 
-from collections import Counter, defaultdict
-from dataclasses import dataclass, field
-from pathlib import Path
-
-import numpy as np
 import gc
 import mmap
 import operator
 import os
 import struct
+import zlib
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
 
+import numpy as np
 import zstandard
 from mcap.records import Attachment, Channel, Message, Schema
-from mcap.writer import CompressionType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 
 from .errors import BenchError
@@ -36,12 +39,17 @@ class RunLog:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     attachments: dict[str, Attachment] = field(default_factory=dict)
     skipped: Counter = field(default_factory=Counter)
+    streamed: Counter = field(default_factory=Counter)  # topic -> messages handed to a handler, not kept
+    header: tuple[str, str] | None = None  # (profile, library) of the Header record
+    time_range_ns: tuple[int, int] | None = None  # first and last message log time, from the chunks read
     complete: bool = False  # the footer was reached: the writer closed the file
-    error: str = ""  # why reading stopped early, for a cut-short file
+    truncated: bool = False  # the file ends inside a record (a killed writer)
+    error: str = ""  # why reading stopped early
+    corruption: list[str] = field(default_factory=list)  # damaged records, each with its byte offset
 
     @property
     def counts(self) -> Counter:
-        return Counter({topic: len(msgs) for topic, msgs in self.messages.items()}) + self.skipped
+        return Counter({topic: len(msgs) for topic, msgs in self.messages.items()}) + self.skipped + self.streamed
 
     def telemetry(self, topic: str = "/ema/telemetry") -> dict[str, np.ndarray]:
         """Channel-major arrays of a telemetry topic, in sample order."""
@@ -77,16 +85,30 @@ class RunLog:
 
     @property
     def duration_s(self) -> float:
-        times = [t for msgs in self.messages.values() if msgs for t in (msgs[0][0], msgs[-1][0])]
-        return (max(times) - min(times)) / 1e9 if times else 0.0
+        """From the first to the last message of any topic (the chunks' time ranges)."""
+        if self.time_range_ns is None:
+            return 0.0
+        return (self.time_range_ns[1] - self.time_range_ns[0]) / 1e9
 
 
 MAGIC = b"\x89MCAP0\r\n"
+KNOWN_OPCODES = set(range(0x01, 0x10))
+RECORD_NAMES = {0x01: "header", 0x02: "footer", 0x03: "schema", 0x04: "channel", 0x05: "message", 0x06: "chunk",
+                0x09: "attachment", 0x0C: "metadata", 0x0F: "data end"}  # 0x80-0xFF are user records, skipped; anything else is damage
 
 
-def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = None) -> RunLog:
-    """Every complete record of the file; a truncated tail is reported in ``error``, not raised.
-    ``topics``: decode only these (the others are still counted in ``skipped``).
+class _Stop(Exception):
+    """The walk cannot go on (the file ends inside a record, or its record structure is broken)."""
+
+
+def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = None, handlers=None,
+         on_raw=None) -> RunLog:
+    """Every intact record of the file; a truncated tail or a damaged record is reported in the RunLog
+    (``truncated``, ``corruption``, ``error``), not raised.
+    ``topics``: decode and keep only these (the others are still counted in ``skipped``).
+    ``handlers``: topic -> ``handler(log_time, message)`` for topics decoded but not kept (streaming).
+    ``on_raw(log, channel_id, sequence, log_time, publish_time, data)``: every message, decodable or not
+    (``log``: this RunLog as read so far, with the channels and schemas seen).
 
     The file is walked record by record over a memory map: chunks are decompressed and their
     records parsed here; indexes and the summary are skipped (they only repeat what the chunks hold).
@@ -102,61 +124,106 @@ def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = Non
         if size < len(MAGIC) or f.read(len(MAGIC)) != MAGIC:
             raise BenchError(f"'{path}' is not an MCAP file (no MCAP magic at its start)")
         buf = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-    state = _ChunkState(log, DecoderFactory(), topics, keep_raw)
+    state = _ChunkState(log, DecoderFactory(), topics, keep_raw, handlers or {}, on_raw)
     collecting = gc.isenabled()
     gc.disable()  # a million decoded messages: the collector's passes over them would cost more than the read
     try:
         _walk(buf, state, log)
-    except Exception as err:  # a record cut mid-way (a killed writer): keep everything before it
-        log.error = f"{type(err).__name__}: {err}"
+    except _Stop as err:
+        log.error = str(err)
     finally:
         state.finish()
         buf.close()
         if collecting:
             gc.enable()
-    if not log.schemas and not log.messages:
+    if log.header is None:
         raise BenchError(f"'{path}' holds no MCAP records ({log.error or 'empty'}); is it an MCAP file?")
     return log
 
 
 def _walk(buf, state: "_ChunkState", log: RunLog) -> None:
-    off, end = len(MAGIC), len(buf)
+    end = len(buf)
+    finished = end >= 2 * len(MAGIC) and buf[end - len(MAGIC):] == MAGIC  # the writer wrote its closing magic
+    off = len(MAGIC)
     header = _HEADER.unpack_from
     while off < end:
+        start = off
         if off + 9 > end:
-            log.error = f"truncated record header at byte {off}"
-            return
+            _cut(log, finished, f"the file ends inside a record header at byte {off}")
         op, length = header(buf, off)
+        if op not in KNOWN_OPCODES and op < 0x80:
+            log.corruption.append(f"unknown record opcode 0x{op:02X} at byte {start}")
+            raise _Stop(f"corrupt at byte {start}: the record structure is broken")
         body, off = off + 9, off + 9 + length
         if off > end:
-            log.error = f"record 0x{op:02X} at byte {body - 9} is cut short ({end - body} of {length} bytes)"
-            return
-        if op == 0x06:  # Chunk
-            _, _, uncompressed_size, _ = struct.unpack_from("<QQQI", buf, body)
-            compression, pos = _string(buf, body + 28)
-            (n,) = struct.unpack_from("<Q", buf, pos)
-            state.chunk(compression, buf[pos + 8:pos + 8 + n], uncompressed_size)
-        elif op == 0x05:
-            state.records(buf[body - 9:off])
-        elif op == 0x03:
-            state._schema(buf, body)
-        elif op == 0x04:
-            state._channel(buf, body)
-        elif op == 0x0C:  # Metadata
-            name, pos = _string(buf, body)
-            log.metadata[name] = _map(buf, pos)
-        elif op == 0x09:  # Attachment
-            log_time, create_time = struct.unpack_from("<QQ", buf, body)
-            name, pos = _string(buf, body + 16)
-            media_type, pos = _string(buf, pos)
-            (n,) = struct.unpack_from("<Q", buf, pos)
-            log.attachments[name] = Attachment(create_time=create_time, log_time=log_time, name=name,
-                                               media_type=media_type, data=bytes(buf[pos + 8:pos + 8 + n]))
-        elif op == 0x0F:  # DataEnd: the summary that follows repeats what was read
-            pass
-        elif op == 0x02:  # Footer
-            log.complete = True
-            return
+            _cut(log, finished, f"record 0x{op:02X} at byte {start} is cut short ({end - body} of {length} bytes)")
+        try:
+            if _record(buf, op, body, off, start, state, log):
+                return
+        except (struct.error, UnicodeDecodeError, ValueError, zstandard.ZstdError, IndexError) as err:
+            log.corruption.append(f"{RECORD_NAMES.get(op, f'record 0x{op:02X}')} at byte {start}: "
+                                  f"{type(err).__name__}: {err} (skipped)")
+
+
+def _cut(log: RunLog, finished: bool, what: str):
+    if finished:  # a closed file is whole: a record that runs past its end was damaged, not cut
+        log.corruption.append(f"{what}, in a file that was closed")
+        raise _Stop(f"corrupt: {what}")
+    log.truncated = True
+    raise _Stop(f"truncated: {what}")
+
+
+def _record(buf, op: int, body: int, end: int, start: int, state: "_ChunkState", log: RunLog) -> bool:
+    """One top-level record; True at the footer (the end)."""
+    if op == 0x06:  # Chunk: start u64, end u64, uncompressed size u64, uncompressed CRC u32, compression, records
+        t_start, t_end, uncompressed_size, crc = struct.unpack_from("<QQQI", buf, body)
+        compression, pos = _string(buf, body + 28)
+        (n,) = struct.unpack_from("<Q", buf, pos)
+        if pos + 8 + n > end:
+            raise ValueError(f"its records ({n} bytes) run past the record's end")
+        data = state.decompress(compression, buf[pos + 8:pos + 8 + n], uncompressed_size)
+        if crc and zlib.crc32(data) != crc:
+            log.corruption.append(f"chunk at byte {start}: CRC mismatch (its messages are skipped)")
+            return False
+        state.records(data)
+        if log.time_range_ns is not None:
+            t_start, t_end = min(t_start, log.time_range_ns[0]), max(t_end, log.time_range_ns[1])
+        log.time_range_ns = (t_start, t_end)
+    elif op == 0x05:  # a message outside chunks (not written by our recorder; not in the time range)
+        state.records(buf[start:end])
+    elif op == 0x03:
+        state._schema(buf, body)
+    elif op == 0x04:
+        state._channel(buf, body)
+    elif op == 0x01:  # Header: profile, library
+        profile, pos = _string(buf, body)
+        library, _ = _string(buf, pos)
+        log.header = (profile, library)
+    elif op == 0x0C:  # Metadata
+        name, pos = _string(buf, body)
+        log.metadata[name] = _map(buf, pos)
+    elif op == 0x09:  # Attachment: log time, create time, name, media type, data, CRC of all before it
+        log_time, create_time = struct.unpack_from("<QQ", buf, body)
+        name, pos = _string(buf, body + 16)
+        media_type, pos = _string(buf, pos)
+        (n,) = struct.unpack_from("<Q", buf, pos)
+        (crc,) = struct.unpack_from("<I", buf, pos + 8 + n)
+        if crc and zlib.crc32(memoryview(buf)[body:pos + 8 + n]) != crc:
+            log.corruption.append(f"attachment '{name}' at byte {start}: CRC mismatch (skipped)")
+            return False
+        log.attachments[name] = Attachment(create_time=create_time, log_time=log_time, name=name,
+                                           media_type=media_type, data=bytes(buf[pos + 8:pos + 8 + n]))
+    elif op == 0x0F:  # DataEnd: the CRC of everything before it; the summary that follows repeats what was read
+        (crc,) = struct.unpack_from("<I", buf, body)
+        if crc and zlib.crc32(memoryview(buf)[:start]) != crc:
+            log.corruption.append(f"data section (bytes 0 to {start}): CRC mismatch")
+    elif op == 0x02:  # Footer: summary start, summary offset start, CRC of the summary and the footer's fields
+        summary_start, _, crc = struct.unpack_from("<QQI", buf, body)
+        if crc and zlib.crc32(memoryview(buf)[summary_start or start:body + 16]) != crc:
+            log.corruption.append(f"summary (bytes {summary_start or start} to {end}): CRC mismatch")
+        log.complete = True
+        return True
+    return False
 
 
 def _map(buf, pos: int) -> dict[str, str]:
@@ -177,44 +244,48 @@ class _ChunkState:
     """Parses the records inside chunks directly: the mcap package's generic record reader costs
     about 20 µs a message, this loop about 1 µs (a 10-minute run holds 1.2 million messages)."""
 
-    def __init__(self, log: RunLog, factory, topics, keep_raw: bool):
+    def __init__(self, log: RunLog, factory, topics, keep_raw: bool, handlers: dict, on_raw):
         self.log, self.factory, self.topics, self.keep_raw = log, factory, topics, keep_raw
-        self.wanted: dict[int, tuple] = {}  # channel id -> (topic, decode, list) for channels to decode
+        self.handlers, self.on_raw = handlers, on_raw
+        self.wanted: dict[int, tuple] = {}  # channel id -> (topic, decode, deliver) for channels to decode
         self.skipped: dict[int, int] = {}  # channel id -> messages not decoded
         self.zstd = zstandard.ZstdDecompressor()
 
-    def chunk(self, compression: str, data: bytes, uncompressed_size: int) -> None:
+    def decompress(self, compression: str, data, uncompressed_size: int) -> bytes:
         if compression == "zstd":
-            buf = self.zstd.decompress(data, max_output_size=uncompressed_size)
-        elif compression == "":
-            buf = bytes(data)
-        elif compression == "lz4":
+            return self.zstd.decompress(data, max_output_size=uncompressed_size)
+        if compression == "":
+            return bytes(data)
+        if compression == "lz4":
             import lz4.frame
 
-            buf = lz4.frame.decompress(data)
-        else:
-            raise ValueError(f"unknown chunk compression '{compression}'")
-        self.records(buf)
+            return lz4.frame.decompress(data)
+        raise ValueError(f"unknown chunk compression '{compression}'")
 
     def records(self, buf: bytes) -> None:
         wanted, skipped = self.wanted, self.skipped
         header = _HEADER.unpack_from
         unpack_msg = _MESSAGE.unpack_from
-        keep_raw = self.keep_raw
+        keep_raw, on_raw = self.keep_raw, self.on_raw
         off, end = 0, len(buf)
         while off + 9 <= end:
             op, length = header(buf, off)
             body = off + 9
             off = body + length
+            if off > end:
+                raise ValueError(f"a record inside the chunk runs {off - end} bytes past its end")
             if op == 0x05:  # Message: channel u16, sequence u32, log time u64, publish time u64, data
                 channel_id = buf[body] | buf[body + 1] << 8
+                if on_raw is not None:  # every message, whether it can be decoded or not
+                    _, sequence, log_time, publish_time = unpack_msg(buf, body)
+                    on_raw(self.log, channel_id, sequence, log_time, publish_time, buf[body + 22:off])
                 target = wanted.get(channel_id)
                 if target is None:
                     skipped[channel_id] = skipped.get(channel_id, 0) + 1
                     continue
                 _, sequence, log_time, publish_time = unpack_msg(buf, body)
                 data = buf[body + 22:off]
-                target[2].append((log_time, target[1](data)))
+                target[2]((log_time, target[1](data)))
                 if keep_raw:
                     self.log.raw.append(Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
                                                 publish_time=publish_time, data=bytes(data)))
@@ -246,10 +317,22 @@ class _ChunkState:
 
     def register(self, channel: Channel) -> None:
         self.log.channels[channel.id] = channel
-        if self.topics is None or channel.topic in self.topics:
-            decode = self.factory.decoder_for(channel.message_encoding, self.log.schemas.get(channel.schema_id))
-            if decode is not None:
-                self.wanted[channel.id] = (channel.topic, decode, self.log.messages[channel.topic])
+        topic = channel.topic
+        handler = self.handlers.get(topic)
+        if channel.id in self.wanted or (handler is None and self.topics is not None and topic not in self.topics):
+            return  # known already (every chunk repeats its channels), or not wanted
+        decode = self.factory.decoder_for(channel.message_encoding, self.log.schemas.get(channel.schema_id))
+        if decode is None:
+            return
+        if handler is None:
+            deliver = self.log.messages[topic].append
+        else:
+            streamed = self.log.streamed
+
+            def deliver(item, handler=handler, topic=topic):
+                streamed[topic] += 1
+                handler(*item)
+        self.wanted[channel.id] = (topic, decode, deliver)
 
 
 def _string(buf: bytes, pos: int) -> tuple[str, int]:
@@ -276,24 +359,3 @@ def telemetry_columns(path: str | Path, topics: list[str], while_reading=None) -
         out = {t: f.result() for t, f in futures.items()}
     out[None] = extra
     return out
-
-
-def recover(src: str | Path, dst: str | Path) -> RunLog:
-    """Copy every complete record of ``src`` into a new, complete MCAP file ``dst``."""
-    log = read(src, keep_raw=True)
-    with open(dst, "wb") as out:
-        writer = Writer(out, compression=CompressionType.ZSTD)
-        writer.start(profile="ema-bench", library="ema-bench recover")
-        schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in log.schemas.items()}
-        channel_ids = {cid: writer.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), c.metadata)
-                       for cid, c in log.channels.items()}
-        for m in log.raw:
-            writer.add_message(channel_ids[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
-        for name, data in log.metadata.items():
-            writer.add_metadata(name, data)
-        for a in log.attachments.values():
-            writer.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
-        writer.add_metadata("recovery", {"source": str(src), "source_complete": str(log.complete),
-                                         "stopped_at": log.error or "end of file"})
-        writer.finish()
-    return log

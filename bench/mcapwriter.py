@@ -1,9 +1,11 @@
 """The MCAP writing half of the recorder: items in, protobuf messages and MCAP records out.
 
 :class:`McapSink` does the writing; :func:`serve` runs it in the recorder's child process, fed
-batches of items over a pipe. A chunk is closed and flushed to the file at least every
-``FLUSH_S`` seconds. When the pipe ends without a ``close`` (the bench was killed), the sink still
-finishes the file: it is then complete up to the last batch received.
+batches of items over a pipe. A chunk is closed and flushed to the file once it spans
+``FLUSH_DEVICE_S`` of device time (so a kill of everything loses a bounded stretch of the run, in
+real time and as fast as possible alike), and at least every ``FLUSH_S`` of wall time. When the pipe
+ends without a ``close`` (the bench was killed), the sink still finishes the file: it is then
+complete up to the last batch received.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from drivers.transport import Frame
 from .schemas import message_classes
 from .signals import STOP_SIGNALS
 
-FLUSH_S = 0.5
+FLUSH_S = 0.5  # wall time: events and frames reach the disk this often when no telemetry flows
+FLUSH_DEVICE_S = 0.2  # device time spanned by one chunk of telemetry at most
 TOPICS = {"/frames": "RawFrames", "/ema/telemetry": "EmaTelemetry", "/load_sim/telemetry": "LoadTelemetry",
           "/commands": "Command", "/events": "Event", "/metrics": "Metrics"}
 QUIET = {"HOST_HEARTBEAT"}  # sent every 50 ms: raw frames only, not /commands
@@ -72,7 +75,9 @@ class DiskQuota(io.RawIOBase):
 class McapSink:
     def __init__(self, path: Path, library: str, quota_bytes: int | None = None):
         self._file = open(path, "wb") if quota_bytes is None else io.BufferedWriter(DiskQuota(path, quota_bytes))
-        self._writer = Writer(self._file, chunk_size=4 * 2**20, compression=CompressionType.ZSTD)
+        # data CRCs: a flipped byte anywhere before the summary is found (bench/mcaplog.py)
+        self._writer = Writer(self._file, chunk_size=4 * 2**20, compression=CompressionType.ZSTD,
+                              enable_data_crcs=True)
         self._writer.start(profile="ema-bench", library=library)
         self._classes = message_classes()
         self._channels = {}
@@ -82,6 +87,13 @@ class McapSink:
         self._codec = default_codec()
         self.messages_written = 0
         self.frames_written = 0
+        self._chunk_t0_s: float | None = None  # device time of the first sample in the open chunk
+        self._chunk_t1_s = 0.0
+
+    @property
+    def chunk_span_s(self) -> float:
+        """Device time spanned by the telemetry in the chunk not yet flushed."""
+        return 0.0 if self._chunk_t0_s is None else self._chunk_t1_s - self._chunk_t0_s
 
     def write_batch(self, batch: dict) -> None:
         """``batch``: {"frames": {bus: [(id, data, host ns, is_rx)]}, "ema": [row], "load": [row], "other": [item]}."""
@@ -91,6 +103,10 @@ class McapSink:
             t_index, host_index = fields.index("t_s"), fields.index("host_time_ns")
             for row in rows:
                 self._add(topic, cls(**dict(zip(fields, row))), row[host_index], int(round(row[t_index] * 1e9)))
+            if rows:
+                if self._chunk_t0_s is None:
+                    self._chunk_t0_s = rows[0][t_index]
+                self._chunk_t1_s = max(self._chunk_t1_s, rows[-1][t_index])
         for item in batch["other"]:
             self._write(item)
         for bus, frames in batch["frames"].items():
@@ -142,6 +158,7 @@ class McapSink:
 
     def flush(self) -> None:
         self._writer.flush()
+        self._chunk_t0_s = None
 
     def finish(self) -> None:
         try:
@@ -222,7 +239,7 @@ def _loop(sink: McapSink, conn, status: dict, start_cpu: float) -> None:
                 if kind == "close":
                     return
                 conn.send(("synced", status))
-        if time.monotonic() - last_flush >= FLUSH_S:
+        if sink.chunk_span_s >= FLUSH_DEVICE_S or time.monotonic() - last_flush >= FLUSH_S:
             sink.flush()
             last_flush = time.monotonic()
 

@@ -37,7 +37,10 @@ from . import mcapwriter
 from .errors import BenchError
 from .signals import STOP_SIGNALS
 
-BATCH_S = 0.02
+BATCH_S = 0.02  # wall time between batches at most
+BATCH_DEVICE_S = 0.05  # device time in one batch at most: as fast as possible, batches come more often
+MIN_BATCH_S = 0.002
+T_S = EmaSample._fields.index("t_s")
 SYNC_TIMEOUT_S = 30.0
 
 
@@ -168,10 +171,11 @@ class Recorder:
 
     # --- the sender thread
     def _run(self) -> None:
-        while not self._stop.wait(BATCH_S):
+        wait_s = BATCH_S
+        while not self._stop.wait(wait_s):
             try:
                 with self._send_lock:
-                    self._send("batch")
+                    span_s = self._send("batch")
                     if self._conn.poll(0):  # the writer speaks unasked only when it failed
                         self._expect("nothing")
             except OSError:
@@ -179,9 +183,11 @@ class Recorder:
                 return
             except BenchError:
                 return
+            # as fast as possible the device's clock outruns the wall's: batch on device time
+            wait_s = min(BATCH_S, max(MIN_BATCH_S, wait_s * BATCH_DEVICE_S / span_s)) if span_s > 0 else BATCH_S
 
-    def _send(self, kind: str) -> None:
-        """Hand over what is queued (call with ``_send_lock`` held)."""
+    def _send(self, kind: str) -> float:
+        """Hand over what is queued (call with ``_send_lock`` held); returns the device time it spans."""
         # plain tuples: pickling a NamedTuple costs five times as much
         batch = {"other": _take(self._queue), "ema": [tuple(s) for s in _take(self._ema)],
                  "load": [tuple(s) for s in _take(self._load)],
@@ -194,6 +200,8 @@ class Recorder:
                 raise self._fail(f"the sample spool (for the metrics): {mcapwriter.write_error(err)}") from None
         if kind != "batch" or any(batch.values()):
             self._conn.send_bytes(pickle.dumps((kind, batch), protocol=pickle.HIGHEST_PROTOCOL))
+        ema = batch["ema"]
+        return ema[-1][T_S] - ema[0][T_S] if len(ema) > 1 else 0.0
 
     def ema_telemetry(self) -> dict[str, np.ndarray]:
         """Every EMA sample recorded so far, channel-major, in sample order (call :meth:`sync` first)."""

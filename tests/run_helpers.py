@@ -19,7 +19,9 @@ from drivers.link import default_codec
 from profiles import model
 from sim_backend.params import SimParams
 
-ENV = {"RERUN_ANALYTICS": "0"}
+# These runs test signals and logs; a machine loaded by other jobs must not end them first by a
+# telemetry timeout (that monitor has tests of its own).
+ENV = {"RERUN_ANALYTICS": "0", "EMA_BENCH_RUN_TELEMETRY_TIMEOUT_S": "1.0"}
 
 
 def spawn_run(tmp_path, *args, profile="step"):
@@ -31,10 +33,12 @@ def spawn_run(tmp_path, *args, profile="step"):
     )
 
 
-def wait_for_file(tmp_path, timeout_s=60.0, min_bytes=200_000):
-    """The run's log once it holds ``min_bytes`` (well into the run)."""
+def wait_for_file(tmp_path, timeout_s=60.0, min_bytes=200_000, proc=None):
+    """The run's log once it holds ``min_bytes`` (well into the run); fails at once if ``proc`` ended."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"the run ended early, exit {proc.returncode}: {proc.stderr.read()}")
         files = list(tmp_path.glob("*.mcap"))
         if files and files[0].stat().st_size > min_bytes:
             return files[0]

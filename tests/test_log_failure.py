@@ -10,7 +10,7 @@ import subprocess
 import pytest
 from click.testing import CliRunner
 
-from bench import mcaplog
+from bench import mcaplog, mcaprecover
 from bench.cli import cli
 from bench.config import load_config
 from bench.devices import open_devices
@@ -36,7 +36,7 @@ def test_a_full_disk_aborts_the_run_at_once(tmp_path):
     # what reached the disk is read up to the cut, and recovered
     assert not log.complete and log.counts["/ema/telemetry"] > 0
     assert os.path.getsize(tmp_path / "run.mcap") <= QUOTA
-    assert mcaplog.recover(tmp_path / "run.mcap", tmp_path / "fixed.mcap").counts == log.counts
+    assert mcaprecover.recover(tmp_path / "run.mcap", tmp_path / "fixed.mcap").counts == log.counts
 
 
 def test_a_dead_writer_aborts_the_run(tmp_path):

@@ -130,7 +130,7 @@ def test_an_exception_in_the_host_aborts_safe(tmp_path, monkeypatch):
 
 def test_sigterm_aborts_safe_and_closes_the_log(tmp_path):
     proc = spawn_run(tmp_path, "--duration", "20")
-    path = wait_for_file(tmp_path)
+    path = wait_for_file(tmp_path, proc=proc)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 3, err
@@ -141,7 +141,7 @@ def test_sigterm_aborts_safe_and_closes_the_log(tmp_path):
 
 def test_a_killed_bench_and_writer_lose_at_most_a_second(tmp_path):
     proc = spawn_run(tmp_path, "--duration", "20")
-    path = wait_for_file(tmp_path)
+    path = wait_for_file(tmp_path, proc=proc)
     time.sleep(1.5)
     kill_group(proc)
     # what the device had sent by the kill: its sample counter in the last telemetry we logged, plus < 1 s
@@ -164,19 +164,19 @@ def test_a_killed_bench_and_writer_lose_at_most_a_second(tmp_path):
 
 
 def test_killed_file_message_loss_is_bounded_by_the_flush_interval(tmp_path):
-    """Compare the last logged sample with the wall clock of the kill: under 1 s is lost."""
+    """Compare the last logged sample with the wall clock of the kill: in real time at most 0.3 s is lost."""
     proc = spawn_run(tmp_path, "--duration", "20")
-    path = wait_for_file(tmp_path)
+    path = wait_for_file(tmp_path, proc=proc)
     time.sleep(1.0)
     killed_ns = time.time_ns()
     kill_group(proc)
     last = max(t for t, _ in mcaplog.read(path).messages["/ema/telemetry"])
-    assert (killed_ns - last) / 1e9 < 1.0
+    assert (killed_ns - last) / 1e9 < 0.3
 
 
 def test_a_killed_bench_leaves_its_writer_to_finish_the_file(tmp_path):
     proc = spawn_run(tmp_path, "--duration", "20")
-    path = wait_for_file(tmp_path)
+    path = wait_for_file(tmp_path, proc=proc)
     proc.kill()  # the bench alone: its log writer sees the pipe end and completes the file
     proc.wait(timeout=10)
     deadline = time.monotonic() + 10

@@ -18,7 +18,7 @@ CAUSE = {signal.SIGINT: "operator", signal.SIGTERM: "terminated", signal.SIGHUP:
 ], ids=["ctrl-c-group", "sigterm-group", "sighup-group", "sigint-bench-alone"])
 def test_a_stop_signal_ends_the_run_as_an_abort(tmp_path, signum, to_group):
     proc = spawn_run(tmp_path, "--duration", "20")
-    path = wait_for_file(tmp_path)
+    path = wait_for_file(tmp_path, proc=proc)
     (os.killpg if to_group else os.kill)(proc.pid, signum)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 3, err
@@ -34,7 +34,7 @@ def test_a_stop_signal_ends_the_run_as_an_abort(tmp_path, signum, to_group):
 
 def test_a_second_ctrl_c_does_not_cut_the_finishing_short(tmp_path):
     proc = spawn_run(tmp_path, "--duration", "20")
-    path = wait_for_file(tmp_path)
+    path = wait_for_file(tmp_path, proc=proc)
     for _ in range(5):
         os.killpg(proc.pid, signal.SIGINT)
     out, err = proc.communicate(timeout=30)

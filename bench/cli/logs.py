@@ -7,21 +7,49 @@ from pathlib import Path
 
 import click
 
-from .. import mcaplog
+from .. import mcaplog, mcaprecover
 from ..errors import BenchError
 
 
-def _summary(log: mcaplog.RunLog) -> dict:
+class _SampleCounters:
+    """The EMA's sample counters as a bitmap, streamed: gaps are counted without keeping the messages."""
+
+    def __init__(self):
+        self.seen = bytearray()
+        self.samples = 0
+        self.distinct = 0
+        self.highest = -1
+
+    def __call__(self, log_time: int, message) -> None:
+        k = message.sample_counter
+        self.samples += 1
+        byte, bit = k >> 3, 1 << (k & 7)
+        if byte >= len(self.seen):
+            self.seen.extend(bytes(max(byte + 1 - len(self.seen), len(self.seen))))
+        if not self.seen[byte] & bit:
+            self.seen[byte] |= bit
+            self.distinct += 1
+        self.highest = max(self.highest, k)
+
+    @property
+    def gaps(self) -> int:
+        return self.highest + 1 - self.distinct
+
+
+def read_summary(path: str) -> dict:
+    """What ``bench inspect`` prints, read in one streaming pass: memory grows with the events and
+    a bit per sample, not with the messages."""
+    counters = _SampleCounters()
+    log = mcaplog.read(path, topics={"/events"}, handlers={"/ema/telemetry": counters})
     result = log.metadata.get("result", {})
-    ema = log.messages.get("/ema/telemetry", [])
-    counters = [m.sample_counter for _, m in ema]
-    gaps = int(max(counters) + 1 - len(set(counters))) if counters else 0
     return {
-        "file": str(log.path), "complete": log.complete, "stopped_reading_at": log.error or None,
+        "file": str(log.path), "complete": log.complete, "truncated": log.truncated,
+        "stopped_reading_at": log.error or None, "corruption": log.corruption,
         "duration_s": round(log.duration_s, 6), "messages": dict(sorted(log.counts.items())),
         "metadata": log.metadata, "attachments": sorted(log.attachments),
-        "end_cause": log.end_cause, "dropped_samples": int(result["dropped_samples"]) if "dropped_samples" in result else gaps,
-        "telemetry_samples": len(ema),
+        "end_cause": log.end_cause,
+        "dropped_samples": int(result["dropped_samples"]) if "dropped_samples" in result else counters.gaps,
+        "telemetry_samples": counters.samples,
     }
 
 
@@ -33,13 +61,18 @@ def inspect(path: str, as_json: bool) -> None:
 
     Reads a file whose writer was killed, too (everything up to the cut).
     """
-    summary = _summary(mcaplog.read(path))
+    summary = read_summary(path)
     if as_json:
         click.echo(json.dumps(summary))
         return
-    click.echo(f"{summary['file']}: {'complete' if summary['complete'] else 'INCOMPLETE (writer did not finish; bench recover repairs it)'}")
+    state = "complete" if summary["complete"] else "INCOMPLETE (writer did not finish; bench recover repairs it)"
+    if summary["corruption"]:
+        state = f"CORRUPT ({len(summary['corruption'])} damaged record(s) skipped; bench recover copies the rest)"
+    click.echo(f"{summary['file']}: {state}")
     if summary["stopped_reading_at"]:
         click.echo(f"  read up to: {summary['stopped_reading_at']}")
+    for damage in summary["corruption"]:
+        click.echo(f"  corrupt: {damage}")
     click.echo(f"  duration {summary['duration_s']:.3f} s, end cause: {summary['end_cause'] or 'unknown (no end event)'}, "
                f"telemetry samples {summary['telemetry_samples']}, dropped {summary['dropped_samples']}")
     click.echo("  topics:")
@@ -62,7 +95,9 @@ def recover(path: str, output: str | None) -> None:
     dst = Path(output) if output else src.with_suffix(".recovered.mcap")
     if dst.resolve() == src.resolve():
         raise BenchError("the output would overwrite the input; give another path with -o")
-    log = mcaplog.recover(src, dst)
+    log = mcaprecover.recover(src, dst)
     total = sum(log.counts.values())
-    click.echo(f"{dst}: {total} messages recovered from {src} "
-               f"({'it was complete' if log.complete else 'cut at: ' + (log.error or 'end of file')})")
+    how = "it was complete" if log.complete else "cut at: " + (log.error or "end of file")
+    if log.corruption:
+        how += f"; {len(log.corruption)} damaged record(s) skipped: " + "; ".join(log.corruption)
+    click.echo(f"{dst}: {total} messages recovered from {src} ({how})")
