@@ -7,6 +7,7 @@ place where a recorder can tap it. Handlers run on the reader thread and must be
 
 from __future__ import annotations
 
+import collections
 import threading
 import time
 from collections.abc import Sequence
@@ -52,7 +53,9 @@ class Link:
         self.frames_tx = 0
         self.unknown_frames = 0  # IDs not in the catalogue (skipped)
         self.bad_frames = 0  # known IDs whose data did not decode (wrong length)
-        self.handler_errors: list[BaseException] = []
+        # counted by exception type, not kept: a noisy bus must not grow memory without bound
+        self.handler_errors: collections.Counter[type] = collections.Counter()
+        self.last_handler_error: BaseException | None = None
         self.host_state = 0  # HOST_HEARTBEAT.host_state, set by the runner
         self._hb_users = 0
         self._hb_stop = threading.Event()
@@ -185,7 +188,8 @@ class Link:
                     try:
                         handler(values, frame)
                     except Exception as err:  # a broken handler must not kill the reader thread
-                        self.handler_errors.append(err)
+                        self.handler_errors[type(err)] += 1
+                        self.last_handler_error = err
 
     def _on_event(self, event: TransportEvent) -> None:
         for handler in self._event_handlers:

@@ -108,12 +108,34 @@ def test_random_frames_do_not_break_devices_or_clients(kind):
                 t.send(fid, data)
         time.sleep(0.5)
         for device in (w.bench.ema, w.bench.load_sim):
-            assert device.link.handler_errors == []
+            assert not device.link.handler_errors
         for client in (w.ema, w.load):
-            assert all(isinstance(e, DriverError) for e in client.link.handler_errors)
+            assert all(issubclass(kind, DriverError) for kind in client.link.handler_errors)
         # both still answer, and still run
         assert w.ema.connect().device_type.name == "EMA"
         assert w.load.connect().device_type.name == "LOAD_SIM"
         w.ema.wait_for_status(lambda s: s.state in (State.IDLE, State.FAULT, State.SAFE, State.ARMED))
     finally:
         w.close()
+
+
+def test_handler_errors_are_counted_not_kept():
+    from drivers.link import Link
+
+    link = Link(CanTransport("virtual", "handler-errors"))
+    sender = CanTransport("virtual", "handler-errors")
+    try:
+        def broken(values, frame):
+            raise ValueError("broken handler")
+
+        link.subscribe("ABORT", broken)
+        codec = link.codec["ABORT"]
+        for _ in range(2000):
+            sender.send(codec.frame_id, codec.encode((0, 2)))
+        deadline = time.monotonic() + 10
+        while link.handler_errors[ValueError] < 2000 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert link.handler_errors == {ValueError: 2000} and str(link.last_handler_error) == "broken handler"
+    finally:
+        sender.shutdown()
+        link.close()
