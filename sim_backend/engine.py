@@ -191,6 +191,10 @@ class Simulation:
         self.period_index += n_periods
         return log[:, :rows]
 
+    def limit_current(self, i_max_a: float) -> None:
+        """The DSP's current limit (its clamp of i_q*) from the next period on: a watchdog's ramp-down."""
+        self._m = self._m._replace(i_max_a=float(i_max_a))
+
     def set_load(self, kind: int, params: np.ndarray) -> None:
         """Change the load torque from the next period on (a load simulator that stops or faults)."""
         self.load_kind = int(kind)

@@ -25,7 +25,8 @@ from drivers.transport import Frame, Transport
 
 FIRMWARE_VERSION = (1, 0, 0)
 STATUS_PERIOD_S = 0.1
-WATCHDOG_POLL_S = 0.01
+WATCHDOG_POLL_S = 0.01  # armed: the housekeeping thread's check; running, the run loop checks every sample
+WATCHDOG_BACKSTOP_S = 0.1  # running, and the run loop silent this much past the timeout: trip from housekeeping
 NO_DETAIL = 0xFFFF  # CMD_ACK.cmd_detail when the profile, not a parameter, is at fault
 
 
@@ -122,6 +123,11 @@ class VirtualDevice:
     @property
     def watchdog_timeout_s(self) -> float:
         return self.params["watchdog_timeout_s"]
+
+    def watchdog_expired(self, at: float) -> bool:
+        """No host heartbeat for longer than the timeout at monotonic time ``at`` (a sample's time on the
+        device's clock, in real time: the run loop checks each sample against it)."""
+        return at - self.last_heartbeat > self.watchdog_timeout_s
 
     # --- sending
     def _send(self, message: str, values) -> None:
@@ -240,7 +246,8 @@ class VirtualDevice:
         next_status = 0.0
         while not self._closed.wait(WATCHDOG_POLL_S):
             now = time.monotonic()
-            if self.state in (State.ARMED, State.RUNNING) and now - self.last_heartbeat > self.watchdog_timeout_s:
+            if (self.state == State.ARMED and self.watchdog_expired(now)) or (
+                    self.state == State.RUNNING and self.watchdog_expired(now - WATCHDOG_BACKSTOP_S)):
                 self.trip(Fault.WATCHDOG)
             if now >= next_status:
                 next_status = now + STATUS_PERIOD_S

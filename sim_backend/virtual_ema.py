@@ -37,6 +37,7 @@ DEVICE_PARAMS = {  # name: (default, unit, meaning)
 }
 DEVICE_DEFAULTS = {name: spec[0] for name, spec in DEVICE_PARAMS.items()}
 FAST_CHUNK_SAMPLES = 50  # as fast as possible: samples per compiled call (abort latency 50 ms of device time)
+WATCHDOG_RAMP_S = 0.02  # heartbeat timeout while running: i_q*'s limit to zero over this, then power stage off
 
 
 class VirtualEma(VirtualDevice):
@@ -51,6 +52,7 @@ class VirtualEma(VirtualDevice):
         self.realtime = realtime
         self.load_sim = load_sim
         self.samples_sent = 0
+        self.watchdog_trip: tuple[int, float | None] | None = None  # (sample, last heartbeat's device time)
         # Fault injection, for tests of the host's monitors: "mute" silences telemetry (a cut cable),
         # "drop_every" = N leaves frame C out of every Nth sample (a lossy bus).
         self.inject: dict[str, object] = {"mute": False, "drop_every": 0}
@@ -136,6 +138,16 @@ class VirtualEma(VirtualDevice):
         counter = 0
         t0 = time.monotonic()
         while counter < total and not self._halt.is_set():
+            # the device's clock: in real time sample k is due at t0 + k T, however late this thread runs
+            now = t0 + counter * period_s if self.realtime else time.monotonic()
+            if self.watchdog_expired(now):  # first: the load simulator's trip would abort the EMA on a shared bus
+                self._watchdog_stop(sim, counter, d_codec, t0, period_s)
+                return
+            if load is not None and self.load_sim.watchdog_expired(now):
+                self.load_sim.trip(Fault.WATCHDOG)
+            if load is not None and self.load_sim.state != State.RUNNING:  # its torque off from this sample
+                sim.set_load(0, np.zeros(waveforms.MAX_PARAMS))
+                load = None
             n = min(chunk, total - counter)
             log = sim.advance(n * sim.log_every)
             rows = log.T.tolist()
@@ -149,13 +161,41 @@ class VirtualEma(VirtualDevice):
                 self.trip(fault)
                 return
             if self.realtime:
-                delay = t0 + counter * period_s - time.monotonic()
-                if delay > 0:
-                    self._halt.wait(delay)
+                self._pace(t0 + counter * period_s)
         with self._lock:
             if self.state == State.RUNNING and not self._halt.is_set():
                 self.set_state(State.STOPPING)
                 self.set_state(State.SAFE, StopCause.COMPLETE)
+
+    def _pace(self, due: float) -> None:
+        delay = due - time.monotonic()
+        if delay > 0:
+            self._halt.wait(delay)
+
+    def _watchdog_stop(self, sim: Simulation, counter: int, d_codec, t0: float, period_s: float) -> None:
+        """The host went quiet: stopping, i_q*'s limit ramped to zero over WATCHDOG_RAMP_S (telemetry on),
+        then the power stage off and fault watchdog latched (docs/protocol.md, "Watchdog")."""
+        with self._lock:
+            if self.state != State.RUNNING or self._halt.is_set():
+                return
+            self.set_state(State.STOPPING)
+        self.watchdog_trip = (counter, (self.last_heartbeat - t0) if self.realtime else None)
+        if self.load_sim is not None and self.load_sim.state == State.RUNNING:
+            self.load_sim.trip(Fault.WATCHDOG)
+        sim.set_load(0, np.zeros(waveforms.MAX_PARAMS))
+        steps = max(int(round(WATCHDOG_RAMP_S / period_s)), 1)
+        i_max = sim.dsp_params.i_max_a
+        for j in range(steps):
+            if self._halt.is_set():
+                break
+            sim.limit_current(i_max * (steps - 1 - j) / steps)  # the last ramp sample runs at zero current
+            rows = sim.advance(sim.log_every).T.tolist()
+            self._send_telemetry(rows, counter, d_codec, float("inf"), float("inf"))
+            counter += 1
+            self.samples_sent = counter
+            if self.realtime:
+                self._pace(t0 + counter * period_s)
+        self.trip(Fault.WATCHDOG)
 
     def _send_telemetry(self, rows: list, counter: int, d_codec, trip_a: float, travel: float) -> Fault | None:
         a, b, c = self._tlm[0].encode, self._tlm[1].encode, self._tlm[2].encode
