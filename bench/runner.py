@@ -139,6 +139,7 @@ class Runner:
         self.ema_samples = 0
         self.load_samples = 0
         self.readback: dict[str, float] = {}
+        self._collecting = False  # the garbage collector was on before the run (it is off while running)
         self.expected = 0  # samples the profile should yield, known once the telemetry rate is read back
         limits = config.limits
         self._travel, self._current, self._torque = limits.travel_rad, limits.current_a, limits.load_torque_nm
@@ -223,6 +224,8 @@ class Runner:
             cause, detail = EndCause.HOST_ERROR, f"{type(err).__name__}: {err}"
             self._event("host", "exception", traceback.format_exc())
         gc.unfreeze()
+        if self._collecting:
+            gc.enable()
         result = self._finish(cause, detail, profile, controller, self.expected, t0, self.readback)
         if reraise is not None:
             raise reraise
@@ -251,9 +254,12 @@ class Runner:
         d.ema.arm(token)
         d.load.arm(token)
         self._set_state(RunState.ARMED)
-        # Full garbage-collector passes over everything set up so far took 40-70 ms here, long
-        # enough to look like a telemetry timeout: freeze those objects out of its sight.
+        # Full garbage-collector passes took 40-100 ms here, every thread stopped meanwhile: long enough
+        # for a telemetry timeout or a late heartbeat. Freeze what is set up, and collect no cycles
+        # while running (the run's objects are freed by reference counting); collected after the run.
         gc.freeze()
+        self._collecting = gc.isenabled()
+        gc.disable()
         self._last_sample = time.monotonic() + START_GRACE_S
         self._set_state(RunState.RUNNING)
         start_all([d.ema, d.load], token)
@@ -266,7 +272,7 @@ class Runner:
                 "device_type": ident.device_type.name.lower(), "protocol": "%d.%d" % ident.protocol,
                 "serial_number": f"0x{ident.serial_number:08X}", "hw_revision": ident.hw_revision,
                 "firmware": client.status.firmware_version, "boot_counter": client.status.boot_counter,
-                "link": client.link.name,
+                "link": client.link.name, "heartbeat_scheduling": client.link.heartbeat_priority,
             })
         self._set_state(RunState.CONNECTED)
 

@@ -8,6 +8,7 @@ place where a recorder can tap it. Handlers run on the reader thread and must be
 from __future__ import annotations
 
 import collections
+import os
 import threading
 import time
 from collections.abc import Sequence
@@ -22,6 +23,18 @@ FrameHandler = Callable[[tuple, Frame], None]  # (decoded values, raw frame)
 RawTap = Callable[[Frame], None]  # every frame, rx and tx (``frame.is_rx`` tells which)
 
 _CODEC: Codec | None = None
+HEARTBEAT_RT_PRIORITY = 11  # SCHED_RR, one above the run's threads (bench/priority.py): the beat comes first
+
+
+def _raise_priority(priority: int | None) -> str:
+    """The calling thread to SCHED_RR ``priority`` if allowed; returns what it got, in words."""
+    if priority is None or not hasattr(os, "sched_setscheduler"):
+        return "normal"
+    try:
+        os.sched_setscheduler(threading.get_native_id(), os.SCHED_RR, os.sched_param(priority))
+    except OSError as err:
+        return f"normal ({err.strerror})"
+    return f"SCHED_RR {priority}"
 
 
 def default_codec() -> Codec:
@@ -60,6 +73,7 @@ class Link:
         self._hb_users = 0
         self._hb_stop = threading.Event()
         self._hb_thread: threading.Thread | None = None
+        self.heartbeat_priority = ""  # what the heartbeat thread's scheduling became ("SCHED_RR 11", "normal (...)")
         transport.on_event = self._on_event
 
     @property
@@ -137,6 +151,7 @@ class Link:
             thread.join(timeout=1.0)
 
     def _beat(self, period_s: float) -> None:
+        self.heartbeat_priority = _raise_priority(HEARTBEAT_RT_PRIORITY)
         counter = 0
         failing = False
         while not self._hb_stop.wait(period_s):

@@ -180,8 +180,8 @@ class VirtualEma(VirtualDevice):
                 return
             self.set_state(State.STOPPING)
         self.watchdog_trip = (counter, (self.last_heartbeat - t0) if self.realtime else None)
-        if self.load_sim is not None and self.load_sim.state == State.RUNNING:
-            self.load_sim.trip(Fault.WATCHDOG)
+        if self.load_sim is not None:  # the flap's drive is stopping: the load comes off with it
+            self.load_sim.stop(StopCause.ABORT)
         sim.set_load(0, np.zeros(waveforms.MAX_PARAMS))
         steps = max(int(round(WATCHDOG_RAMP_S / period_s)), 1)
         i_max = sim.dsp_params.i_max_a

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import functools
@@ -21,6 +22,7 @@ from profiles.model import CONTROLLERS
 from sim_backend.params import SimParams, parse_assignments
 
 from ..config import BenchConfig, load_config
+from .. import priority
 from ..errors import BenchError
 from ..signals import Interrupted, StopSignals
 from . import EXIT_ABORTED, EXIT_FAILED, EXIT_PASSED
@@ -153,12 +155,20 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
 
     rerun_mode, rerun_target = parse_mode(rerun_spec)
     path = run_path(config, prof.name, controller)
-    with signals.deferred():  # a fork and a handshake: not to be cut in two
-        recorder = Recorder(path, library=f"ema-bench {software_version()}")
+    # paced to the wall clock: real-time scheduling for every thread of the run, from the log writer on
+    scheduled = contextlib.ExitStack()
+    scheduling = scheduled.enter_context(priority.realtime(config["backend.realtime"] or not config.simulation))
+    try:
+        with signals.deferred():  # a fork and a handshake: not to be cut in two
+            recorder = Recorder(path, library=f"ema-bench {software_version()}")
+    except BaseException:
+        scheduled.close()
+        raise
     devices = None
     sinks = []
     try:
         _describe_run(recorder, config, prof, controller)
+        recorder.metadata("host", {"scheduling": scheduling})
         if rerun_mode != "off":
             sinks.append(_rerun_sink(rerun_mode, rerun_target, controller, params, f"{prof.name} · {controller}"))
         devices = open_devices(config, rig=params if config.simulation else None)
@@ -184,6 +194,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
                 sink.close()
         finally:
             recorder.close()
+            scheduled.close()
     if recorder.error is not None and result.end_cause.value != "log_failed":  # it failed as the run ended
         result = dataclasses.replace(result, end_cause=type(result.end_cause)("log_failed"),
                                      detail=f"the run log '{path}' could not be written: {recorder.error}")
