@@ -18,6 +18,7 @@ from drivers.serial_transport import SerialTransport
 from sim_backend.params import SimParams
 
 from .config import PTY, BenchConfig
+from .errors import BenchError
 
 HOST_QUEUE_FRAMES = 20_000  # the host's receive queue on the in-process bus: back-pressure, bounded memory
 
@@ -42,14 +43,18 @@ class Devices:
             pty.close()
 
 
-def open_devices(config: BenchConfig, rig: SimParams | None = None, timeout_s: float = 1.0) -> Devices:
-    """Open the transports (and, for the simulation backend, start the virtual devices on them)."""
+def open_devices(config: BenchConfig, rig: SimParams | None = None, timeout_s: float = 1.0,
+                 faults=None) -> Devices:
+    """Open the transports (and, for the simulation backend, start the virtual devices on them).
+    ``faults``: a fault plan (sim_backend/faults.py) the virtual devices carry out; simulation only."""
+    if faults is not None and not config.simulation:
+        raise BenchError("--inject is for the simulation backend only: faults are not injected into real devices")
     specs = {"ema": config.transport("ema"), "load_sim": config.transport("load_sim")}
     shared = specs["ema"].same_medium(specs["load_sim"])
     opened: list = []
     try:
         if config.simulation:
-            return _simulation(config, specs, shared, rig, timeout_s, opened)
+            return _simulation(config, specs, shared, rig, timeout_s, opened, faults)
         ema_link = Link(open_transport(specs["ema"]))
         opened.append(ema_link)
         load_link = ema_link if shared else Link(open_transport(specs["load_sim"]))
@@ -62,7 +67,7 @@ def open_devices(config: BenchConfig, rig: SimParams | None = None, timeout_s: f
         raise
 
 
-def _simulation(config, specs, shared, rig, timeout_s, opened) -> Devices:
+def _simulation(config, specs, shared, rig, timeout_s, opened, faults=None) -> Devices:
     from sim_backend.virtual_bench import VirtualBench
 
     ptys: list[PtyPort] = []
@@ -81,7 +86,7 @@ def _simulation(config, specs, shared, rig, timeout_s, opened) -> Devices:
             host_side[name] = SerialTransport(pty.slave_path, baudrate=spec.baudrate)
         opened += [device_side[name], host_side[name]]
     virtual = VirtualBench(device_side["ema"], device_side.get("load_sim"), rig,
-                           realtime=config["backend.realtime"])
+                           realtime=config["backend.realtime"], faults=faults)
     links = {name: Link(t) for name, t in host_side.items()}
     load_link = links["ema"] if shared else links["load_sim"]
     return Devices(EmaClient(links["ema"], timeout_s=timeout_s), LoadSimClient(load_link, timeout_s=timeout_s),

@@ -73,7 +73,10 @@ class DiskQuota(io.RawIOBase):
 
 
 class McapSink:
-    def __init__(self, path: Path, library: str, quota_bytes: int | None = None):
+    def __init__(self, path: Path, library: str, quota_bytes: int | None = None, full_at_s: float | None = None):
+        """``quota_bytes``, ``full_at_s``: the disk fills after that many bytes, or at that device time
+        (fault injection: a plan's ``disk_full``)."""
+        self._full_at_s = full_at_s
         self._file = open(path, "wb") if quota_bytes is None else io.BufferedWriter(DiskQuota(path, quota_bytes))
         # data CRCs: a flipped byte anywhere before the summary is found (bench/mcaplog.py)
         self._writer = Writer(self._file, chunk_size=4 * 2**20, compression=CompressionType.ZSTD,
@@ -97,6 +100,8 @@ class McapSink:
 
     def write_batch(self, batch: dict) -> None:
         """``batch``: {"frames": {bus: [(id, data, host ns, is_rx)]}, "ema": [row], "load": [row], "other": [item]}."""
+        if self._full_at_s is not None and batch["ema"] and batch["ema"][-1][EMA_FIELDS.index("t_s")] >= self._full_at_s:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         for topic, name, fields, rows in (("/ema/telemetry", "EmaTelemetry", EMA_FIELDS, batch["ema"]),
                                           ("/load_sim/telemetry", "LoadTelemetry", LOAD_FIELDS, batch["load"])):
             cls = self._classes[name]
@@ -174,7 +179,8 @@ class McapSink:
             pass
 
 
-def serve(path: str, library: str, conn, parent_end=None, quota_bytes: int | None = None) -> None:
+def serve(path: str, library: str, conn, parent_end=None, quota_bytes: int | None = None,
+          full_at_s: float | None = None) -> None:
     """The child process: batches from ``conn`` until ``close`` or the end of the pipe.
 
     It ignores SIGINT, SIGTERM and SIGHUP (blocked by the parent across the fork): the bench closes
@@ -192,7 +198,7 @@ def serve(path: str, library: str, conn, parent_end=None, quota_bytes: int | Non
     sink = None
     final = "closed"
     try:
-        sink = McapSink(Path(path), library, quota_bytes)
+        sink = McapSink(Path(path), library, quota_bytes, full_at_s)
         sink.flush()  # the header on disk before anything moves: a log that cannot be written stops the run
         conn.send(("ready", status))
         _loop(sink, conn, status, start_cpu)

@@ -45,8 +45,10 @@ SYNC_TIMEOUT_S = 30.0
 
 
 class Recorder:
-    def __init__(self, path: str | Path, *, library: str = "ema-bench", quota_bytes: int | None = None):
-        """``quota_bytes``: the log file takes no more than this, then fails as a full disk (fault injection)."""
+    def __init__(self, path: str | Path, *, library: str = "ema-bench", quota_bytes: int | None = None,
+                 full_at_s: float | None = None):
+        """``quota_bytes``, ``full_at_s``: the log's disk fills after that many bytes, or at that device
+        time, and writes fail as on a full disk (fault injection)."""
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -58,8 +60,8 @@ class Recorder:
         # fork: the child needs no imports of its own and starts at once; it touches no thread of ours
         ctx = multiprocessing.get_context("fork")
         self._conn, child_conn = ctx.Pipe()
-        self._process = ctx.Process(target=mcapwriter.serve, args=(str(self.path), library, child_conn, self._conn, quota_bytes),
-                                    name="ema-bench recorder", daemon=True)
+        self._process = ctx.Process(target=mcapwriter.serve, name="ema-bench recorder", daemon=True,
+                                    args=(str(self.path), library, child_conn, self._conn, quota_bytes, full_at_s))
         # The writer ignores the stop signals (a Ctrl-C reaches the whole process group): the bench
         # closes the log. Blocked across the fork, so that none reaches the child before it ignores them.
         mask = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)

@@ -56,6 +56,7 @@ class EndCause(str, enum.Enum):
     TERMINATED = "terminated"  # SIGTERM, SIGHUP
     HOST_ERROR = "host_error"  # an exception in the host
     LOG_FAILED = "log_failed"  # the run log could not be written (no space, an I/O error, the writer gone)
+    LINK_LOST = "link_lost"  # a transport failed under the run (a port gone, a bus off)
     REFUSED = "refused"  # the envelope check refused the profile: nothing moved
 
 
@@ -64,10 +65,12 @@ ABORT_REASON = {
     EndCause.TELEMETRY_TIMEOUT: AbortReason.TELEMETRY_TIMEOUT, EndCause.DEVICE_FAULT: AbortReason.DEVICE_FAULT,
     EndCause.DROPPED_SAMPLES: AbortReason.DROPPED_SAMPLES, EndCause.OPERATOR: AbortReason.OPERATOR,
     EndCause.TERMINATED: AbortReason.OPERATOR, EndCause.HOST_ERROR: AbortReason.HOST_ERROR,
-    EndCause.LOG_FAILED: AbortReason.HOST_ERROR,
+    EndCause.LOG_FAILED: AbortReason.HOST_ERROR, EndCause.LINK_LOST: AbortReason.HOST_ERROR,
     EndCause.REFUSED: AbortReason.UNSPECIFIED,
 }
 SAFE_WAIT_S = 2.0
+LINK_FAILURES = {"io_error", "bus_off"}  # transport events that end a run at once
+ERROR_FRAME_BUDGET = 10  # error frames in a run beyond this: the bus is not fit to run on
 START_GRACE_S = 0.5  # the first sample may take this long after START (a device loading its kernel)
 
 
@@ -136,6 +139,9 @@ class Runner:
         self._flag = threading.Event()
         self._cause: tuple[EndCause, str] | None = None
         self._last_sample = 0.0
+        self._last_load_sample = 0.0
+        self._error_frames = 0
+        self._boot: dict[str, int] = {}  # boot counter of each device at connect: a change is a reset
         self.ema_samples = 0
         self.load_samples = 0
         self.readback: dict[str, float] = {}
@@ -172,6 +178,7 @@ class Runner:
         for sink in self.sinks:
             sink.on_load(s)
         self.load_samples += 1
+        self._last_load_sample = time.monotonic()
         if abs(s.torque_meas_nm) > self._torque:
             self._stop_for(EndCause.SOFT_LIMIT, f"|load torque| = {abs(s.torque_meas_nm):.4g} N·m > load_torque_nm"
                            f" {self._torque:g} at t = {s.t_s:.3f} s")
@@ -179,8 +186,17 @@ class Runner:
     def _device_event(self, source: str):
         def handler(event) -> None:
             self._event(source, event.kind, event.detail)
-            if event.kind == "fault" and self.state in (RunState.ARMED, RunState.RUNNING):
+            if self.state not in (RunState.ARMED, RunState.RUNNING):
+                return
+            if event.kind == "fault":
                 self._stop_for(EndCause.DEVICE_FAULT, f"{source} fault: {event.detail}")
+            elif event.kind == "transport" and event.detail.split(":")[0] in LINK_FAILURES:
+                self._stop_for(EndCause.LINK_LOST, f"{source} link: {event.detail}")
+            elif event.kind == "transport" and event.detail.startswith("error_frame"):
+                self._error_frames += 1
+                if self._error_frames > ERROR_FRAME_BUDGET:
+                    self._stop_for(EndCause.LINK_LOST, f"{self._error_frames} error frames on the {source} bus"
+                                                       f" (budget {ERROR_FRAME_BUDGET})")
         return handler
 
     def _event(self, source: str, kind: str, detail: str = "", state: str = "") -> None:
@@ -260,7 +276,7 @@ class Runner:
         gc.freeze()
         self._collecting = gc.isenabled()
         gc.disable()
-        self._last_sample = time.monotonic() + START_GRACE_S
+        self._last_sample = self._last_load_sample = time.monotonic() + START_GRACE_S
         self._set_state(RunState.RUNNING)
         start_all([d.ema, d.load], token)
 
@@ -268,6 +284,7 @@ class Runner:
         d = self.devices
         for label, client in (("ema", d.ema), ("load_sim", d.load)):
             ident = client.connect()
+            self._boot[label] = client.status.boot_counter
             self.recorder.metadata(f"{label}_identity", {
                 "device_type": ident.device_type.name.lower(), "protocol": "%d.%d" % ident.protocol,
                 "serial_number": f"0x{ident.serial_number:08X}", "hw_revision": ident.hw_revision,
@@ -303,19 +320,32 @@ class Runner:
                 return EndCause.DEVICE_FAULT, f"ema fault: {ema_status.fault.name.lower()}"
             if d.load.status.state == State.FAULT:
                 return EndCause.DEVICE_FAULT, f"load_sim fault: {d.load.status.fault.name.lower()}"
+            for label, status in (("ema", ema_status), ("load_sim", d.load.status)):
+                if status.boot_counter != self._boot.get(label, status.boot_counter):
+                    return EndCause.DEVICE_FAULT, (f"{label} reset under the run (boot counter"
+                                                   f" {self._boot[label]} -> {status.boot_counter})")
             if d.ema.dropped_samples + d.load.dropped_samples > budget:
                 return EndCause.DROPPED_SAMPLES, (f"{d.ema.dropped_samples} EMA and {d.load.dropped_samples} load"
                                                   f" samples dropped, budget {budget}")
             done = ema_status.state == State.SAFE
             if done and ema_status.stop_cause == StopCause.COMPLETE:
                 ended_at = ended_at or now
-                if (self.ema_samples >= expected and self.load_samples >= expected) or now - ended_at > timeout:
+                if self.ema_samples >= expected and self.load_samples >= expected:
+                    return EndCause.COMPLETE, f"{expected} samples"
+                if now - ended_at > timeout:  # what has not come by now was lost on the way
+                    missing_ema, missing_load = expected - self.ema_samples, max(expected - self.load_samples, 0)
+                    if missing_ema + missing_load > budget:
+                        return EndCause.DROPPED_SAMPLES, (f"the profile ended with {missing_ema} EMA and {missing_load}"
+                                                          f" load samples missing, budget {budget}")
                     return EndCause.COMPLETE, f"{expected} samples"
                 continue
             if done:
                 return EndCause.DEVICE_FAULT, f"ema stopped by itself: {ema_status.stop_cause.name.lower()}"
             if now - self._last_sample > timeout:
                 return EndCause.TELEMETRY_TIMEOUT, f"no telemetry for {now - self._last_sample:.3f} s (limit {timeout:g} s)"
+            if d.load.status.state == State.RUNNING and now - self._last_load_sample > timeout:
+                return EndCause.TELEMETRY_TIMEOUT, (f"no load_sim telemetry for {now - self._last_load_sample:.3f} s"
+                                                    f" (limit {timeout:g} s)")
 
     def _finish(self, cause: EndCause, detail: str, profile: Profile, controller: str, expected: int,
                 t0: float, readback: dict) -> RunResult:

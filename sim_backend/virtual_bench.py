@@ -9,6 +9,7 @@ from __future__ import annotations
 from drivers.link import Link
 from drivers.transport import Transport
 
+from .faults import FaultPlan
 from .params import SimParams
 from .virtual_ema import VirtualEma
 from .virtual_loadsim import VirtualLoadSim
@@ -16,12 +17,13 @@ from .virtual_loadsim import VirtualLoadSim
 
 class VirtualBench:
     def __init__(self, ema_transport: Transport, load_transport: Transport | None = None,
-                 rig: SimParams | None = None, *, realtime: bool = False):
+                 rig: SimParams | None = None, *, realtime: bool = False, faults: FaultPlan | None = None):
+        """``faults``: a plan the EMA's clock carries out (sim_backend/faults.py)."""
         self.links = [Link(ema_transport, local_echo=load_transport is None)]
         if load_transport is not None:
             self.links.append(Link(load_transport))
         self.load_sim = VirtualLoadSim(self.links[-1])
-        self.ema = VirtualEma(self.links[0], rig, realtime=realtime, load_sim=self.load_sim)
+        self.ema = VirtualEma(self.links[0], rig, realtime=realtime, load_sim=self.load_sim, faults=faults)
 
     def close(self) -> None:
         """Stop both devices and close their transports; twice is harmless."""

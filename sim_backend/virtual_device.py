@@ -64,6 +64,7 @@ class VirtualDevice:
         self.run_token: int | None = None
         self.last_heartbeat = time.monotonic()
         self.tx_errors = 0
+        self.off_bus = False  # a planned fault (bus_off): the node neither sends nor hears
         self._lock = threading.RLock()
         self._closed = threading.Event()
         self._m = lambda suffix: catalogue.message_name(self.NODE, suffix)
@@ -72,6 +73,7 @@ class VirtualDevice:
             (self._m("PARAM_READ"), self._on_param_read), (self._m("PROFILE_SET"), self._on_profile_set),
             ("START", self._on_start), ("ABORT", self._on_abort), ("HOST_HEARTBEAT", self._on_heartbeat),
         ]
+        self._subscriptions = [(message, self._unless_off_bus(handler)) for message, handler in self._subscriptions]
         for message, handler in self._subscriptions:
             self.link.subscribe(message, handler)
         self._housekeeping = threading.Thread(target=self._keep_house, name=f"{type(self).__name__} housekeeping",
@@ -131,6 +133,8 @@ class VirtualDevice:
 
     # --- sending
     def _send(self, message: str, values) -> None:
+        if self.off_bus:
+            return
         try:
             self.link.send(message, values)
         except TransportError:
@@ -238,8 +242,22 @@ class VirtualDevice:
     def _on_abort(self, values: tuple, frame: Frame) -> None:
         self.stop(StopCause.ABORT)
 
+    def _unless_off_bus(self, handler):
+        def receive(values: tuple, frame: Frame) -> None:
+            if not self.off_bus:  # a node off the bus hears nothing
+                handler(values, frame)
+        return receive
+
     def _on_heartbeat(self, values: tuple, frame: Frame) -> None:
         self.last_heartbeat = time.monotonic()
+
+    def reset(self) -> None:
+        """A reboot (a planned fault): stop at once, forget the run, come back idle with the boot counter + 1."""
+        with self._lock:
+            self.halt()
+            self.run_token = None
+            self.boot_counter += 1
+            self.set_state(State.IDLE, StopCause.NONE, Fault.NONE)
 
     # --- housekeeping: periodic status, heartbeat watchdog
     def _keep_house(self) -> None:

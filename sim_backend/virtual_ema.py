@@ -25,6 +25,7 @@ from profiles.model import CONTROLLERS
 
 from .engine import COL, Scenario, Simulation
 from .errors import ParameterError
+from .faults import CorruptingPort, FaultPlan, Injector
 from .params import SimParams
 from .virtual_device import NO_DETAIL, ConfigError, VirtualDevice
 
@@ -47,8 +48,12 @@ class VirtualEma(VirtualDevice):
                                 *catalogue.PROFILE_PARAM_FIELDS})
 
     def __init__(self, link: Link | Transport, rig: SimParams | None = None, *, realtime: bool = False,
-                 load_sim=None, serial_number: int = 0xE0A0001, **kwargs):
+                 load_sim=None, serial_number: int = 0xE0A0001, faults: FaultPlan | None = None, **kwargs):
+        """``faults``: a plan (sim_backend/faults.py) carried out on this device's clock, run after run."""
         self.rig = rig or SimParams()  # the simulated hardware (plant, sensors, inverter)
+        self.fault_plan = faults
+        self.injector = Injector(None)
+        self._t_s = 0.0  # device time of the sample being simulated
         self.realtime = realtime
         self.load_sim = load_sim
         self.samples_sent = 0
@@ -104,6 +109,7 @@ class VirtualEma(VirtualDevice):
     # --- running
     def begin(self) -> None:
         self._halt.clear()
+        self.injector = Injector(self.fault_plan)
         self._runner = threading.Thread(target=self._run, args=(self.run_token,), name="VirtualEma run", daemon=True)
         self._runner.start()
 
@@ -138,6 +144,14 @@ class VirtualEma(VirtualDevice):
         counter = 0
         t0 = time.monotonic()
         while counter < total and not self._halt.is_set():
+            self._t_s = counter * period_s
+            for planned in self.injector.due(self._t_s):
+                if self._inject(planned, sim) == "stop":
+                    return
+            if self.injector.runaway is not None:
+                since_s, rate = self.injector.runaway
+                if load is not None:
+                    sim.set_load(1, np.array([rate * (self._t_s - since_s)] + [0.0] * (waveforms.MAX_PARAMS - 1)))
             # the device's clock: in real time sample k is due at t0 + k T, however late this thread runs
             now = t0 + counter * period_s if self.realtime else time.monotonic()
             if self.watchdog_expired(now):  # first: the load simulator's trip would abort the EMA on a shared bus
@@ -166,6 +180,36 @@ class VirtualEma(VirtualDevice):
             if self.state == State.RUNNING and not self._halt.is_set():
                 self.set_state(State.STOPPING)
                 self.set_state(State.SAFE, StopCause.COMPLETE)
+
+    def _inject(self, planned, sim: Simulation) -> str | None:
+        """Carry out a planned fault now (docs/RELIABILITY.md); "stop" ends the run loop."""
+        kind, args, inj = planned.kind, planned.args, self.injector
+        device = self if args.get("device", "ema") == "ema" else self.load_sim
+        if kind == "drop_telemetry":
+            inj.drop_samples += args["samples"]
+        elif kind == "stall_telemetry":
+            inj.mute_until_s = self._t_s + args["duration_s"]
+        elif kind == "corrupt_serial":
+            until_s = self._t_s + args["duration_s"]
+            transport = self.link.transport
+            transport.port = CorruptingPort(transport.port, args["rate"], lambda: self._t_s < until_s)
+        elif kind == "can_error_frames":
+            self.load_sim.send_error_frames(args["count"])
+        elif kind == "bus_off":
+            self.load_sim.off_bus = True
+        elif kind == "device_reset":
+            device.reset()
+            if device is self:
+                return "stop"
+        elif kind == "device_fault":
+            device.trip(Fault[args["code"].upper()])
+            if device is self:
+                return "stop"
+        elif kind == "torque_runaway":
+            inj.runaway = (self._t_s, args["rate_nm_per_s"])
+        elif kind == "serial_vanish":
+            self.link.transport.port.close()
+        return None
 
     def _pace(self, due: float) -> None:
         delay = due - time.monotonic()
@@ -207,14 +251,18 @@ class VirtualEma(VirtualDevice):
         frames = []
         fault = None
         drop_every = int(self.inject["drop_every"])
+        inj, t_col = self.injector, COL["t_s"]
         for j, r in enumerate(rows):
             k = counter + j
-            seq = k & 0xFF
-            frames.append((ia, a((k & 0xFFFF, r[th_s], r[th_ref]))))
-            frames.append((ib, b((seq, r[th], r[om], r[om_s]))))
-            if not (drop_every and k % drop_every == drop_every - 1):
-                frames.append((ic, c((seq, r[iq], r[iq_ref], r[i_d], int(r[vsat]), int(r[isat])))))
-            frames.append((idd, d((seq, r[uq], r[ud], r[ca], r[cb]))))
+            if inj.drop_samples > 0 or inj.muted(r[t_col]):  # planned faults: whole samples left out
+                inj.drop_samples = max(inj.drop_samples - 1, 0)
+            else:
+                seq = k & 0xFF
+                frames.append((ia, a((k & 0xFFFF, r[th_s], r[th_ref]))))
+                frames.append((ib, b((seq, r[th], r[om], r[om_s]))))
+                if not (drop_every and k % drop_every == drop_every - 1):
+                    frames.append((ic, c((seq, r[iq], r[iq_ref], r[i_d], int(r[vsat]), int(r[isat])))))
+                frames.append((idd, d((seq, r[uq], r[ud], r[ca], r[cb]))))
             if abs(r[iq]) > trip_a:
                 fault = Fault.OVERCURRENT
             elif abs(r[th_s]) > travel:

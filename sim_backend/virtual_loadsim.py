@@ -8,6 +8,7 @@ as its own telemetry and checks against its torque limit.
 
 from __future__ import annotations
 
+import can
 import numpy as np
 
 from drivers import catalogue
@@ -71,10 +72,22 @@ class VirtualLoadSim(VirtualDevice):
             self._total = int(round(self.profile[ProfileField.DURATION_S] * self.params["telemetry_hz"]))
             return self._schedule()
 
+    def send_error_frames(self, count: int) -> None:
+        """Error frames on this device's CAN bus (a planned fault: a disturbed bus)."""
+        bus = getattr(self.link.transport, "bus", None)
+        if bus is None:
+            return
+        for _ in range(count):
+            bus.send(can.Message(arbitration_id=0x20000080, is_error_frame=True, is_extended_id=True,
+                                 data=bytes(8)))
+
     def publish(self, rows: list, counter: int) -> bool:
         """Send telemetry for a simulated chunk; False once the load is off (stopped, faulted, schedule over)."""
         if self.state != State.RUNNING:
             return False
+        if self.off_bus:  # still applying torque, but nothing reaches the bus
+            self.samples_sent = counter + len(rows)
+            return True
         encode, frame_id = self._tlm.encode, self._tlm.frame_id
         torque, theta = COL["load_torque_nm"], COL["theta_s_true_rad"]
         limit = self.params["torque_limit_nm"]

@@ -52,11 +52,16 @@ def kill_group(proc, signum=signal.SIGKILL):
 
 
 def samples_after_abort(log: mcaplog.RunLog) -> int:
-    """EMA samples received after the host's first ABORT frame (at 1 kHz: milliseconds of device time)."""
+    """EMA samples the device made after the host's first ABORT, by the device's clock (a real-time run):
+    the abort's host time is put on the device's timeline by the earliest sample's arrival, so samples
+    still in flight when the abort was sent do not count. At 1 kHz: milliseconds of device time."""
     abort_id = default_codec()["ABORT"].frame_id
     sent = [t for _, is_rx, fid, _, t in log.frames() if fid == abort_id and not is_rx]
     assert sent, "no ABORT frame was recorded"
-    return sum(1 for t, _ in log.messages["/ema/telemetry"] if t > sent[0])
+    ema = log.telemetry()
+    offset_ns = (ema["host_time_ns"] - (ema["t_s"] * 1e9).astype("int64")).min()  # the fastest arrival
+    abort_device_s = (sent[0] - offset_ns) / 1e9
+    return int((ema["t_s"] > abort_device_s).sum())
 
 
 def host_states(log: mcaplog.RunLog) -> list[str]:
@@ -64,13 +69,13 @@ def host_states(log: mcaplog.RunLog) -> list[str]:
 
 
 def runner_run(tmp_path, profile="step", duration_s=3.0, realtime=True, overrides=None, during=None, after=50,
-               quota_bytes=None):
+               quota_bytes=None, faults=None):
     """A run through :class:`Runner` in this process; ``during(devices)`` runs on a thread of its own
     once ``after`` samples have arrived. Returns the result, the runner, the devices' final states, the log."""
     config = load_config(None, env={}, overrides={"backend.realtime": realtime, "run.output_dir": str(tmp_path),
                                                   **(overrides or {})})
     recorder = Recorder(tmp_path / "run.mcap", quota_bytes=quota_bytes)
-    devices = open_devices(config)
+    devices = open_devices(config, faults=faults)
     fired = threading.Event()
 
     def watch(sample):
@@ -82,6 +87,9 @@ def runner_run(tmp_path, profile="step", duration_s=3.0, realtime=True, override
     try:
         result = runner.run(model.load(profile).with_duration(duration_s), SimParams())
         states = (devices.ema.status.state, devices.load.status.state)
+        if faults is not None:  # what the devices themselves say, whether or not the host can hear them
+            time.sleep(0.5)
+            states = (devices.virtual.ema.state, devices.virtual.load_sim.state)
     finally:
         devices.close()
         recorder.close()

@@ -127,10 +127,12 @@ def _silence_output() -> None:
 @click.option("--rerun", "rerun_spec", default="off", show_default=True, metavar="MODE",
               help="Live view: spawn | serve[:PORT] (on 127.0.0.1) | connect:URL | save:FILE.rrd | off.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object (bench sim's, plus mcap and end_cause).")
+@click.option("--inject", "inject_path", type=click.Path(dir_okay=False), default=None, metavar="PLAN.toml",
+              help="Simulation only: carry out a fault plan on the virtual devices (docs/RELIABILITY.md).")
 @stop_signals
 def run(profile: str, controller: str | None, assignments: tuple[str, ...], duration: float | None,
         config_path, backend, ema_transport, load_transport, realtime, output_dir, operator,
-        force_envelope: bool, rerun_spec: str, as_json: bool, signals: StopSignals) -> None:
+        force_envelope: bool, rerun_spec: str, as_json: bool, inject_path: str | None, signals: StopSignals) -> None:
     """Run PROFILE (a built-in name or a TOML file): connect, configure with readback, arm, start,
     monitor, stop safe; record everything to one MCAP file and judge the metrics.
 
@@ -151,6 +153,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
     if force_envelope and not config.simulation:
         raise BenchError("--force-envelope is for the simulation backend only; on the bench the envelope is the law")
 
+    plan = _fault_plan(inject_path, config)
+
     from ..rerun_sink import parse_mode
 
     rerun_mode, rerun_target = parse_mode(rerun_spec)
@@ -160,7 +164,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
     scheduling = scheduled.enter_context(priority.realtime(config["backend.realtime"] or not config.simulation))
     try:
         with signals.deferred():  # a fork and a handshake: not to be cut in two
-            recorder = Recorder(path, library=f"ema-bench {software_version()}")
+            recorder = Recorder(path, library=f"ema-bench {software_version()}",
+                                full_at_s=plan.disk_full_at_s if plan is not None else None)
     except BaseException:
         scheduled.close()
         raise
@@ -169,9 +174,12 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
     try:
         _describe_run(recorder, config, prof, controller)
         recorder.metadata("host", {"scheduling": scheduling})
+        if plan is not None:  # a rehearsal, and the log says so
+            recorder.metadata("fault_plan", {str(i + 1): f.describe() for i, f in enumerate(plan.faults)})
+            recorder.attachment(Path(plan.source).name, "application/toml", plan.text.encode())
         if rerun_mode != "off":
             sinks.append(_rerun_sink(rerun_mode, rerun_target, controller, params, f"{prof.name} · {controller}"))
-        devices = open_devices(config, rig=params if config.simulation else None)
+        devices = open_devices(config, rig=params if config.simulation else None, faults=plan)
         console = _console(as_json)
         if console is not None:
             from ..console import LiveProgress
@@ -217,6 +225,24 @@ def _rerun_sink(mode: str, target: str | None, controller: str, params: SimParam
     if sink.url:
         click.echo(f"Rerun: serving on {sink.url} (rerun --connect {sink.url})", err=True)
     return sink
+
+
+def _fault_plan(path: str | None, config: BenchConfig):
+    """The plan of ``--inject``, checked against the bench it will run on (simulation, the right media)."""
+    if path is None:
+        return None
+    if not config.simulation:
+        raise BenchError("--inject is for the simulation backend only: faults are not injected into real devices")
+    from sim_backend import faults
+
+    plan = faults.load(path)
+    if plan.needs_serial and config.transport("ema").kind != "serial":
+        raise BenchError(f"fault plan '{path}' corrupts or removes the EMA's serial port, but the EMA is on"
+                         f" {config.transport('ema').kind}; set ema.transport = \"serial\"")
+    if plan.needs_can and config.transport("load_sim").kind != "can":
+        raise BenchError(f"fault plan '{path}' disturbs the load simulator's CAN bus, but it is on"
+                         f" {config.transport('load_sim').kind}; set load_sim.transport = \"can\"")
+    return plan
 
 
 def _console(as_json: bool):
