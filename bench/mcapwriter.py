@@ -29,7 +29,7 @@ from .schemas import message_classes
 from .signals import STOP_SIGNALS
 
 FLUSH_S = 0.5  # wall time: events and frames reach the disk this often when no telemetry flows
-FLUSH_DEVICE_S = 0.2  # device time spanned by one chunk of telemetry at most
+FLUSH_DEVICE_S = 0.1  # device time spanned by one chunk of telemetry at most
 TOPICS = {"/frames": "RawFrames", "/ema/telemetry": "EmaTelemetry", "/load_sim/telemetry": "LoadTelemetry",
           "/commands": "Command", "/events": "Event", "/metrics": "Metrics"}
 QUIET = {"HOST_HEARTBEAT"}  # sent every 50 ms: raw frames only, not /commands

@@ -41,6 +41,8 @@ BATCH_S = 0.02  # wall time between batches at most
 BATCH_DEVICE_S = 0.05  # device time in one batch at most: as fast as possible, batches come more often
 MIN_BATCH_S = 0.002
 T_S = EmaSample._fields.index("t_s")
+BACKLOG_SAMPLES = 100  # per telemetry queue; beyond it the producer waits for the sender
+BACKLOG_WAIT_S = 1.0  # and at most this long: a stuck writer is the sender's to report, not a reason to hang
 SYNC_TIMEOUT_S = 30.0
 
 
@@ -80,8 +82,8 @@ class Recorder:
         self._frames: dict[str, collections.deque] = {}
         self._ema: collections.deque = collections.deque()
         self._load: collections.deque = collections.deque()
-        self.ema_sample = self._ema.append
-        self.load_sample = self._load.append
+        self.ema_sample = self._bounded(self._ema)
+        self.load_sample = self._bounded(self._load)
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._closed = False
@@ -146,7 +148,21 @@ class Recorder:
         """Record every frame that crosses ``link``, both directions."""
         link.add_tap(self._frames.setdefault(bus, collections.deque()).append)
 
-    # ema_sample(sample) and load_sample(sample) are the queues' append methods (see __init__)
+    # ema_sample(sample) and load_sample(sample): see _bounded
+
+    def _bounded(self, queue: collections.deque):
+        """An append that waits while ``queue`` holds more than BACKLOG_SAMPLES: back-pressure on the
+        link's reader, so that a device running as fast as possible runs no further ahead of the log
+        than that (a kill then loses little). In real time the writer keeps up and it never waits."""
+        append = queue.append
+
+        def add(sample) -> None:
+            append(sample)
+            if len(queue) > BACKLOG_SAMPLES:
+                deadline = time.monotonic() + BACKLOG_WAIT_S
+                while len(queue) > BACKLOG_SAMPLES and self.error is None and time.monotonic() < deadline:
+                    time.sleep(0.001)
+        return add
 
     def event(self, source: str, kind: str, detail: str = "", state: str = "") -> None:
         self._queue.append(("event", source, kind, detail, state, time.time_ns()))

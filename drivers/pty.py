@@ -29,6 +29,11 @@ class PtyPort:
     def in_waiting(self) -> int:
         return struct.unpack("I", fcntl.ioctl(self._fd, termios.FIONREAD, b"\0\0\0\0"))[0]
 
+    @property
+    def out_waiting(self) -> int:
+        """Bytes written here that the far end has not read yet (as pyserial's ``out_waiting``)."""
+        return struct.unpack("I", fcntl.ioctl(self._slave_fd, termios.FIONREAD, b"\0\0\0\0"))[0]
+
     def read(self, size: int = 1) -> bytes:
         if not self.is_open:
             return b""

@@ -30,8 +30,11 @@ KINDS: dict[str, dict[str, tuple]] = {
     "torque_runaway": {"rate_nm_per_s": (float, None, 1.0, 1e6)},  # the load's torque grows without bound
     "serial_vanish": {},  # the EMA's serial port disappears (a USB adapter pulled)
     "disk_full": {},  # the log's disk fills: the next write fails with ENOSPC
+    # kill -9 at a known sample (benchmarks/kill9.py): the bench's process group, or the bench alone
+    "kill": {"target": (str, "group", None, None)},
 }
 DEVICES = ("ema", "load_sim")
+TARGETS = ("group", "bench")  # kill: every process of the bench's group, or the bench's own process
 CODES = tuple(c.name.lower() for c in FaultCode if c != FaultCode.NONE)
 MAX_FAULTS = 100
 
@@ -110,7 +113,7 @@ def _fault(entry: dict, where: str) -> PlannedFault:
         if value is None:
             raise SimError(f"{where} ({kind}): field '{name}' is required")
         if kind_of is str:
-            choices = CODES if name == "code" else DEVICES
+            choices = {"code": CODES, "target": TARGETS}.get(name, DEVICES)
             if value not in choices:
                 raise SimError(f"{where} ({kind}): expected {name} one of {', '.join(choices)}, but got {value!r}")
             args[name] = value

@@ -8,7 +8,9 @@ load simulator, when one is coupled (``load_sim``), applies its torque schedule 
 
 from __future__ import annotations
 
+import os
 import re
+import signal
 import threading
 import time
 
@@ -38,6 +40,7 @@ DEVICE_PARAMS = {  # name: (default, unit, meaning)
 }
 DEVICE_DEFAULTS = {name: spec[0] for name, spec in DEVICE_PARAMS.items()}
 FAST_CHUNK_SAMPLES = 50  # as fast as possible: samples per compiled call (abort latency 50 ms of device time)
+RUN_AHEAD_BYTES = 4096  # about 60 samples of four frames: 60 ms of device time in flight at most
 WATCHDOG_RAMP_S = 0.02  # heartbeat timeout while running: i_q*'s limit to zero over this, then power stage off
 
 
@@ -176,6 +179,8 @@ class VirtualEma(VirtualDevice):
                 return
             if self.realtime:
                 self._pace(t0 + counter * period_s)
+            else:
+                self._hold_back()
         with self._lock:
             if self.state == State.RUNNING and not self._halt.is_set():
                 self.set_state(State.STOPPING)
@@ -209,7 +214,21 @@ class VirtualEma(VirtualDevice):
             inj.runaway = (self._t_s, args["rate_nm_per_s"])
         elif kind == "serial_vanish":
             self.link.transport.port.close()
+        elif kind == "kill":  # the virtual devices live in the bench's process: this sample is never sent
+            if args["target"] == "group":
+                os.killpg(os.getpgrp(), signal.SIGKILL)
+            os.kill(os.getpid(), signal.SIGKILL)
         return None
+
+    def _hold_back(self) -> None:
+        """As fast as possible, but no further ahead of the host than RUN_AHEAD_BYTES unread on the line:
+        a medium with no speed of its own (a pty) would otherwise hold a second of samples in flight."""
+        port = getattr(self.link.transport, "port", None)
+        try:
+            while getattr(port, "out_waiting", 0) > RUN_AHEAD_BYTES and not self._halt.is_set():
+                self._halt.wait(0.001)
+        except OSError:  # the port is gone (a planned serial_vanish): nothing to wait for
+            pass
 
     def _pace(self, due: float) -> None:
         delay = due - time.monotonic()

@@ -1,0 +1,65 @@
+"""kill -9 at random moments of a run: how much of the run does the log lose, against the device's counter?
+
+    python benchmarks/kill9.py [--trials 20] [--duration-s 10]
+
+Each trial runs ``bench run step`` in a process group of its own, with a fault plan that makes the
+virtual EMA (which lives in the bench's process) send SIGKILL at a random sample: to the whole group
+(the bench and its log writer) or to the bench alone (the writer then finishes the file). The sample
+counter at the kill is known exactly; the loss is that minus the samples in the log, in device time.
+Real time and as fast as possible; the bounds are 0.3 s and 0.5 s of device time (issue 10).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench import mcaplog
+
+BOUND_S = {"--realtime": 0.3, "--fast": 0.5}
+
+
+def trial(mode: str, target: str, at_s: float, duration_s: float) -> float:
+    with tempfile.TemporaryDirectory() as tmp:
+        plan = Path(tmp) / "kill.toml"
+        plan.write_text(f'[[fault]]\nkind = "kill"\nat_s = {at_s}\ntarget = "{target}"\n')
+        proc = subprocess.Popen([sys.executable, "-m", "bench", "run", "step", "--duration", str(duration_s), mode,
+                                 "--json", "--output-dir", tmp, "--inject", str(plan)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                                env={**os.environ, "RERUN_ANALYTICS": "0", "EMA_BENCH_RUN_TELEMETRY_TIMEOUT_S": "2"})
+        proc.wait(timeout=120)
+        (path,) = Path(tmp).glob("*.mcap")
+        deadline = time.monotonic() + 15
+        while target == "bench" and time.monotonic() < deadline and not mcaplog.read(path).complete:
+            time.sleep(0.1)  # the writer outlives the bench and finishes the file
+        log = mcaplog.read(path, topics={"/ema/telemetry"})
+        counters = [m.sample_counter for _, m in log.messages["/ema/telemetry"]]
+    killed_at = round(at_s * 1000)  # samples 0 .. killed_at - 1 were sent; the kill came before the next
+    return (killed_at - (max(counters) + 1 if counters else 0)) / 1000.0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=20)
+    ap.add_argument("--duration-s", type=float, default=10.0)
+    args = ap.parse_args()
+    rng = random.Random(1)
+    print(f"{'mode':12s} {'killed':7s} {'trials':>6s} {'lost, device s: median':>24s} {'max':>7s} {'bound':>6s}")
+    for mode in ("--realtime", "--fast"):
+        for target in ("group", "bench"):
+            lost = [trial(mode, target, round(rng.uniform(0.5, args.duration_s - 1.0), 3), args.duration_s)
+                    for _ in range(args.trials)]
+            print(f"{mode[2:]:12s} {target:7s} {len(lost):6d} {np.median(lost):24.3f} {max(lost):7.3f}"
+                  f" {BOUND_S[mode]:6.1f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
