@@ -22,6 +22,7 @@ import multiprocessing
 import os
 import pickle
 import signal
+import socket
 import struct
 import tempfile
 import threading
@@ -41,6 +42,7 @@ BATCH_S = 0.02  # wall time between batches at most
 BATCH_DEVICE_S = 0.05  # device time in one batch at most: as fast as possible, batches come more often
 MIN_BATCH_S = 0.002
 T_S = EmaSample._fields.index("t_s")
+PIPE_BYTES = 32 * 1024  # the kernel doubles it: about 150 samples with their frames, each way
 BACKLOG_SAMPLES = 100  # per telemetry queue; beyond it the producer waits for the sender
 BACKLOG_WAIT_S = 1.0  # and at most this long: a stuck writer is the sender's to report, not a reason to hang
 SYNC_TIMEOUT_S = 30.0
@@ -62,6 +64,10 @@ class Recorder:
         # fork: the child needs no imports of its own and starts at once; it touches no thread of ours
         ctx = multiprocessing.get_context("fork")
         self._conn, child_conn = ctx.Pipe()
+        for end, option in ((self._conn, socket.SO_SNDBUF), (child_conn, socket.SO_RCVBUF)):
+            # a small pipe: batches wait in the queues, whose bound holds the devices back (see _bounded)
+            with socket.socket(fileno=os.dup(end.fileno())) as sock:
+                sock.setsockopt(socket.SOL_SOCKET, option, PIPE_BYTES)
         self._process = ctx.Process(target=mcapwriter.serve, name="ema-bench recorder", daemon=True,
                                     args=(str(self.path), library, child_conn, self._conn, quota_bytes, full_at_s))
         # The writer ignores the stop signals (a Ctrl-C reaches the whole process group): the bench

@@ -27,7 +27,8 @@ from bench import mcaplog
 BOUND_S = {"--realtime": 0.3, "--fast": 0.5}
 
 
-def trial(mode: str, target: str, at_s: float, duration_s: float) -> float:
+def trial(mode: str, target: str, at_s: float, duration_s: float) -> float | str:
+    """Device seconds lost; or, when the run ended before the kill came, how it ended."""
     with tempfile.TemporaryDirectory() as tmp:
         plan = Path(tmp) / "kill.toml"
         plan.write_text(f'[[fault]]\nkind = "kill"\nat_s = {at_s}\ntarget = "{target}"\n')
@@ -37,6 +38,8 @@ def trial(mode: str, target: str, at_s: float, duration_s: float) -> float:
                                 env={**os.environ, "RERUN_ANALYTICS": "0", "EMA_BENCH_RUN_TELEMETRY_TIMEOUT_S": "2"})
         proc.wait(timeout=120)
         (path,) = Path(tmp).glob("*.mcap")
+        if proc.returncode != -9:
+            return f"exit {proc.returncode}: {mcaplog.read(path).end_cause}"
         deadline = time.monotonic() + 15
         while target == "bench" and time.monotonic() < deadline and not mcaplog.read(path).complete:
             time.sleep(0.1)  # the writer outlives the bench and finishes the file
@@ -50,15 +53,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--duration-s", type=float, default=10.0)
+    ap.add_argument("--modes", nargs="+", default=["realtime", "fast"], choices=["realtime", "fast"])
     args = ap.parse_args()
     rng = random.Random(1)
-    print(f"{'mode':12s} {'killed':7s} {'trials':>6s} {'lost, device s: median':>24s} {'max':>7s} {'bound':>6s}")
-    for mode in ("--realtime", "--fast"):
+    print(f"{'mode':12s} {'killed':7s} {'trials':>6s} {'lost, device s: median':>24s} {'max':>7s} {'bound':>6s}"
+          "  runs that ended before the kill")
+    for mode in [f"--{m}" for m in args.modes]:
         for target in ("group", "bench"):
-            lost = [trial(mode, target, round(rng.uniform(0.5, args.duration_s - 1.0), 3), args.duration_s)
-                    for _ in range(args.trials)]
+            results = [trial(mode, target, round(rng.uniform(0.5, args.duration_s - 1.0), 3), args.duration_s)
+                       for _ in range(args.trials)]
+            lost = [r for r in results if isinstance(r, float)]
+            early = [r for r in results if isinstance(r, str)]
             print(f"{mode[2:]:12s} {target:7s} {len(lost):6d} {np.median(lost):24.3f} {max(lost):7.3f}"
-                  f" {BOUND_S[mode]:6.1f}", flush=True)
+                  f" {BOUND_S[mode]:6.1f}  {'; '.join(early) or 'none'}", flush=True)
 
 
 if __name__ == "__main__":
