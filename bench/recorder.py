@@ -92,6 +92,9 @@ class Recorder:
         self.load_sample = self._bounded(self._load)
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
+        self._wake = threading.Event()  # the sender's alarm: stop, or a queue past its bound
+        self._taken = threading.Condition()  # notified after every batch taken: producers held back wait on it
+        self.holding_back = 0  # producers waiting now: telemetry is late because of the log, not the link
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
@@ -165,9 +168,18 @@ class Recorder:
         def add(sample) -> None:
             append(sample)
             if len(queue) > BACKLOG_SAMPLES:
+                self._wake.set()  # the sender takes them now, not at its next cycle
                 deadline = time.monotonic() + BACKLOG_WAIT_S
-                while len(queue) > BACKLOG_SAMPLES and self.error is None and time.monotonic() < deadline:
-                    time.sleep(0.001)
+                with self._taken:
+                    self.holding_back += 1
+                    try:
+                        while len(queue) > BACKLOG_SAMPLES and self.error is None and not self._stop.is_set():
+                            remaining = deadline - time.monotonic()
+                            if remaining <= 0:
+                                break
+                            self._taken.wait(remaining)
+                    finally:
+                        self.holding_back -= 1
         return add
 
     def event(self, source: str, kind: str, detail: str = "", state: str = "") -> None:
@@ -196,7 +208,11 @@ class Recorder:
     # --- the sender thread
     def _run(self) -> None:
         wait_s = BATCH_S
-        while not self._stop.wait(wait_s):
+        while True:
+            self._wake.wait(wait_s)
+            self._wake.clear()
+            if self._stop.is_set():
+                break
             try:
                 with self._send_lock:
                     span_s = self._send("batch")
@@ -222,6 +238,8 @@ class Recorder:
                 self._spool.write(b"".join([pack(*row) for row in batch["ema"]]))
             except OSError as err:
                 raise self._fail(f"the sample spool (for the metrics): {mcapwriter.write_error(err)}") from None
+        with self._taken:
+            self._taken.notify_all()
         if kind != "batch" or any(batch.values()):
             self._conn.send_bytes(pickle.dumps((kind, batch), protocol=pickle.HIGHEST_PROTOCOL))
         ema = batch["ema"]
@@ -250,6 +268,7 @@ class Recorder:
             return
         self._closed = True
         self._stop.set()
+        self._wake.set()
         self._thread.join()
         try:
             if self.error is None:

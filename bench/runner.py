@@ -341,6 +341,8 @@ class Runner:
                 continue
             if done:
                 return EndCause.DEVICE_FAULT, f"ema stopped by itself: {ema_status.stop_cause.name.lower()}"
+            if self.recorder.holding_back:  # the log holds the link readers back: telemetry waits, not lost
+                self._last_sample = self._last_load_sample = now
             if now - self._last_sample > timeout:
                 return EndCause.TELEMETRY_TIMEOUT, f"no telemetry for {now - self._last_sample:.3f} s (limit {timeout:g} s)"
             if d.load.status.state == State.RUNNING and now - self._last_load_sample > timeout:

@@ -13,12 +13,14 @@ from drivers.catalogue import State
 from run_helpers import host_states, runner_run, samples_after_abort
 from sim_backend import faults
 
-ENV = {"RERUN_ANALYTICS": "0"}
+# The host's telemetry timeout above the 100 ms default: a machine loaded by other jobs must not end
+# these runs before their fault does (docs/RELIABILITY.md measures such gaps at up to 220 ms).
+ENV = {"RERUN_ANALYTICS": "0", "EMA_BENCH_RUN_TELEMETRY_TIMEOUT_S": "0.3"}
 AT_S = 0.5
 
 CAUSES = {  # kind: (its fields, the end causes that name it)
     "drop_telemetry": ('samples = 20', {"dropped_samples"}),
-    "stall_telemetry": ('duration_s = 0.5', {"dropped_samples", "telemetry_timeout"}),
+    "stall_telemetry": ('duration_s = 1.0', {"dropped_samples", "telemetry_timeout"}),
     "corrupt_serial": ('rate = 0.01', {"dropped_samples"}),
     "can_error_frames": ('count = 50', {"link_lost"}),
     "bus_off": ('', {"telemetry_timeout", "dropped_samples"}),

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import shutil
 import subprocess
 
@@ -38,4 +39,6 @@ def test_rerun_converts_the_log_and_sees_numbers(run_file, tmp_path):
         assert entity in printed, entity
     # protobuf decoded into typed fields, not an opaque blob
     assert '"theta_s_rad": non-null Float64' in printed and '"sample_counter": non-null UInt64' in printed
-    assert "with 300 rows" in printed  # one row per telemetry sample
+    # one row per telemetry sample, over the chunks the log was flushed in (plus the channel's schema row)
+    rows = [int(m) for m in re.findall(r"^Chunk\(\S+\) with (\d+) rows .* - /ema/telemetry - ", printed, re.M)]
+    assert sum(rows) == 300 + 1, rows
