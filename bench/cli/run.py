@@ -21,10 +21,12 @@ from profiles import model
 from profiles.model import CONTROLLERS
 from sim_backend.params import SimParams, parse_assignments
 
-from ..config import BenchConfig, load_config
 from .. import priority
+from ..config import BenchConfig, load_config
 from ..errors import BenchError
+from ..paramfile import overrides
 from ..signals import Interrupted, StopSignals
+from ..simrun import check_load_step
 from . import EXIT_ABORTED, EXIT_FAILED, EXIT_PASSED
 from .options import transport_options
 
@@ -77,8 +79,13 @@ def resolve_config(config_path, backend, ema_transport, load_transport, **more) 
 
 
 def run_path(config: BenchConfig, profile: str, controller: str) -> Path:
+    """The run's log: always a file directly in run.output_dir, whatever the profile is called."""
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")[:-3]
-    return Path(config["run.output_dir"]) / f"{stamp}_{profile}_{controller}.mcap"
+    folder = Path(config["run.output_dir"])
+    path = folder / f"{stamp}_{model.file_stem(profile)}_{model.file_stem(controller)}.mcap"
+    if path.parent != folder:  # file_stem makes one path component; this keeps it so
+        raise BenchError(f"the log path {str(path)!r} would leave {str(folder)!r}")
+    return path
 
 
 def stop_signals(command):
@@ -118,11 +125,18 @@ def _silence_output() -> None:
 @click.option("--controller", type=click.Choice(CONTROLLERS), help="Override the profile's controller.")
 @click.option("--set", "assignments", multiple=True, metavar="NAME=VALUE",
               help="Override a parameter (repeatable): uploaded to the DSP; in simulation also the simulated hardware.")
+@click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
+              help="A parameter file (TOML [set] table, as bench identify writes), applied as --set; --set wins.")
+@click.option("--rig", "rig_assignments", multiple=True, metavar="NAME=VALUE",
+              help="Simulation only: the simulated hardware differs from what the DSP is told (repeatable), to"
+                   " rehearse a model that is wrong, as on a real bench.")
 @click.option("--duration", type=float, help="Run length in seconds (default: the profile's).")
 @config_options
 @click.option("--realtime/--fast", default=None, help="Simulation: pace the virtual devices to the wall clock, or not.")
 @click.option("--output-dir", type=click.Path(file_okay=False), default=None, help="Override run.output_dir.")
 @click.option("--operator", default=None, help="Override run.operator.")
+@click.option("--unit", "unit_fields", multiple=True, metavar="KEY=VALUE",
+              help="The unit under test, recorded in the log and the history: serial=..., part_number=..., batch=...")
 @click.option("--force-envelope", is_flag=True, help="Simulation only: run a profile the envelope check refuses.")
 @click.option("--rerun", "rerun_spec", default="off", show_default=True, metavar="MODE",
               help="Live view: spawn | serve[:PORT] (on 127.0.0.1) | connect:URL | save:FILE.rrd | off.")
@@ -130,8 +144,9 @@ def _silence_output() -> None:
 @click.option("--inject", "inject_path", type=click.Path(dir_okay=False), default=None, metavar="PLAN.toml",
               help="Simulation only: carry out a fault plan on the virtual devices (docs/RELIABILITY.md).")
 @stop_signals
-def run(profile: str, controller: str | None, assignments: tuple[str, ...], duration: float | None,
-        config_path, backend, ema_transport, load_transport, realtime, output_dir, operator,
+def run(profile: str, controller: str | None, assignments: tuple[str, ...], params_file: str | None,
+        rig_assignments: tuple[str, ...], duration: float | None,
+        config_path, backend, ema_transport, load_transport, realtime, output_dir, operator, unit_fields,
         force_envelope: bool, rerun_spec: str, as_json: bool, inject_path: str | None, signals: StopSignals) -> None:
     """Run PROFILE (a built-in name or a TOML file): connect, configure with readback, arm, start,
     monitor, stop safe; record everything to one MCAP file and judge the metrics.
@@ -149,9 +164,15 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
     if duration is not None:
         prof = prof.with_duration(duration)
     controller = controller or prof.controller
-    params = SimParams().with_overrides(parse_assignments(assignments))
+    params = SimParams().with_overrides(overrides(params_file, parse_assignments(assignments)))
+    rig = params.with_overrides(parse_assignments(rig_assignments))
+    unit = unit_identity(parse_assignments(unit_fields))
+    if rig_assignments and not config.simulation:
+        raise BenchError("--rig is for the simulation backend only: on the bench the hardware is what it is")
     if force_envelope and not config.simulation:
         raise BenchError("--force-envelope is for the simulation backend only; on the bench the envelope is the law")
+    if config.simulation:
+        check_load_step(prof, rig)
 
     plan = _fault_plan(inject_path, config)
 
@@ -173,13 +194,15 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
     sinks = []
     try:
         _describe_run(recorder, config, prof, controller)
+        if unit:
+            recorder.metadata("unit", unit)
         recorder.metadata("host", {"scheduling": scheduling})
         if plan is not None:  # a rehearsal, and the log says so
             recorder.metadata("fault_plan", {str(i + 1): f.describe() for i, f in enumerate(plan.faults)})
             recorder.attachment(Path(plan.source).name, "application/toml", plan.text.encode())
         if rerun_mode != "off":
             sinks.append(_rerun_sink(rerun_mode, rerun_target, controller, params, f"{prof.name} · {controller}"))
-        devices = open_devices(config, rig=params if config.simulation else None, faults=plan)
+        devices = open_devices(config, rig=rig if config.simulation else None, faults=plan)
         console = _console(as_json)
         if console is not None:
             from ..console import LiveProgress
@@ -217,6 +240,18 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], dura
     raise SystemExit(EXIT_PASSED if result.passed else EXIT_FAILED)
 
 
+# what --unit may say: the identity fields, and the plan a run belongs to (bench plan passes those)
+UNIT_KEYS = ("serial", "part_number", "batch", "plan", "plan_run", "step")
+
+
+def unit_identity(fields: dict[str, str]) -> dict[str, str]:
+    for key, value in fields.items():
+        if key not in UNIT_KEYS:
+            raise BenchError(f"--unit expects one of {', '.join(UNIT_KEYS)}, but got '{key}'")
+        model.check_name(value, f"--unit {key}")
+    return fields
+
+
 def _rerun_sink(mode: str, target: str | None, controller: str, params: SimParams, name: str):
     from ..rerun_sink import RerunSink
 
@@ -246,10 +281,10 @@ def _fault_plan(path: str | None, config: BenchConfig):
 
 
 def _console(as_json: bool):
+    """The live progress line, on stderr when it is a terminal: with --json too, whose object goes to stdout
+    (bench plan reads it there and shows each step's progress through a pseudo-terminal)."""
     from rich.console import Console
 
-    if as_json:
-        return None
     console = Console(stderr=True)
     return console if console.is_terminal else None
 
