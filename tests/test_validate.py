@@ -144,7 +144,7 @@ def test_an_aborted_run_is_refused_with_one_line(tmp_path):
     aborted = CliRunner().invoke(cli, ["run", "identify", "--fast", "--output-dir", str(tmp_path), "--json",
                                        "--force-envelope", "--config", str(_config_with_current_limit(tmp_path, 2.0))])
     assert aborted.exit_code == 3, aborted.output
-    path = json.loads(aborted.output.strip().splitlines()[-1])["mcap"]
+    path = json.loads(aborted.stdout.strip().splitlines()[-1])["mcap"]
     result = CliRunner().invoke(cli, ["validate", path, "--out", str(tmp_path)])
     assert result.exit_code == 2 and "not complete" in result.output, result.output
 
