@@ -1,14 +1,20 @@
 """The MCAP writing half of the recorder: items in, protobuf messages and MCAP records out.
 
 :class:`McapSink` does the writing; :func:`serve` runs it in the recorder's child process, fed
-batches of items over a pipe. A chunk is closed and flushed to the file at least every
-``FLUSH_S`` seconds. When the pipe ends without a ``close`` (the bench was killed), the sink still
-finishes the file: it is then complete up to the last batch received.
+batches of items over a pipe. A chunk is closed and flushed to the file once it spans
+``FLUSH_DEVICE_S`` of device time (so a kill of everything loses a bounded stretch of the run, in
+real time and as fast as possible alike), and at least every ``FLUSH_S`` of wall time. When the pipe
+ends without a ``close`` (the bench was killed), the sink still finishes the file: it is then
+complete up to the last batch received.
 """
 
 from __future__ import annotations
 
+import errno
+import io
+import os
 import pickle
+import signal
 import time
 from pathlib import Path
 
@@ -20,18 +26,61 @@ from drivers.telemetry import EmaSample, LoadSample
 from drivers.transport import Frame
 
 from .schemas import message_classes
+from .signals import STOP_SIGNALS
 
-FLUSH_S = 0.5
+FLUSH_S = 0.5  # wall time: events and frames reach the disk this often when no telemetry flows
+FLUSH_DEVICE_S = 0.1  # device time spanned by one chunk of telemetry at most
 TOPICS = {"/frames": "RawFrames", "/ema/telemetry": "EmaTelemetry", "/load_sim/telemetry": "LoadTelemetry",
           "/commands": "Command", "/events": "Event", "/metrics": "Metrics"}
 QUIET = {"HOST_HEARTBEAT"}  # sent every 50 ms: raw frames only, not /commands
 EMA_FIELDS, LOAD_FIELDS = EmaSample._fields, LoadSample._fields
 
 
+class DiskQuota(io.RawIOBase):
+    """A file that takes at most ``limit`` bytes, then fails as a full disk does (ENOSPC): the fault
+    plan's "log's disk filling", and the tests of a logging failure."""
+
+    def __init__(self, path: Path, limit: int):
+        self._raw = io.FileIO(path, "wb")
+        self._left = limit
+
+    def writable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def write(self, data) -> int:
+        n = min(len(data), self._left)
+        if n == 0 and len(data):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        written = self._raw.write(memoryview(data)[:n])
+        self._left -= written
+        return written
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        return self._raw.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._raw.tell()
+
+    def fileno(self) -> int:
+        return self._raw.fileno()
+
+    def close(self) -> None:
+        self._raw.close()
+        super().close()
+
+
 class McapSink:
-    def __init__(self, path: Path, library: str):
-        self._file = open(path, "wb")
-        self._writer = Writer(self._file, chunk_size=4 * 2**20, compression=CompressionType.ZSTD)
+    def __init__(self, path: Path, library: str, quota_bytes: int | None = None, full_at_s: float | None = None):
+        """``quota_bytes``, ``full_at_s``: the disk fills after that many bytes, or at that device time
+        (fault injection: a plan's ``disk_full``)."""
+        self._full_at_s = full_at_s
+        self._file = open(path, "wb") if quota_bytes is None else io.BufferedWriter(DiskQuota(path, quota_bytes))
+        # data CRCs: a flipped byte anywhere before the summary is found (bench/mcaplog.py)
+        self._writer = Writer(self._file, chunk_size=4 * 2**20, compression=CompressionType.ZSTD,
+                              enable_data_crcs=True)
         self._writer.start(profile="ema-bench", library=library)
         self._classes = message_classes()
         self._channels = {}
@@ -41,15 +90,28 @@ class McapSink:
         self._codec = default_codec()
         self.messages_written = 0
         self.frames_written = 0
+        self._chunk_t0_s: float | None = None  # device time of the first sample in the open chunk
+        self._chunk_t1_s = 0.0
+
+    @property
+    def chunk_span_s(self) -> float:
+        """Device time spanned by the telemetry in the chunk not yet flushed."""
+        return 0.0 if self._chunk_t0_s is None else self._chunk_t1_s - self._chunk_t0_s
 
     def write_batch(self, batch: dict) -> None:
         """``batch``: {"frames": {bus: [(id, data, host ns, is_rx)]}, "ema": [row], "load": [row], "other": [item]}."""
+        if self._full_at_s is not None and batch["ema"] and batch["ema"][-1][EMA_FIELDS.index("t_s")] >= self._full_at_s:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         for topic, name, fields, rows in (("/ema/telemetry", "EmaTelemetry", EMA_FIELDS, batch["ema"]),
                                           ("/load_sim/telemetry", "LoadTelemetry", LOAD_FIELDS, batch["load"])):
             cls = self._classes[name]
             t_index, host_index = fields.index("t_s"), fields.index("host_time_ns")
             for row in rows:
                 self._add(topic, cls(**dict(zip(fields, row))), row[host_index], int(round(row[t_index] * 1e9)))
+            if rows:
+                if self._chunk_t0_s is None:
+                    self._chunk_t0_s = rows[0][t_index]
+                self._chunk_t1_s = max(self._chunk_t1_s, rows[-1][t_index])
         for item in batch["other"]:
             self._write(item)
         for bus, frames in batch["frames"].items():
@@ -102,6 +164,7 @@ class McapSink:
 
     def flush(self) -> None:
         self._writer.flush()
+        self._chunk_t0_s = None
 
     def finish(self) -> None:
         try:
@@ -109,52 +172,87 @@ class McapSink:
         finally:
             self._file.close()
 
+    def abandon(self) -> None:
+        """After a failed write: close the file as it is (what reached the disk is read up to the cut)."""
+        try:
+            self._file.close()  # its flush fails again; the descriptor is closed all the same
+        except OSError:
+            pass
 
-def serve(path: str, library: str, conn, parent_end=None) -> None:
-    """The child process: batches from ``conn`` until ``close`` or the end of the pipe."""
+
+def serve(path: str, library: str, conn, parent_end=None, quota_bytes: int | None = None,
+          full_at_s: float | None = None) -> None:
+    """The child process: batches from ``conn`` until ``close`` or the end of the pipe.
+
+    It ignores SIGINT, SIGTERM and SIGHUP (blocked by the parent across the fork): the bench closes
+    the log after a stop signal. It still ends with the bench: the pipe's end finishes the file.
+    A write that fails (no space, an I/O error) is reported at once as ``failed`` with the OS's
+    reason, and the file is left as it is: every record before the failing one stays readable.
+    """
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
     if parent_end is not None:
         parent_end.close()  # the fork copied the bench's end too: hold it and the pipe never ends
     start_cpu = time.process_time()
     status = {"messages_written": 0, "frames_written": 0, "cpu_s": 0.0, "error": None}
     sink = None
+    final = "closed"
     try:
-        sink = McapSink(Path(path), library)
+        sink = McapSink(Path(path), library, quota_bytes, full_at_s)
+        sink.flush()  # the header on disk before anything moves: a log that cannot be written stops the run
         conn.send(("ready", status))
-        last_flush = time.monotonic()
-        while True:
-            if not conn.poll(FLUSH_S / 5):
-                message = None
-            else:
-                try:
-                    message = pickle.loads(conn.recv_bytes())
-                except (EOFError, OSError):
-                    break  # the bench is gone: finish what we have
-            if message is not None:
-                kind, payload = message
-                sink.write_batch(payload)
-                if kind in ("sync", "close"):
-                    sink.flush()
-                    last_flush = time.monotonic()
-                    status.update(messages_written=sink.messages_written, frames_written=sink.frames_written,
-                                  cpu_s=time.process_time() - start_cpu)
-                    if kind == "close":
-                        break
-                    conn.send(("synced", status))
-            if time.monotonic() - last_flush >= FLUSH_S:
-                sink.flush()
-                last_flush = time.monotonic()
+        _loop(sink, conn, status, start_cpu)
     except Exception as err:  # reported to the parent, which turns it into one line
-        status["error"] = f"{type(err).__name__}: {err}"
+        status["error"] = write_error(err)
+        final = "failed"
     finally:
         if sink is not None:
             try:
-                sink.finish()
+                if final == "failed":
+                    sink.abandon()
+                else:
+                    sink.finish()
             except Exception as err:
-                status["error"] = status["error"] or f"{type(err).__name__}: {err}"
+                status["error"] = status["error"] or write_error(err)
+                final = "failed"
         status.update(cpu_s=time.process_time() - start_cpu)
         if sink is not None:
             status.update(messages_written=sink.messages_written, frames_written=sink.frames_written)
         try:
-            conn.send(("closed", status))
+            conn.send((final, status))
         except (OSError, EOFError):
             pass
+
+
+def _loop(sink: McapSink, conn, status: dict, start_cpu: float) -> None:
+    last_flush = time.monotonic()
+    while True:
+        if not conn.poll(FLUSH_S / 5):
+            message = None
+        else:
+            try:
+                message = pickle.loads(conn.recv_bytes())
+            except (EOFError, OSError):
+                return  # the bench is gone: finish what we have
+        if message is not None:
+            kind, payload = message
+            sink.write_batch(payload)
+            if kind in ("sync", "close"):
+                sink.flush()
+                last_flush = time.monotonic()
+                status.update(messages_written=sink.messages_written, frames_written=sink.frames_written,
+                              cpu_s=time.process_time() - start_cpu)
+                if kind == "close":
+                    return
+                conn.send(("synced", status))
+        if sink.chunk_span_s >= FLUSH_DEVICE_S or time.monotonic() - last_flush >= FLUSH_S:
+            sink.flush()
+            last_flush = time.monotonic()
+
+
+def write_error(err: BaseException) -> str:
+    """One line: the OS's reason for an OSError ("No space left on device (ENOSPC)"), else the exception."""
+    if isinstance(err, OSError) and err.errno:
+        return f"{err.strerror or os.strerror(err.errno)} ({errno.errorcode.get(err.errno, err.errno)})"
+    return f"{type(err).__name__}: {err}"

@@ -21,6 +21,8 @@ import collections
 import multiprocessing
 import os
 import pickle
+import signal
+import socket
 import struct
 import tempfile
 import threading
@@ -34,25 +36,47 @@ from drivers.telemetry import EmaSample
 
 from . import mcapwriter
 from .errors import BenchError
+from .signals import STOP_SIGNALS
 
-BATCH_S = 0.02
+BATCH_S = 0.02  # wall time between batches at most
+BATCH_DEVICE_S = 0.05  # device time in one batch at most: as fast as possible, batches come more often
+MIN_BATCH_S = 0.002
+T_S = EmaSample._fields.index("t_s")
+PIPE_BYTES = 32 * 1024  # the kernel doubles it: about 150 samples with their frames, each way
+BACKLOG_SAMPLES = 100  # per telemetry queue; beyond it the producer waits for the sender
+BACKLOG_WAIT_S = 1.0  # and at most this long: a stuck writer is the sender's to report, not a reason to hang
 SYNC_TIMEOUT_S = 30.0
 
 
 class Recorder:
-    def __init__(self, path: str | Path, *, library: str = "ema-bench"):
+    def __init__(self, path: str | Path, *, library: str = "ema-bench", quota_bytes: int | None = None,
+                 full_at_s: float | None = None):
+        """``quota_bytes``, ``full_at_s``: the log's disk fills after that many bytes, or at that device
+        time, and writes fail as on a full disk (fault injection)."""
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self.path.touch()
         except OSError as err:
             raise BenchError(f"cannot write the run log '{self.path}': {err.strerror or err}; check run.output_dir") from err
+        self.error: str | None = None  # why the log could not be written, once it could not
+        self.on_failure = None  # called once, from any thread, with the reason in one line
         # fork: the child needs no imports of its own and starts at once; it touches no thread of ours
         ctx = multiprocessing.get_context("fork")
         self._conn, child_conn = ctx.Pipe()
-        self._process = ctx.Process(target=mcapwriter.serve, args=(str(self.path), library, child_conn, self._conn),
-                                    name="ema-bench recorder", daemon=True)
-        self._process.start()
+        for end, option in ((self._conn, socket.SO_SNDBUF), (child_conn, socket.SO_RCVBUF)):
+            # a small pipe: batches wait in the queues, whose bound holds the devices back (see _bounded)
+            with socket.socket(fileno=os.dup(end.fileno())) as sock:
+                sock.setsockopt(socket.SOL_SOCKET, option, PIPE_BYTES)
+        self._process = ctx.Process(target=mcapwriter.serve, name="ema-bench recorder", daemon=True,
+                                    args=(str(self.path), library, child_conn, self._conn, quota_bytes, full_at_s))
+        # The writer ignores the stop signals (a Ctrl-C reaches the whole process group): the bench
+        # closes the log. Blocked across the fork, so that none reaches the child before it ignores them.
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+        try:
+            self._process.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         child_conn.close()
         self._status = self._expect("ready")
         # The EMA's samples, also as raw float64 rows in a temporary file: the run's metrics read them
@@ -64,12 +88,14 @@ class Recorder:
         self._frames: dict[str, collections.deque] = {}
         self._ema: collections.deque = collections.deque()
         self._load: collections.deque = collections.deque()
-        self.ema_sample = self._ema.append
-        self.load_sample = self._load.append
+        self.ema_sample = self._bounded(self._ema)
+        self.load_sample = self._bounded(self._load)
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
+        self._wake = threading.Event()  # the sender's alarm: stop, or a queue past its bound
+        self._taken = threading.Condition()  # notified after every batch taken: producers held back wait on it
+        self.holding_back = 0  # producers waiting now: telemetry is late because of the log, not the link
         self._closed = False
-        self.error: str | None = None
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
 
@@ -88,23 +114,73 @@ class Recorder:
 
     def _expect(self, what: str) -> dict:
         if not self._conn.poll(SYNC_TIMEOUT_S):
-            raise BenchError(f"the run log writer for '{self.path}' did not answer within {SYNC_TIMEOUT_S:g} s")
+            raise self._fail(f"the log writer did not answer within {SYNC_TIMEOUT_S:g} s")
         try:
             kind, status = self._conn.recv()
-        except (EOFError, OSError) as err:
-            raise BenchError(f"the run log writer for '{self.path}' died") from err
+        except (EOFError, OSError):
+            raise self._fail(self._writer_gone()) from None
         if status.get("error"):
-            raise BenchError(f"the run log '{self.path}' could not be written: {status['error']}")
+            raise self._fail(status["error"])
         if kind != what:
-            raise BenchError(f"the run log writer said '{kind}', expected '{what}'")
+            raise self._fail(f"the log writer said '{kind}', expected '{what}'")
         return status
+
+    def _fail(self, reason: str) -> BenchError:
+        """The first failure is the run's: kept in ``error``, told to ``on_failure`` (the runner aborts)."""
+        if self.error is None:
+            self.error = reason
+            if self.on_failure is not None:
+                self.on_failure(f"the run log '{self.path}' could not be written: {reason}")
+        return BenchError(f"the run log '{self.path}' could not be written: {self.error}")
+
+    def _writer_gone(self) -> str:
+        """Why the pipe broke: the writer's last words if it left any (its failure), else how it ended."""
+        try:
+            if self._conn.poll(0):
+                _, status = self._conn.recv()
+                if status.get("error"):
+                    return status["error"]
+        except (EOFError, OSError):
+            pass
+        self._process.join(timeout=1.0)
+        code = self._process.exitcode
+        how = "still running" if code is None else (f"killed by signal {-code}" if code < 0 else f"exit code {code}")
+        return f"the log writer process is gone ({how})"
+
+    def check(self) -> None:
+        """Is everything so far on disk, and is the writer well? Raises BenchError if not: a run that
+        cannot be recorded must not move."""
+        self.sync()
 
     # --- producers: any thread, never blocking
     def attach(self, link: Link, bus: str) -> None:
         """Record every frame that crosses ``link``, both directions."""
         link.add_tap(self._frames.setdefault(bus, collections.deque()).append)
 
-    # ema_sample(sample) and load_sample(sample) are the queues' append methods (see __init__)
+    # ema_sample(sample) and load_sample(sample): see _bounded
+
+    def _bounded(self, queue: collections.deque):
+        """An append that waits while ``queue`` holds more than BACKLOG_SAMPLES: back-pressure on the
+        link's reader, so that a device running as fast as possible runs no further ahead of the log
+        than that (a kill then loses little). In real time the writer keeps up and it never waits."""
+        append = queue.append
+
+        def add(sample) -> None:
+            append(sample)
+            if len(queue) > BACKLOG_SAMPLES:
+                self._wake.set()  # the sender takes them now, not at its next cycle
+                deadline = time.monotonic() + BACKLOG_WAIT_S
+                with self._taken:
+                    self.holding_back += 1
+                    try:
+                        while len(queue) > BACKLOG_SAMPLES and self.error is None and not self._stop.is_set():
+                            remaining = deadline - time.monotonic()
+                            if remaining <= 0:
+                                break
+                            self._taken.wait(remaining)
+                    finally:
+                        self.holding_back -= 1
+        return add
 
     def event(self, source: str, kind: str, detail: str = "", state: str = "", t_s: float = 0.0) -> None:
         """``t_s``: the device time the event belongs to (that device's latest sample; the host's: the EMA's)."""
@@ -121,29 +197,54 @@ class Recorder:
 
     def sync(self) -> None:
         """Wait until everything queued so far is in the file (a chunk closed and flushed)."""
-        self._send("sync")
-        self._status = self._expect("synced")
+        if self.error is not None:
+            raise self._fail(self.error)
+        with self._send_lock:  # the sender thread reads the pipe too, between batches
+            try:
+                self._send("sync")
+            except OSError:
+                raise self._fail(self._writer_gone()) from None
+            self._status = self._expect("synced")
 
     # --- the sender thread
     def _run(self) -> None:
-        while not self._stop.wait(BATCH_S):
+        wait_s = BATCH_S
+        while True:
+            self._wake.wait(wait_s)
+            self._wake.clear()
+            if self._stop.is_set():
+                break
             try:
-                self._send("batch")
-            except (OSError, BenchError) as err:  # the writer is gone: say so at close, keep acquiring
-                self.error = str(err)
+                with self._send_lock:
+                    span_s = self._send("batch")
+                    if self._conn.poll(0):  # the writer speaks unasked only when it failed
+                        self._expect("nothing")
+            except OSError:
+                self._fail(self._writer_gone())
                 return
+            except BenchError:
+                return
+            # as fast as possible the device's clock outruns the wall's: batch on device time
+            wait_s = min(BATCH_S, max(MIN_BATCH_S, wait_s * BATCH_DEVICE_S / span_s)) if span_s > 0 else BATCH_S
 
-    def _send(self, kind: str) -> None:
-        with self._send_lock:
-            # plain tuples: pickling a NamedTuple costs five times as much
-            batch = {"other": _take(self._queue), "ema": [tuple(s) for s in _take(self._ema)],
-                     "load": [tuple(s) for s in _take(self._load)],
-                     "frames": {bus: [tuple(f) for f in _take(q)] for bus, q in self._frames.items()}}
-            if batch["ema"]:
-                pack = self._row.pack
+    def _send(self, kind: str) -> float:
+        """Hand over what is queued (call with ``_send_lock`` held); returns the device time it spans."""
+        # plain tuples: pickling a NamedTuple costs five times as much
+        batch = {"other": _take(self._queue), "ema": [tuple(s) for s in _take(self._ema)],
+                 "load": [tuple(s) for s in _take(self._load)],
+                 "frames": {bus: [tuple(f) for f in _take(q)] for bus, q in self._frames.items()}}
+        if batch["ema"]:
+            pack = self._row.pack
+            try:
                 self._spool.write(b"".join([pack(*row) for row in batch["ema"]]))
-            if kind != "batch" or any(batch.values()):
-                self._conn.send_bytes(pickle.dumps((kind, batch), protocol=pickle.HIGHEST_PROTOCOL))
+            except OSError as err:
+                raise self._fail(f"the sample spool (for the metrics): {mcapwriter.write_error(err)}") from None
+        with self._taken:
+            self._taken.notify_all()
+        if kind != "batch" or any(batch.values()):
+            self._conn.send_bytes(pickle.dumps((kind, batch), protocol=pickle.HIGHEST_PROTOCOL))
+        ema = batch["ema"]
+        return ema[-1][T_S] - ema[0][T_S] if len(ema) > 1 else 0.0
 
     def ema_telemetry(self) -> dict[str, np.ndarray]:
         """Every EMA sample recorded so far, channel-major, in sample order (call :meth:`sync` first)."""
@@ -162,22 +263,26 @@ class Recorder:
         return len(self._queue) + len(self._ema) + len(self._load) + sum(len(q) for q in self._frames.values())
 
     def close(self) -> None:
-        """Write what is queued, the summary and the footer; the file is complete. Twice is harmless."""
+        """Write what is queued, the summary and the footer; the file is complete. Twice is harmless.
+        If the log could not be written, ``error`` says why (the file holds what reached the disk)."""
         if self._closed:
             return
         self._closed = True
         self._stop.set()
+        self._wake.set()
         self._thread.join()
         try:
             if self.error is None:
-                self._send("close")
-                self._status = self._expect("closed")
+                with self._send_lock:
+                    self._send("close")
+                    self._status = self._expect("closed")
+        except (OSError, BenchError) as err:
+            if self.error is None:
+                self._fail(self._writer_gone() if isinstance(err, OSError) else str(err))
         finally:
             self._process.join(timeout=SYNC_TIMEOUT_S)
             self._conn.close()
             self._spool.close()
-        if self.error is not None:
-            raise BenchError(f"the run log '{self.path}' could not be written: {self.error}")
 
 
 def _take(queue: collections.deque) -> list:

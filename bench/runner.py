@@ -1,8 +1,8 @@
 """One test run, as DESIGN.md's state machine: connect, identify, configure with readback, arm, one
 synchronous start, monitor, stop, safe; recorded to one MCAP file.
 
-Every way out of *running* (the profile's end, a monitor, Ctrl-C, SIGTERM, an exception anywhere)
-goes through :meth:`Runner._finish`: ABORT on every link, wait for the safe state, record why the
+Every way out of *running* (the profile's end, a monitor, Ctrl-C, SIGTERM, SIGHUP, an exception
+anywhere) goes through :meth:`Runner._finish`: ABORT on every link, wait for the safe state, record why the
 run ended, close the log readable. Monitors run on the link threads as samples arrive and raise a
 flag; the main thread acts on the first one.
 """
@@ -31,6 +31,7 @@ from .errors import BenchError
 from .metrics import Metrics
 from .recorder import Recorder
 from .rerun_verdict import RunEnd, event_text
+from .signals import Interrupted, StopSignals
 from .simrun import Verdict, judge, metrics_for_signals, verdicts_json
 from .upload import upload
 
@@ -52,9 +53,11 @@ class EndCause(str, enum.Enum):
     TELEMETRY_TIMEOUT = "telemetry_timeout"
     DEVICE_FAULT = "device_fault"
     DROPPED_SAMPLES = "dropped_samples"
-    OPERATOR = "operator"  # Ctrl-C
-    TERMINATED = "terminated"  # SIGTERM
+    OPERATOR = "operator"  # Ctrl-C (SIGINT)
+    TERMINATED = "terminated"  # SIGTERM, SIGHUP
     HOST_ERROR = "host_error"  # an exception in the host
+    LOG_FAILED = "log_failed"  # the run log could not be written (no space, an I/O error, the writer gone)
+    LINK_LOST = "link_lost"  # a transport failed under the run (a port gone, a bus off)
     REFUSED = "refused"  # the envelope check refused the profile: nothing moved
 
 
@@ -63,18 +66,21 @@ ABORT_REASON = {
     EndCause.TELEMETRY_TIMEOUT: AbortReason.TELEMETRY_TIMEOUT, EndCause.DEVICE_FAULT: AbortReason.DEVICE_FAULT,
     EndCause.DROPPED_SAMPLES: AbortReason.DROPPED_SAMPLES, EndCause.OPERATOR: AbortReason.OPERATOR,
     EndCause.TERMINATED: AbortReason.OPERATOR, EndCause.HOST_ERROR: AbortReason.HOST_ERROR,
+    EndCause.LOG_FAILED: AbortReason.HOST_ERROR, EndCause.LINK_LOST: AbortReason.HOST_ERROR,
     EndCause.REFUSED: AbortReason.UNSPECIFIED,
 }
 SAFE_WAIT_S = 2.0
+LINK_FAILURES = {"io_error", "bus_off"}  # transport events that end a run at once
+ERROR_FRAME_BUDGET = 10  # error frames in a run beyond this: the bus is not fit to run on
 START_GRACE_S = 0.5  # the first sample may take this long after START (a device loading its kernel)
-
-
-class Terminated(Exception):
-    """SIGTERM, raised in the main thread by the CLI's handler."""
 
 
 class EnvelopeRefused(BenchError):
     pass
+
+
+class LogUnwritable(BenchError):
+    """The log could not be written before anything moved: the run is refused."""
 
 
 def actuator_of(params: SimParams) -> envelope.Actuator:
@@ -119,9 +125,10 @@ class RunResult:
 
 class Runner:
     def __init__(self, devices: Devices, config: BenchConfig, recorder: Recorder, *, force_envelope: bool = False,
-                 on_sample=None, sinks=()):
+                 on_sample=None, sinks=(), signals: StopSignals | None = None):
         """``sinks``: listeners beside the recorder (the Rerun stream) with on_identity, on_ema, on_load, on_event
-        and on_end."""
+        and on_end. ``signals``: the CLI's stop signals, held while the run is finished."""
+        self.signals = signals
         self.devices = devices
         self.config = config
         self.recorder = recorder
@@ -135,11 +142,17 @@ class Runner:
         self._flag = threading.Event()
         self._cause: tuple[EndCause, str] | None = None
         self._last_sample = 0.0
+        self._last_load_sample = 0.0
+        self._error_frames = 0
+        self._boot: dict[str, int] = {}  # boot counter of each device at connect: a change is a reset
         self.ema_samples = 0
         self.load_samples = 0
         self.readback: dict[str, float] = {}
+        self._collecting = False  # the garbage collector was on before the run (it is off while running)
+        self.expected = 0  # samples the profile should yield, known once the telemetry rate is read back
         limits = config.limits
         self._travel, self._current, self._torque = limits.travel_rad, limits.current_a, limits.load_torque_nm
+        recorder.on_failure = lambda reason: self._stop_for(EndCause.LOG_FAILED, reason)  # a run not recorded stops
 
     # --- monitors (link threads)
     def _stop_for(self, cause: EndCause, detail: str) -> None:
@@ -169,6 +182,7 @@ class Runner:
             sink.on_load(s)
         self._t_s["load_sim"] = s.t_s
         self.load_samples += 1
+        self._last_load_sample = time.monotonic()
         if abs(s.torque_meas_nm) > self._torque:
             self._stop_for(EndCause.SOFT_LIMIT, f"|load torque| = {abs(s.torque_meas_nm):.4g} N·m > load_torque_nm"
                            f" {self._torque:g} at t = {s.t_s:.3f} s")
@@ -176,8 +190,17 @@ class Runner:
     def _device_event(self, source: str):
         def handler(event) -> None:
             self._event(source, event.kind, event.detail)
-            if event.kind == "fault" and self.state in (RunState.ARMED, RunState.RUNNING):
+            if self.state not in (RunState.ARMED, RunState.RUNNING):
+                return
+            if event.kind == "fault":
                 self._stop_for(EndCause.DEVICE_FAULT, f"{source} fault: {event.detail}")
+            elif event.kind == "transport" and event.detail.split(":")[0] in LINK_FAILURES:
+                self._stop_for(EndCause.LINK_LOST, f"{source} link: {event.detail}")
+            elif event.kind == "transport" and event.detail.startswith("error_frame"):
+                self._error_frames += 1
+                if self._error_frames > ERROR_FRAME_BUDGET:
+                    self._stop_for(EndCause.LINK_LOST, f"{self._error_frames} error frames on the {source} bus"
+                                                       f" (budget {ERROR_FRAME_BUDGET})")
         return handler
 
     def _event(self, source: str, kind: str, detail: str = "", state: str = "") -> None:
@@ -196,43 +219,24 @@ class Runner:
     # --- the run
     def run(self, profile: Profile, params: SimParams, controller: str | None = None) -> RunResult:
         controller = controller or profile.controller
-        d = self.devices
         t0 = time.perf_counter()
-        expected = 0
-        readback: dict[str, float] = {}
         cause, detail = EndCause.HOST_ERROR, ""
-        d.ema.add_sample_listener(self._on_ema)
-        d.load.add_sample_listener(self._on_load)
-        d.ema.add_listener(self._device_event("ema"))
-        d.load.add_listener(self._device_event("load_sim"))
-        for link in d.links.values():
-            self.recorder.attach(link, link.name)
         reraise: BaseException | None = None
         try:
-            self._connect()
-            self._check_envelope(profile, params)
-            readback = upload(d.ema, d.load, profile, params, controller)
-            self.readback = readback
-            self.recorder.metadata("parameters", readback)
-            expected = int(round(profile.duration_s * d.ema.telemetry_hz))
-            self._set_state(RunState.CONFIGURED)
-            token = random.getrandbits(32)
-            d.ema.arm(token)
-            d.load.arm(token)
-            self._set_state(RunState.ARMED)
-            # Full garbage-collector passes over everything set up so far took 40-70 ms here, long
-            # enough to look like a telemetry timeout: freeze those objects out of its sight.
-            gc.freeze()
-            self._last_sample = time.monotonic() + START_GRACE_S
-            self._set_state(RunState.RUNNING)
-            start_all([d.ema, d.load], token)
-            cause, detail = self._monitor(expected)
+            try:
+                self._start(profile, params, controller)
+                cause, detail = self._monitor(self.expected)
+            finally:  # from here on a signal is only remembered: nothing may cut the finishing short
+                if self.signals is not None:
+                    self.signals.hold()
         except EnvelopeRefused as err:
             cause, detail, reraise = EndCause.REFUSED, str(err), err
-        except KeyboardInterrupt:
-            cause, detail = EndCause.OPERATOR, "interrupted (Ctrl-C)"
-        except Terminated:
-            cause, detail = EndCause.TERMINATED, "terminated (SIGTERM)"
+        except LogUnwritable as err:
+            cause, detail, reraise = EndCause.LOG_FAILED, str(err), err
+        except Interrupted as err:
+            cause, detail = (EndCause.OPERATOR if err.by_operator else EndCause.TERMINATED), err.describe()
+        except KeyboardInterrupt:  # no handler installed (a library caller): Python's own Ctrl-C
+            cause, detail = EndCause.OPERATOR, "interrupted (Ctrl-C, SIGINT)"
         except DriverError as err:
             cause, detail = EndCause.HOST_ERROR, str(err)
             if self.state in (RunState.IDLE, RunState.CONNECTED, RunState.CONFIGURED):
@@ -241,20 +245,56 @@ class Runner:
             cause, detail = EndCause.HOST_ERROR, f"{type(err).__name__}: {err}"
             self._event("host", "exception", traceback.format_exc())
         gc.unfreeze()
-        result = self._finish(cause, detail, profile, controller, expected, t0, readback)
+        if self._collecting:
+            gc.enable()
+        result = self._finish(cause, detail, profile, controller, self.expected, t0, self.readback)
         if reraise is not None:
             raise reraise
         return result
+
+    def _start(self, profile: Profile, params: SimParams, controller: str) -> None:
+        """Everything before the monitor: listeners, connect, envelope, upload with readback, arm, START."""
+        d = self.devices
+        d.ema.add_sample_listener(self._on_ema)
+        d.load.add_sample_listener(self._on_load)
+        d.ema.add_listener(self._device_event("ema"))
+        d.load.add_listener(self._device_event("load_sim"))
+        for link in d.links.values():
+            self.recorder.attach(link, link.name)
+        self._connect()
+        self._check_envelope(profile, params)
+        self.readback = upload(d.ema, d.load, profile, params, controller)
+        self.recorder.metadata("parameters", self.readback)
+        self.expected = int(round(profile.duration_s * d.ema.telemetry_hz))
+        self._set_state(RunState.CONFIGURED)
+        try:  # everything so far on disk: a run that cannot be recorded must not move
+            self.recorder.check()
+        except BenchError as err:
+            raise LogUnwritable(f"{err}; nothing moved") from err
+        token = random.getrandbits(32)
+        d.ema.arm(token)
+        d.load.arm(token)
+        self._set_state(RunState.ARMED)
+        # Full garbage-collector passes took 40-100 ms here, every thread stopped meanwhile: long enough
+        # for a telemetry timeout or a late heartbeat. Freeze what is set up, and collect no cycles
+        # while running (the run's objects are freed by reference counting); collected after the run.
+        gc.freeze()
+        self._collecting = gc.isenabled()
+        gc.disable()
+        self._last_sample = self._last_load_sample = time.monotonic() + START_GRACE_S
+        self._set_state(RunState.RUNNING)
+        start_all([d.ema, d.load], token)
 
     def _connect(self) -> None:
         d = self.devices
         for label, client in (("ema", d.ema), ("load_sim", d.load)):
             ident = client.connect()
+            self._boot[label] = client.status.boot_counter
             identity = {
                 "device_type": ident.device_type.name.lower(), "protocol": "%d.%d" % ident.protocol,
                 "serial_number": f"0x{ident.serial_number:08X}", "hw_revision": ident.hw_revision,
                 "firmware": client.status.firmware_version, "boot_counter": client.status.boot_counter,
-                "link": client.link.name,
+                "link": client.link.name, "heartbeat_scheduling": client.link.heartbeat_priority,
             }
             self.recorder.metadata(f"{label}_identity", identity)
             for sink in self.sinks:
@@ -288,19 +328,34 @@ class Runner:
                 return EndCause.DEVICE_FAULT, f"ema fault: {ema_status.fault.name.lower()}"
             if d.load.status.state == State.FAULT:
                 return EndCause.DEVICE_FAULT, f"load_sim fault: {d.load.status.fault.name.lower()}"
+            for label, status in (("ema", ema_status), ("load_sim", d.load.status)):
+                if status.boot_counter != self._boot.get(label, status.boot_counter):
+                    return EndCause.DEVICE_FAULT, (f"{label} reset under the run (boot counter"
+                                                   f" {self._boot[label]} -> {status.boot_counter})")
             if d.ema.dropped_samples + d.load.dropped_samples > budget:
                 return EndCause.DROPPED_SAMPLES, (f"{d.ema.dropped_samples} EMA and {d.load.dropped_samples} load"
                                                   f" samples dropped, budget {budget}")
             done = ema_status.state == State.SAFE
             if done and ema_status.stop_cause == StopCause.COMPLETE:
                 ended_at = ended_at or now
-                if (self.ema_samples >= expected and self.load_samples >= expected) or now - ended_at > timeout:
+                if self.ema_samples >= expected and self.load_samples >= expected:
+                    return EndCause.COMPLETE, f"{expected} samples"
+                if now - ended_at > timeout:  # what has not come by now was lost on the way
+                    missing_ema, missing_load = expected - self.ema_samples, max(expected - self.load_samples, 0)
+                    if missing_ema + missing_load > budget:
+                        return EndCause.DROPPED_SAMPLES, (f"the profile ended with {missing_ema} EMA and {missing_load}"
+                                                          f" load samples missing, budget {budget}")
                     return EndCause.COMPLETE, f"{expected} samples"
                 continue
             if done:
                 return EndCause.DEVICE_FAULT, f"ema stopped by itself: {ema_status.stop_cause.name.lower()}"
+            if self.recorder.holding_back:  # the log holds the link readers back: telemetry waits, not lost
+                self._last_sample = self._last_load_sample = now
             if now - self._last_sample > timeout:
                 return EndCause.TELEMETRY_TIMEOUT, f"no telemetry for {now - self._last_sample:.3f} s (limit {timeout:g} s)"
+            if d.load.status.state == State.RUNNING and now - self._last_load_sample > timeout:
+                return EndCause.TELEMETRY_TIMEOUT, (f"no load_sim telemetry for {now - self._last_load_sample:.3f} s"
+                                                    f" (limit {timeout:g} s)")
 
     def _finish(self, cause: EndCause, detail: str, profile: Profile, controller: str, expected: int,
                 t0: float, readback: dict) -> RunResult:
@@ -328,8 +383,11 @@ class Runner:
             dropped += max(expected - received - d.ema.dropped_samples, 0)
         self._event("host", "end", cause.value, detail)
         metrics, verdicts = None, []
-        if cause == EndCause.COMPLETE or received > 10:
-            metrics = self._metrics(profile, controller)
+        if (cause == EndCause.COMPLETE or received > 10) and self.recorder.error is None:
+            try:
+                metrics = self._metrics(profile, controller)
+            except BenchError:  # the log failed as the run ended: the CLI reports log_failed
+                metrics = None
             verdicts = judge(metrics, profile.limits) if metrics else []
         wall = time.perf_counter() - t0
         result = RunResult(profile, controller, cause, detail, str(self.recorder.path), metrics, verdicts,

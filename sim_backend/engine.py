@@ -239,6 +239,10 @@ class Simulation:
         self.period_index += n_periods
         return log[:, :rows]
 
+    def limit_current(self, i_max_a: float) -> None:
+        """The DSP's current limit (its clamp of i_q*) from the next period on: a watchdog's ramp-down."""
+        self._m = self._m._replace(i_max_a=float(i_max_a))
+
     @property
     def periods_per_call(self) -> int:
         return max(1, CHUNK_RK4_STEPS // int(self.params.substeps))

@@ -25,7 +25,8 @@ from drivers.transport import Frame, Transport
 
 FIRMWARE_VERSION = (1, 0, 0)
 STATUS_PERIOD_S = 0.1
-WATCHDOG_POLL_S = 0.01
+WATCHDOG_POLL_S = 0.01  # armed: the housekeeping thread's check; running, the run loop checks every sample
+WATCHDOG_BACKSTOP_S = 0.1  # running, and the run loop silent this much past the timeout: trip from housekeeping
 NO_DETAIL = 0xFFFF  # CMD_ACK.cmd_detail when the profile, not a parameter, is at fault
 
 
@@ -63,6 +64,7 @@ class VirtualDevice:
         self.run_token: int | None = None
         self.last_heartbeat = time.monotonic()
         self.tx_errors = 0
+        self.off_bus = False  # a planned fault (bus_off): the node neither sends nor hears
         self._lock = threading.RLock()
         self._closed = threading.Event()
         self._m = lambda suffix: catalogue.message_name(self.NODE, suffix)
@@ -71,6 +73,7 @@ class VirtualDevice:
             (self._m("PARAM_READ"), self._on_param_read), (self._m("PROFILE_SET"), self._on_profile_set),
             ("START", self._on_start), ("ABORT", self._on_abort), ("HOST_HEARTBEAT", self._on_heartbeat),
         ]
+        self._subscriptions = [(message, self._unless_off_bus(handler)) for message, handler in self._subscriptions]
         for message, handler in self._subscriptions:
             self.link.subscribe(message, handler)
         self._housekeeping = threading.Thread(target=self._keep_house, name=f"{type(self).__name__} housekeeping",
@@ -123,8 +126,15 @@ class VirtualDevice:
     def watchdog_timeout_s(self) -> float:
         return self.params["watchdog_timeout_s"]
 
+    def watchdog_expired(self, at: float) -> bool:
+        """No host heartbeat for longer than the timeout at monotonic time ``at`` (a sample's time on the
+        device's clock, in real time: the run loop checks each sample against it)."""
+        return at - self.last_heartbeat > self.watchdog_timeout_s
+
     # --- sending
     def _send(self, message: str, values) -> None:
+        if self.off_bus:
+            return
         try:
             self.link.send(message, values)
         except TransportError:
@@ -232,15 +242,30 @@ class VirtualDevice:
     def _on_abort(self, values: tuple, frame: Frame) -> None:
         self.stop(StopCause.ABORT)
 
+    def _unless_off_bus(self, handler):
+        def receive(values: tuple, frame: Frame) -> None:
+            if not self.off_bus:  # a node off the bus hears nothing
+                handler(values, frame)
+        return receive
+
     def _on_heartbeat(self, values: tuple, frame: Frame) -> None:
         self.last_heartbeat = time.monotonic()
+
+    def reset(self) -> None:
+        """A reboot (a planned fault): stop at once, forget the run, come back idle with the boot counter + 1."""
+        with self._lock:
+            self.halt()
+            self.run_token = None
+            self.boot_counter += 1
+            self.set_state(State.IDLE, StopCause.NONE, Fault.NONE)
 
     # --- housekeeping: periodic status, heartbeat watchdog
     def _keep_house(self) -> None:
         next_status = 0.0
         while not self._closed.wait(WATCHDOG_POLL_S):
             now = time.monotonic()
-            if self.state in (State.ARMED, State.RUNNING) and now - self.last_heartbeat > self.watchdog_timeout_s:
+            if (self.state == State.ARMED and self.watchdog_expired(now)) or (
+                    self.state == State.RUNNING and self.watchdog_expired(now - WATCHDOG_BACKSTOP_S)):
                 self.trip(Fault.WATCHDOG)
             if now >= next_status:
                 next_status = now + STATUS_PERIOD_S

@@ -8,7 +8,9 @@ load simulator, when one is coupled (``load_sim``), applies its torque schedule 
 
 from __future__ import annotations
 
+import os
 import re
+import signal
 import threading
 import time
 
@@ -25,6 +27,7 @@ from profiles.model import CONTROLLERS
 
 from .engine import COL, Scenario, Simulation
 from .errors import ParameterError
+from .faults import CorruptingPort, FaultPlan, Injector
 from .params import SimParams
 from .virtual_device import NO_DETAIL, ConfigError, VirtualDevice
 
@@ -37,6 +40,8 @@ DEVICE_PARAMS = {  # name: (default, unit, meaning)
 }
 DEVICE_DEFAULTS = {name: spec[0] for name, spec in DEVICE_PARAMS.items()}
 FAST_CHUNK_SAMPLES = 50  # as fast as possible: samples per compiled call (abort latency 50 ms of device time)
+RUN_AHEAD_BYTES = 2048  # about 35 samples of four frames: 35 ms of device time in flight on the line
+WATCHDOG_RAMP_S = 0.02  # heartbeat timeout while running: i_q*'s limit to zero over this, then power stage off
 
 
 class VirtualEma(VirtualDevice):
@@ -46,11 +51,16 @@ class VirtualEma(VirtualDevice):
                                 *catalogue.PROFILE_PARAM_FIELDS})
 
     def __init__(self, link: Link | Transport, rig: SimParams | None = None, *, realtime: bool = False,
-                 load_sim=None, serial_number: int = 0xE0A0001, **kwargs):
+                 load_sim=None, serial_number: int = 0xE0A0001, faults: FaultPlan | None = None, **kwargs):
+        """``faults``: a plan (sim_backend/faults.py) carried out on this device's clock, run after run."""
         self.rig = rig or SimParams()  # the simulated hardware (plant, sensors, inverter)
+        self.fault_plan = faults
+        self.injector = Injector(None)
+        self._t_s = 0.0  # device time of the sample being simulated
         self.realtime = realtime
         self.load_sim = load_sim
         self.samples_sent = 0
+        self.watchdog_trip: tuple[int, float | None] | None = None  # (sample, last heartbeat's device time)
         # Fault injection, for tests of the host's monitors: "mute" silences telemetry (a cut cable),
         # "drop_every" = N leaves frame C out of every Nth sample (a lossy bus).
         self.inject: dict[str, object] = {"mute": False, "drop_every": 0}
@@ -102,6 +112,7 @@ class VirtualEma(VirtualDevice):
     # --- running
     def begin(self) -> None:
         self._halt.clear()
+        self.injector = Injector(self.fault_plan)
         self._runner = threading.Thread(target=self._run, args=(self.run_token,), name="VirtualEma run", daemon=True)
         self._runner.start()
 
@@ -136,6 +147,24 @@ class VirtualEma(VirtualDevice):
         counter = 0
         t0 = time.monotonic()
         while counter < total and not self._halt.is_set():
+            self._t_s = counter * period_s
+            for planned in self.injector.due(self._t_s):
+                if self._inject(planned, sim) == "stop":
+                    return
+            if self.injector.runaway is not None:
+                since_s, rate = self.injector.runaway
+                if load is not None:
+                    sim.set_load(1, np.array([rate * (self._t_s - since_s)] + [0.0] * (waveforms.MAX_PARAMS - 1)))
+            # the device's clock: in real time sample k is due at t0 + k T, however late this thread runs
+            now = t0 + counter * period_s if self.realtime else time.monotonic()
+            if self.watchdog_expired(now):  # first: the load simulator's trip would abort the EMA on a shared bus
+                self._watchdog_stop(sim, counter, d_codec, t0, period_s)
+                return
+            if load is not None and self.load_sim.watchdog_expired(now):
+                self.load_sim.trip(Fault.WATCHDOG)
+            if load is not None and self.load_sim.state != State.RUNNING:  # its torque off from this sample
+                sim.set_load(0, np.zeros(waveforms.MAX_PARAMS))
+                load = None
             n = min(chunk, total - counter)
             log = sim.advance(n * sim.log_every)
             rows = log.T.tolist()
@@ -149,13 +178,87 @@ class VirtualEma(VirtualDevice):
                 self.trip(fault)
                 return
             if self.realtime:
-                delay = t0 + counter * period_s - time.monotonic()
-                if delay > 0:
-                    self._halt.wait(delay)
+                self._pace(t0 + counter * period_s)
+            else:
+                self._hold_back()
         with self._lock:
             if self.state == State.RUNNING and not self._halt.is_set():
                 self.set_state(State.STOPPING)
                 self.set_state(State.SAFE, StopCause.COMPLETE)
+
+    def _inject(self, planned, sim: Simulation) -> str | None:
+        """Carry out a planned fault now (docs/RELIABILITY.md); "stop" ends the run loop."""
+        kind, args, inj = planned.kind, planned.args, self.injector
+        device = self if args.get("device", "ema") == "ema" else self.load_sim
+        if kind == "drop_telemetry":
+            inj.drop_samples += args["samples"]
+        elif kind == "stall_telemetry":
+            inj.mute_until_s = self._t_s + args["duration_s"]
+        elif kind == "corrupt_serial":
+            until_s = self._t_s + args["duration_s"]
+            transport = self.link.transport
+            transport.port = CorruptingPort(transport.port, args["rate"], lambda: self._t_s < until_s)
+        elif kind == "can_error_frames":
+            self.load_sim.send_error_frames(args["count"])
+        elif kind == "bus_off":
+            self.load_sim.off_bus = True
+        elif kind == "device_reset":
+            device.reset()
+            if device is self:
+                return "stop"
+        elif kind == "device_fault":
+            device.trip(Fault[args["code"].upper()])
+            if device is self:
+                return "stop"
+        elif kind == "torque_runaway":
+            inj.runaway = (self._t_s, args["rate_nm_per_s"])
+        elif kind == "serial_vanish":
+            self.link.transport.port.close()
+        elif kind == "kill":  # the virtual devices live in the bench's process: this sample is never sent
+            if args["target"] == "group":
+                os.killpg(os.getpgrp(), signal.SIGKILL)
+            os.kill(os.getpid(), signal.SIGKILL)
+        return None
+
+    def _hold_back(self) -> None:
+        """As fast as possible, but no further ahead of the host than RUN_AHEAD_BYTES unread on the line:
+        a medium with no speed of its own (a pty) would otherwise hold a second of samples in flight."""
+        port = getattr(self.link.transport, "port", None)
+        try:
+            while getattr(port, "out_waiting", 0) > RUN_AHEAD_BYTES and not self._halt.is_set():
+                self._halt.wait(0.001)
+        except OSError:  # the port is gone (a planned serial_vanish): nothing to wait for
+            pass
+
+    def _pace(self, due: float) -> None:
+        delay = due - time.monotonic()
+        if delay > 0:
+            self._halt.wait(delay)
+
+    def _watchdog_stop(self, sim: Simulation, counter: int, d_codec, t0: float, period_s: float) -> None:
+        """The host went quiet: stopping, i_q*'s limit ramped to zero over WATCHDOG_RAMP_S (telemetry on),
+        then the power stage off and fault watchdog latched (docs/protocol.md, "Watchdog")."""
+        with self._lock:
+            if self.state != State.RUNNING or self._halt.is_set():
+                return
+            self.set_state(State.STOPPING)
+        self.watchdog_trip = (counter, (self.last_heartbeat - t0) if self.realtime else None)
+        if self.load_sim is not None:  # the flap's drive is stopping: the load comes off with it
+            self.load_sim.stop(StopCause.ABORT)
+        sim.set_load(0, np.zeros(waveforms.MAX_PARAMS))
+        steps = max(int(round(WATCHDOG_RAMP_S / period_s)), 1)
+        i_max = sim.dsp_params.i_max_a
+        for j in range(steps):
+            if self._halt.is_set():
+                break
+            sim.limit_current(i_max * (steps - 1 - j) / steps)  # the last ramp sample runs at zero current
+            rows = sim.advance(sim.log_every).T.tolist()
+            self._send_telemetry(rows, counter, d_codec, float("inf"), float("inf"))
+            counter += 1
+            self.samples_sent = counter
+            if self.realtime:
+                self._pace(t0 + counter * period_s)
+        self.trip(Fault.WATCHDOG)
 
     def _send_telemetry(self, rows: list, counter: int, d_codec, trip_a: float, travel: float) -> Fault | None:
         a, b, c = self._tlm[0].encode, self._tlm[1].encode, self._tlm[2].encode
@@ -167,14 +270,18 @@ class VirtualEma(VirtualDevice):
         frames = []
         fault = None
         drop_every = int(self.inject["drop_every"])
+        inj, t_col = self.injector, COL["t_s"]
         for j, r in enumerate(rows):
             k = counter + j
-            seq = k & 0xFF
-            frames.append((ia, a((k & 0xFFFF, r[th_s], r[th_ref]))))
-            frames.append((ib, b((seq, r[th], r[om], r[om_s]))))
-            if not (drop_every and k % drop_every == drop_every - 1):
-                frames.append((ic, c((seq, r[iq], r[iq_ref], r[i_d], int(r[vsat]), int(r[isat])))))
-            frames.append((idd, d((seq, r[uq], r[ud], r[ca], r[cb]))))
+            if inj.drop_samples > 0 or inj.muted(r[t_col]):  # planned faults: whole samples left out
+                inj.drop_samples = max(inj.drop_samples - 1, 0)
+            else:
+                seq = k & 0xFF
+                frames.append((ia, a((k & 0xFFFF, r[th_s], r[th_ref]))))
+                frames.append((ib, b((seq, r[th], r[om], r[om_s]))))
+                if not (drop_every and k % drop_every == drop_every - 1):
+                    frames.append((ic, c((seq, r[iq], r[iq_ref], r[i_d], int(r[vsat]), int(r[isat])))))
+                frames.append((idd, d((seq, r[uq], r[ud], r[ca], r[cb]))))
             if abs(r[iq]) > trip_a:
                 fault = Fault.OVERCURRENT
             elif abs(r[th_s]) > travel:

@@ -4,9 +4,6 @@ import _thread
 import json
 import os
 import signal
-import subprocess
-import sys
-import threading
 import time
 
 import pytest
@@ -15,11 +12,10 @@ from click.testing import CliRunner
 from bench import mcaplog
 from bench.cli import cli
 from bench.config import load_config
-from bench.devices import open_devices
-from bench.recorder import Recorder
 from bench.runner import EndCause, Runner, RunState
 from drivers.catalogue import Fault, State
 from profiles import model
+from run_helpers import kill_group, runner_run, spawn_run, wait_for_file
 from sim_backend.params import SimParams
 
 from log_checks import assert_run_equals_sim, motion_sent, sent_anything
@@ -65,31 +61,8 @@ def test_json_has_the_log_and_the_end_cause(tmp_path):
 
 # --- every way out of a run ends safe, with a readable log that names the cause
 
-def _runner_run(tmp_path, profile="step", duration_s=3.0, realtime=True, overrides=None, during=None, after=50):
-    config = load_config(None, env={}, overrides={"backend.realtime": realtime, "run.output_dir": str(tmp_path),
-                                                  **(overrides or {})})
-    recorder = Recorder(tmp_path / "run.mcap")
-    devices = open_devices(config)
-    fired = threading.Event()
-
-    def watch(sample):
-        if sample.sample_counter >= after and not fired.is_set() and during is not None:
-            fired.set()
-            threading.Thread(target=during, args=(devices,), daemon=True).start()
-
-    runner = Runner(devices, config, recorder, on_sample=watch)
-    try:
-        result = runner.run(model.load(profile).with_duration(duration_s), SimParams())
-        states = (devices.ema.status.state, devices.load.status.state)
-    finally:
-        devices.close()
-        recorder.close()
-    log = mcaplog.read(tmp_path / "run.mcap")
-    return result, runner, states, log
-
-
 def test_soft_limit_aborts_safe(tmp_path):
-    result, runner, states, log = _runner_run(tmp_path, overrides={"limits.current_a": 5.0}, during=None)
+    result, runner, states, log = runner_run(tmp_path, overrides={"limits.current_a": 5.0}, during=None)
     assert result.end_cause == EndCause.SOFT_LIMIT and "i_q" in result.detail
     assert runner.state == RunState.SAFE and states == (State.SAFE, State.SAFE)
     assert log.complete and log.end_cause == "soft_limit"
@@ -99,7 +72,7 @@ def test_telemetry_timeout_aborts_safe(tmp_path):
     def cut(devices):
         devices.virtual.ema.inject["mute"] = True
 
-    result, runner, states, log = _runner_run(tmp_path, during=cut)
+    result, runner, states, log = runner_run(tmp_path, during=cut)
     assert result.end_cause == EndCause.TELEMETRY_TIMEOUT
     assert states == (State.SAFE, State.SAFE) and log.end_cause == "telemetry_timeout"
 
@@ -108,7 +81,7 @@ def test_dropped_samples_abort(tmp_path):
     def lossy(devices):
         devices.virtual.ema.inject["drop_every"] = 7
 
-    result, runner, states, log = _runner_run(tmp_path, during=lossy, overrides={"run.dropped_sample_budget": 5})
+    result, runner, states, log = runner_run(tmp_path, during=lossy, overrides={"run.dropped_sample_budget": 5})
     assert result.end_cause == EndCause.DROPPED_SAMPLES
     assert states == (State.SAFE, State.SAFE) and log.end_cause == "dropped_samples"
 
@@ -117,7 +90,7 @@ def test_device_fault_aborts_and_is_recorded(tmp_path):
     def fault(devices):
         devices.virtual.ema.trip(Fault.OVERCURRENT)
 
-    result, runner, states, log = _runner_run(tmp_path, during=fault)
+    result, runner, states, log = runner_run(tmp_path, during=fault)
     assert result.end_cause == EndCause.DEVICE_FAULT and "overcurrent" in result.detail
     assert runner.state == RunState.FAULTED and states[0] == State.FAULT and states[1] == State.SAFE
     assert log.end_cause == "device_fault"
@@ -125,7 +98,7 @@ def test_device_fault_aborts_and_is_recorded(tmp_path):
 
 
 def test_ctrl_c_aborts_safe(tmp_path):
-    result, runner, states, log = _runner_run(tmp_path, during=lambda d: _thread.interrupt_main())
+    result, runner, states, log = runner_run(tmp_path, during=lambda d: _thread.interrupt_main())
     assert result.end_cause == EndCause.OPERATOR
     assert states == (State.SAFE, State.SAFE) and log.end_cause == "operator"
 
@@ -136,33 +109,15 @@ def test_an_exception_in_the_host_aborts_safe(tmp_path, monkeypatch):
         raise RuntimeError("a bug in the host")
 
     monkeypatch.setattr(Runner, "_monitor", broken_monitor)
-    result, runner, states, log = _runner_run(tmp_path)
+    result, runner, states, log = runner_run(tmp_path)
     assert result.end_cause == EndCause.HOST_ERROR and "a bug in the host" in result.detail
     assert states == (State.SAFE, State.SAFE) and log.end_cause == "host_error"
     assert any(e.kind == "exception" and "RuntimeError" in e.detail for e in log.events())
 
 
-def _spawn_run(tmp_path, *args):
-    return subprocess.Popen(
-        [sys.executable, "-m", "bench", "run", "step", "--realtime", "--output-dir", str(tmp_path), "--json", *args],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, **ENV},
-        start_new_session=True,  # its own process group: the bench and its log writer, killed together
-    )
-
-
-def _wait_for_file(tmp_path, timeout_s=60.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        files = list(tmp_path.glob("*.mcap"))
-        if files and files[0].stat().st_size > 200_000:  # well into the run
-            return files[0]
-        time.sleep(0.05)
-    raise AssertionError("the run did not get going")
-
-
 def test_sigterm_aborts_safe_and_closes_the_log(tmp_path):
-    proc = _spawn_run(tmp_path, "--duration", "20")
-    path = _wait_for_file(tmp_path)
+    proc = spawn_run(tmp_path, "--duration", "20")
+    path = wait_for_file(tmp_path, proc=proc)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 3, err
@@ -171,16 +126,11 @@ def test_sigterm_aborts_safe_and_closes_the_log(tmp_path):
     assert log.complete and log.end_cause == "terminated"
 
 
-def _kill_all(proc):
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=10)
-
-
 def test_a_killed_bench_and_writer_lose_at_most_a_second(tmp_path):
-    proc = _spawn_run(tmp_path, "--duration", "20")
-    path = _wait_for_file(tmp_path)
+    proc = spawn_run(tmp_path, "--duration", "20")
+    path = wait_for_file(tmp_path, proc=proc)
     time.sleep(1.5)
-    _kill_all(proc)
+    kill_group(proc)
     # what the device had sent by the kill: its sample counter in the last telemetry we logged, plus < 1 s
     log = mcaplog.read(path)
     assert not log.complete
@@ -201,19 +151,19 @@ def test_a_killed_bench_and_writer_lose_at_most_a_second(tmp_path):
 
 
 def test_killed_file_message_loss_is_bounded_by_the_flush_interval(tmp_path):
-    """Compare the last logged sample with the wall clock of the kill: under 1 s is lost."""
-    proc = _spawn_run(tmp_path, "--duration", "20")
-    path = _wait_for_file(tmp_path)
+    """Compare the last logged sample with the wall clock of the kill: in real time at most 0.3 s is lost."""
+    proc = spawn_run(tmp_path, "--duration", "20")
+    path = wait_for_file(tmp_path, proc=proc)
     time.sleep(1.0)
     killed_ns = time.time_ns()
-    _kill_all(proc)
+    kill_group(proc)
     last = max(t for t, _ in mcaplog.read(path).messages["/ema/telemetry"])
-    assert (killed_ns - last) / 1e9 < 1.0
+    assert (killed_ns - last) / 1e9 < 0.3
 
 
 def test_a_killed_bench_leaves_its_writer_to_finish_the_file(tmp_path):
-    proc = _spawn_run(tmp_path, "--duration", "20")
-    path = _wait_for_file(tmp_path)
+    proc = spawn_run(tmp_path, "--duration", "20")
+    path = wait_for_file(tmp_path, proc=proc)
     proc.kill()  # the bench alone: its log writer sees the pipe end and completes the file
     proc.wait(timeout=10)
     deadline = time.monotonic() + 10

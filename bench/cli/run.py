@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import datetime
+import functools
 import json
+import os
 import platform
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -18,9 +21,11 @@ from profiles import model
 from profiles.model import CONTROLLERS
 from sim_backend.params import SimParams, parse_assignments
 
+from .. import priority
 from ..config import BenchConfig, load_config
 from ..errors import BenchError
 from ..paramfile import overrides
+from ..signals import Interrupted, StopSignals
 from ..simrun import check_load_step
 from . import EXIT_ABORTED, EXIT_FAILED, EXIT_PASSED
 from .options import transport_options
@@ -83,6 +88,38 @@ def run_path(config: BenchConfig, profile: str, controller: str) -> Path:
     return path
 
 
+def stop_signals(command):
+    """SIGINT, SIGTERM and SIGHUP end the command as an abort (exit 3, one line); the runner finishes
+    a run they interrupt (bench/signals.py). ``command`` gets the handlers as ``signals``."""
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        with StopSignals() as signals:
+            try:
+                return command(*args, signals=signals, **kwargs)
+            except Interrupted as err:
+                _say_aborted(f"{err.describe()} before the devices were started; nothing moved")
+                raise SystemExit(EXIT_ABORTED) from None
+    return wrapper
+
+
+def _say_aborted(text: str) -> None:
+    """The one line of an abort, on stderr; a hung-up terminal (SIGHUP) must not turn it into a traceback."""
+    try:
+        click.echo(f"aborted: {text}", err=True)
+        sys.stdout.flush()
+    except OSError:
+        _silence_output()
+
+
+def _silence_output() -> None:
+    """stdout and stderr to /dev/null: the terminal is gone, and flushing into it at exit would fail."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    for fd in (1, 2):
+        os.dup2(devnull, fd)
+    os.close(devnull)
+
+
 @click.command()
 @click.argument("profile")
 @click.option("--controller", type=click.Choice(CONTROLLERS), help="Override the profile's controller.")
@@ -104,18 +141,22 @@ def run_path(config: BenchConfig, profile: str, controller: str) -> Path:
 @click.option("--rerun", "rerun_spec", default="off", show_default=True, metavar="MODE",
               help="Live view: spawn | serve[:PORT] (on 127.0.0.1) | connect:URL | save:FILE.rrd | off.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object (bench sim's, plus mcap and end_cause).")
+@click.option("--inject", "inject_path", type=click.Path(dir_okay=False), default=None, metavar="PLAN.toml",
+              help="Simulation only: carry out a fault plan on the virtual devices (docs/RELIABILITY.md).")
+@stop_signals
 def run(profile: str, controller: str | None, assignments: tuple[str, ...], params_file: str | None,
         rig_assignments: tuple[str, ...], duration: float | None,
         config_path, backend, ema_transport, load_transport, realtime, output_dir, operator, unit_fields,
-        force_envelope: bool, rerun_spec: str, as_json: bool) -> None:
+        force_envelope: bool, rerun_spec: str, as_json: bool, inject_path: str | None, signals: StopSignals) -> None:
     """Run PROFILE (a built-in name or a TOML file): connect, configure with readback, arm, start,
     monitor, stop safe; record everything to one MCAP file and judge the metrics.
 
-    Exit codes: 0 passed, 1 a limit failed, 2 bad input (nothing moved), 3 aborted.
+    Exit codes: 0 passed, 1 a limit failed, 2 bad input (nothing moved), 3 aborted (a monitor, a device
+    fault, Ctrl-C, SIGTERM or SIGHUP: the devices were stopped and left safe, the log is complete).
     """
     from ..devices import open_devices
     from ..recorder import Recorder
-    from ..runner import Runner, Terminated
+    from ..runner import Runner
 
     config = resolve_config(config_path, backend, ema_transport, load_transport, **{
         "backend.realtime": realtime, "run.output_dir": output_dir, "run.operator": operator})
@@ -133,33 +174,50 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     if config.simulation:
         check_load_step(prof, rig)
 
+    plan = _fault_plan(inject_path, config)
+
     from ..rerun_sink import parse_mode
 
     rerun_mode, rerun_target = parse_mode(rerun_spec)
     path = run_path(config, prof.name, controller)
-    recorder = Recorder(path, library=f"ema-bench {software_version()}")
-    _describe_run(recorder, config, prof, controller)
-    if unit:
-        recorder.metadata("unit", unit)
+    # paced to the wall clock: real-time scheduling for every thread of the run, from the log writer on
+    scheduled = contextlib.ExitStack()
+    scheduling = scheduled.enter_context(priority.realtime(config["backend.realtime"] or not config.simulation))
+    try:
+        with signals.deferred():  # a fork and a handshake: not to be cut in two
+            recorder = Recorder(path, library=f"ema-bench {software_version()}",
+                                full_at_s=plan.disk_full_at_s if plan is not None else None)
+    except BaseException:
+        scheduled.close()
+        raise
     devices = None
     sinks = []
-    previous = signal.signal(signal.SIGTERM, _raise_terminated(Terminated))
     try:
+        _describe_run(recorder, config, prof, controller)
+        if unit:
+            recorder.metadata("unit", unit)
+        recorder.metadata("host", {"scheduling": scheduling})
+        if plan is not None:  # a rehearsal, and the log says so
+            recorder.metadata("fault_plan", {str(i + 1): f.describe() for i, f in enumerate(plan.faults)})
+            recorder.attachment(Path(plan.source).name, "application/toml", plan.text.encode())
         if rerun_mode != "off":
             sinks.append(_rerun_sink(rerun_mode, rerun_target, prof, controller, params, config, unit))
-        devices = open_devices(config, rig=rig if config.simulation else None)
+        devices = open_devices(config, rig=rig if config.simulation else None, faults=plan)
         console = _console(as_json)
         if console is not None:
             from ..console import LiveProgress
 
             with LiveProgress(console, f"{prof.name} · {controller}", prof.duration_s) as live:
                 result = Runner(devices, config, recorder, force_envelope=force_envelope,
-                                on_sample=live.on_sample, sinks=sinks).run(prof, params, controller)
+                                on_sample=live.on_sample, sinks=sinks, signals=signals).run(prof, params, controller)
         else:
             result = Runner(devices, config, recorder, force_envelope=force_envelope,
-                            sinks=sinks).run(prof, params, controller)
+                            sinks=sinks, signals=signals).run(prof, params, controller)
+    except Interrupted as err:  # before the runner had the devices: nothing moved
+        recorder.event("host", "end", "operator" if err.by_operator else "terminated", err.describe())
+        raise
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        signals.hold()
         try:
             if devices is not None:
                 devices.close()
@@ -167,8 +225,17 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
                 sink.close()
         finally:
             recorder.close()
-    _report(result, as_json)
+            scheduled.close()
+    if recorder.error is not None and result.end_cause.value != "log_failed":  # it failed as the run ended
+        result = dataclasses.replace(result, end_cause=type(result.end_cause)("log_failed"),
+                                     detail=f"the run log '{path}' could not be written: {recorder.error}")
+    try:
+        _report(result, as_json)
+    except OSError:  # stdout is a terminal that hung up, or a closed pipe: the log holds the result
+        _silence_output()
     if result.end_cause.value != "complete":
+        _say_aborted(f"{result.end_cause.value}: {result.detail}; the devices were stopped and left safe;"
+                     f" log: {result.mcap}")
         raise SystemExit(EXIT_ABORTED)
     raise SystemExit(EXIT_PASSED if result.passed else EXIT_FAILED)
 
@@ -199,10 +266,22 @@ def _rerun_sink(mode: str, target: str | None, prof, controller: str, params: Si
     return sink
 
 
-def _raise_terminated(exc):
-    def handler(signum, frame):
-        raise exc()
-    return handler
+def _fault_plan(path: str | None, config: BenchConfig):
+    """The plan of ``--inject``, checked against the bench it will run on (simulation, the right media)."""
+    if path is None:
+        return None
+    if not config.simulation:
+        raise BenchError("--inject is for the simulation backend only: faults are not injected into real devices")
+    from sim_backend import faults
+
+    plan = faults.load(path)
+    if plan.needs_serial and config.transport("ema").kind != "serial":
+        raise BenchError(f"fault plan '{path}' corrupts or removes the EMA's serial port, but the EMA is on"
+                         f" {config.transport('ema').kind}; set ema.transport = \"serial\"")
+    if plan.needs_can and config.transport("load_sim").kind != "can":
+        raise BenchError(f"fault plan '{path}' disturbs the load simulator's CAN bus, but it is on"
+                         f" {config.transport('load_sim').kind}; set load_sim.transport = \"can\"")
+    return plan
 
 
 def _console(as_json: bool):
