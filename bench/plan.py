@@ -154,7 +154,7 @@ def _run_step(pr: PlanRun, index: int, step: Step, run_args: list[str], signals:
     # a session of its own: a terminal's Ctrl-C reaches the plan, which passes it on exactly once
     relay = _StderrRelay(live=sys.stderr.isatty())
     child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=relay.child_end, text=True, start_new_session=True,
-                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                             env={**os.environ, "PYTHONUNBUFFERED": "1", "BENCH_PLAN_STEP": "1"})
     relay.started()
     signals.child = child
     out, _ = _communicate(child)

@@ -110,7 +110,9 @@ class RunResult:
 
     @property
     def passed(self) -> bool:
-        return self.end_cause == EndCause.COMPLETE and all(v.passed is not False for v in self.verdicts)
+        # a run with no metrics (every sample lost) measured nothing: it cannot pass
+        return (self.end_cause == EndCause.COMPLETE and self.metrics is not None
+                and all(v.passed is not False for v in self.verdicts))
 
     def as_json(self) -> dict:
         metrics = self.metrics.as_dict() if self.metrics is not None else {}

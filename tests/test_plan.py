@@ -189,3 +189,13 @@ def test_the_built_in_plans_load():
     acceptance = planfile.load("acceptance")
     kinds = [s.profile.reference.kind for s in acceptance.steps]
     assert kinds == ["chirp", "step", "step", "sinusoid", "chirp", "triangle"]
+
+
+def test_a_plain_run_is_indexed_too(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "bench", "run", "step", "--duration", "0.3", "--fast", "--output-dir",
+                           str(tmp_path), "--unit", "serial=SN-5", "--json"], capture_output=True, text=True, env=ENV,
+                          timeout=120)
+    assert proc.returncode in (0, 1), proc.stderr
+    with Store(store_path(tmp_path)) as store:
+        (run,) = store.runs()
+    assert run["unit_serial"] == "SN-5" and run["profile"] == "step" and run["plan"] is None

@@ -229,6 +229,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     if recorder.error is not None and result.end_cause.value != "log_failed":  # it failed as the run ended
         result = dataclasses.replace(result, end_cause=type(result.end_cause)("log_failed"),
                                      detail=f"the run log '{path}' could not be written: {recorder.error}")
+    _index(config, result)
     try:
         _report(result, as_json)
     except OSError:  # stdout is a terminal that hung up, or a closed pipe: the log holds the result
@@ -240,6 +241,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     raise SystemExit(EXIT_PASSED if result.passed else EXIT_FAILED)
 
 
+# set by bench plan for its steps, which it indexes itself (not EMA_BENCH_*: the configuration's prefix)
+PLAN_STEP_ENV = "BENCH_PLAN_STEP"
 # what --unit may say: the identity fields, and the plan a run belongs to (bench plan passes those)
 UNIT_KEYS = ("serial", "part_number", "batch", "plan", "plan_run", "step")
 
@@ -306,6 +309,21 @@ def _describe_run(recorder, config: BenchConfig, prof, controller: str) -> None:
     if prof.source and Path(prof.source).is_file():
         recorder.attachment(Path(prof.source).name, "application/toml", Path(prof.source).read_bytes())
     recorder.attachment(catalogue.DBC_PATH.name, "text/x-dbc", catalogue.DBC_PATH.read_bytes())
+
+
+def _index(config: BenchConfig, result) -> None:
+    """Every run goes into the output folder's results store (bench history); a plan's steps are indexed by the
+    plan (which knows more of them). A store that cannot be written is a warning: the log is the record."""
+    from ..history import Store, record_of, store_path
+
+    if not Path(result.mcap).is_file() or os.environ.get(PLAN_STEP_ENV):
+        return
+    try:
+        with Store(store_path(config["run.output_dir"])) as store:
+            store.add(record_of(result.mcap))
+    except Exception as err:  # the run is over and its log complete: indexing must not change its verdict
+        click.echo(f"warning: the run was not indexed in the results store: {str(err).splitlines()[0] if str(err) else err}",
+                   err=True)
 
 
 def _report(result, as_json: bool) -> None:
