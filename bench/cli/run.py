@@ -316,8 +316,8 @@ def _index(config: BenchConfig, result) -> None:
     plan (which knows more of them). A store that cannot be written is a warning: the log is the record."""
     from ..history import Store, record_of, store_path
 
-    if not Path(result.mcap).is_file() or os.environ.get(PLAN_STEP_ENV):
-        return
+    if not Path(result.mcap).is_file() or os.environ.get(PLAN_STEP_ENV) or result.end_cause.value == "log_failed":
+        return  # a log that could not be written is not a record to index (and its disk may be full)
     try:
         with Store(store_path(config["run.output_dir"])) as store:
             store.add(record_of(result.mcap))
