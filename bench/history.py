@@ -63,29 +63,49 @@ def sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def record_of(path: str | Path) -> RunRecord:
-    """What the store keeps of one log, read from the log alone."""
+# Profiles whose record needs the telemetry itself: what bench/derived.py measures from it.
+DERIVING_KINDS = ("triangle", "chirp")
+
+
+def record_of(path: str | Path, measured: tuple[dict, bool] | None = None) -> RunRecord:
+    """What the store keeps of one log, read from the log alone.
+
+    ``measured``: the metrics and verdict the runner has just computed from the same telemetry, so that
+    indexing a run as it ends reads only the log's metadata (a 60 s log's telemetry takes 0.5 s to read
+    again); a triangle or a chirp is still read whole, for the backlash width or the bandwidth.
+    """
     from .derived import derived_metrics
-    from .rundata import load_run
+    from .mcaplog import read
+    from .rundata import load_run, profile_of
 
     path = Path(path).resolve()
-    run = load_run(path)
-    meta = run.log.metadata
-    info, unit, result = meta.get("run", {}), meta.get("unit", {}), meta.get("result", {})
-    metrics, verdicts = run.metrics()
+    if measured is None:
+        run = load_run(path)
+        log, profile, controller = run.log, run.profile, run.controller
+        metrics, verdicts = run.metrics()
+        numbers = metrics.as_dict()
+        passed = all(v.passed is not False for v in verdicts)
+    else:
+        log = read(path, topics={"/events"})
+        profile = profile_of(log, log.metadata.get("run", {}).get("profile", ""), path)
+        controller = log.metadata.get("run", {}).get("controller", "?")
+        numbers, passed = measured
+        run = load_run(path) if profile.reference.kind in DERIVING_KINDS else None
+    meta = log.metadata
+    info, unit = meta.get("run", {}), meta.get("unit", {})
     values = {
         "path": str(path), "sha256": sha256(path), "started": info.get("started"),
         # a run made outside a plan names no unit: the EMA's own serial number stands for it
         "unit_serial": unit.get("serial") or meta.get("ema_identity", {}).get("serial_number"),
         "part_number": unit.get("part_number"), "batch": unit.get("batch"),
         "plan": unit.get("plan"), "plan_run": unit.get("plan_run"), "step": unit.get("step"),
-        "profile": run.profile.name, "controller": run.controller, "backend": info.get("backend"),
-        "end_cause": run.log.end_cause,
-        "passed": None if run.log.end_cause != "complete" else int(all(v.passed is not False for v in verdicts)),
+        "profile": profile.name, "controller": controller, "backend": info.get("backend"),
+        "end_cause": log.end_cause, "passed": None if log.end_cause != "complete" else int(passed),
         "software_version": info.get("software_version"), "operator": info.get("operator"),
     }
-    numbers = {k: v for k, v in metrics.as_dict().items() if v is not None}
-    numbers.update(derived_metrics(run))
+    numbers = {k: v for k, v in numbers.items() if v is not None}
+    if run is not None:
+        numbers.update(derived_metrics(run))
     return RunRecord(values, numbers)
 
 
@@ -198,6 +218,7 @@ def index_folder(folder: str | Path, store: Store) -> tuple[int, int, list[str]]
 @dataclass(frozen=True)
 class Drift:
     unit: str
+    path: str  # the run whose value drifted
     metric: str
     baseline: float
     value: float
@@ -228,7 +249,7 @@ def drifts(runs: list[dict], tolerances: dict[str, float]) -> list[Drift]:
             if key not in first:
                 first[key] = value
                 continue
-            out.append(Drift(run["unit_serial"], metric, first[key], value, tol))
+            out.append(Drift(run["unit_serial"], run["path"], metric, first[key], value, tol))
     return out
 
 

@@ -157,7 +157,7 @@ def _run_step(pr: PlanRun, index: int, step: Step, run_args: list[str], signals:
                              env={**os.environ, "PYTHONUNBUFFERED": "1", "BENCH_PLAN_STEP": "1"})
     relay.started()
     signals.child = child
-    out, _ = _communicate(child)
+    out, _ = child.communicate()  # a signal meanwhile runs _Signals' handler; the wait resumes (PEP 475)
     signals.child = None
     err = relay.finish()
     result = None
@@ -216,11 +216,3 @@ class _StderrRelay:
         self.thread.join(timeout=5.0)
         os.close(self.master)
         return b"".join(self.chunks).decode("utf-8", "replace").replace("\r\n", "\n")
-
-
-def _communicate(child: subprocess.Popen) -> tuple[str, str]:
-    while True:
-        try:
-            return child.communicate()
-        except InterruptedError:  # a signal arrived; the handler passed it on: keep waiting for the step
-            continue

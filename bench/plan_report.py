@@ -58,9 +58,8 @@ def unit_drift(pr: PlanRun, store_file: Path) -> list[history.Drift]:
         return []
     with history.Store(store_file) as store:
         runs = store.runs(unit=pr.unit.get("serial"))
-    mine = {s.mcap for s in pr.steps if s.mcap}
-    return [d for d in history.drifts(runs, pr.plan.drift) if any(
-        r["path"] in {str(Path(m).resolve()) for m in mine} and r["metrics"].get(d.metric) == d.value for r in runs)]
+    mine = {str(Path(s.mcap).resolve()) for s in pr.steps if s.mcap}
+    return [d for d in history.drifts(runs, pr.plan.drift) if d.path in mine]
 
 
 def write(pr: PlanRun, data: dict) -> Path:

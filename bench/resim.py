@@ -79,7 +79,8 @@ def setup(run: RunData) -> Setup:
 
 
 def _scenario(run: RunData, n: int, rate_hz: float) -> Scenario:
-    rk, rp = scenario_for(run.profile).reference_kind, scenario_for(run.profile).reference_params
+    device = scenario_for(run.profile)
+    rk, rp = device.reference_kind, device.reference_params
     load = run.load
     if not load or load["sample_counter"].size == 0:
         return Scenario(rk, rp)  # no load simulator in the run: no load torque

@@ -84,24 +84,16 @@ def validate(run: RunData, plant: dict[str, float] | None = None) -> Validation:
         spread = float(np.std(meas))
         fits.append(SignalFit(name, label, unit, float(np.sqrt(np.mean(res * res))), spread,
                               parting_time(t, res, PARTING_FRACTION * spread, run.sample_rate_hz)))
+    # the simulated run as the metrics read it: the model's angles, current and voltages; the logged
+    # channels the model does not produce (the reference, the flags) as they were
     sim_signals = {**run.ema, **{k: v for k, v in sim.items() if k in run.ema}}
     rig = s.dsp.with_overrides(plant)
     m_meas = metrics_for_signals(run.profile, run.ema, run.gear_ratio, run.alpha_rad, run.sample_rate_hz)
-    m_sim = metrics_for_signals(run.profile, _with_model_channels(sim_signals, sim, s), rig.gear_ratio,
-                                rig.alpha_rad, run.sample_rate_hz)
+    m_sim = metrics_for_signals(run.profile, sim_signals, rig.gear_ratio, rig.alpha_rad, run.sample_rate_hz)
     notes = []
     if s.assumed:
         notes.append(f"the log holds no readback of {', '.join(s.assumed)} (an older protocol): their defaults were used")
     return Validation(run, plant, t, s.measured, sim, fits, m_meas, m_sim, notes)
-
-
-def _with_model_channels(signals: dict, sim: dict, s: resim.Setup) -> dict:
-    """The simulated run as the metrics read it: its angles and current; the rest of the channels as logged
-    where the model does not produce them (references are the same)."""
-    out = dict(signals)
-    for name in ("theta_s_rad", "theta_rad", "i_q_a", "u_q_v", "u_d_v"):
-        out[name] = sim[name]
-    return out
 
 
 # --- figures and the page

@@ -286,12 +286,15 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     a_diff = 1.0 - math.exp(-TWO_PI * p.smc_diff_filter_hz * period_s)
     c[ACC_S] = first_order(c[ACC_S], (omega_s - c[PREV_OMEGA_S]) / period_s, a_diff)
     c[ACC_M] = first_order(c[ACC_M], (omega - c[PREV_OMEGA]) / period_s, a_diff)
-    # the blend's slow disturbance estimate: the measured acceleration's departure from the design's
-    a_blend = 1.0 - math.exp(-TWO_PI * p.smc_blend_hz * period_s)
-    c[D1_HAT] = first_order(c[D1_HAT], c[ACC_S] - ref[2] - c[THETA_SW], a_blend)
+    src_sigma = accel_source(int(p.smc_sigma1_accel), scheme)
+    src_ref = accel_source(int(p.smc_ref_accel), scheme)
+    if src_sigma == ACCEL_BLEND or src_ref == ACCEL_BLEND:
+        # the blend's slow disturbance estimate: the measured acceleration's departure from the design's
+        a_blend = 1.0 - math.exp(-TWO_PI * p.smc_blend_hz * period_s)
+        c[D1_HAT] = first_order(c[D1_HAT], c[ACC_S] - ref[2] - c[THETA_SW], a_blend)
     # both estimates are of this sample, before stage 1 moves theta_sw
-    a_sigma = flap_accel(accel_source(int(p.smc_sigma1_accel), scheme), p, c, t_f, omega_s, ref)
-    a_ref = flap_accel(accel_source(int(p.smc_ref_accel), scheme), p, c, t_f, omega_s, ref)
+    a_sigma = flap_accel(src_sigma, p, c, t_f, omega_s, ref)
+    a_ref = flap_accel(src_ref, p, c, t_f, omega_s, ref)
 
     theta_star, theta_sw_rate = stage1(p, c, theta_s, omega_s, delta, a_sigma, ref, period_s)
 

@@ -199,3 +199,9 @@ def test_a_plain_run_is_indexed_too(tmp_path):
     with Store(store_path(tmp_path)) as store:
         (run,) = store.runs()
     assert run["unit_serial"] == "SN-5" and run["profile"] == "step" and run["plan"] is None
+    # indexed as it ended, from the runner's own metrics: the same record as one read from the log alone
+    from bench.history import record_of
+
+    full = record_of(run["path"])
+    assert run["metrics"] == pytest.approx(full.metrics)
+    assert {k: run[k] for k in full.values} == full.values

@@ -50,12 +50,12 @@ def history(ctx, output_dir, unit, profile, since, plot_metric, tolerance, as_js
     if tolerance is not None:
         tolerances = {k: tolerance for k in tolerances}
     flags = drifts(runs, tolerances)
-    flagged = {(d.unit, d.metric, d.value) for d in flags if d.flagged}
+    flagged = {(d.path, d.metric) for d in flags if d.flagged}
     png = None
     if plot_metric:
         png = _plot(runs, plot_metric, Path(output_dir or ".") / f"history_{plot_metric}.png")
     if as_json:
-        click.echo(json.dumps({"runs": runs, "drift": [dict(unit=d.unit, metric=d.metric, baseline=d.baseline,
+        click.echo(json.dumps({"runs": runs, "drift": [dict(unit=d.unit, path=d.path, metric=d.metric, baseline=d.baseline,
                                                             value=d.value, change=d.change, tolerance=d.tolerance,
                                                             flagged=d.flagged) for d in flags],
                                "plot": str(png) if png else None}))
@@ -72,7 +72,7 @@ def history(ctx, output_dir, unit, profile, since, plot_metric, tolerance, as_js
         for name in sorted(tolerances):
             value = run["metrics"].get(name)
             if value is not None:
-                mark = " [red]DRIFT[/]" if (run["unit_serial"], name, value) in flagged else ""
+                mark = " [red]DRIFT[/]" if (run["path"], name) in flagged else ""
                 keys.append(f"{name} {value:.4g}{mark}")
         plan = " · ".join(x for x in (run["plan"], run["step"]) if x) or "–"
         table.add_row((run["started"] or "?")[:19], run["unit_serial"] or "?", plan, run["profile"], run["controller"],

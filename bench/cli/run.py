@@ -320,7 +320,8 @@ def _index(config: BenchConfig, result) -> None:
         return  # a log that could not be written is not a record to index (and its disk may be full)
     try:
         with Store(store_path(config["run.output_dir"])) as store:
-            store.add(record_of(result.mcap))
+            measured = (result.metrics.as_dict() if result.metrics is not None else {}, result.passed)
+            store.add(record_of(result.mcap, measured))
     except Exception as err:  # the run is over and its log complete: indexing must not change its verdict
         click.echo(f"warning: the run was not indexed in the results store: {str(err).splitlines()[0] if str(err) else err}",
                    err=True)
