@@ -8,7 +8,7 @@ from rich.console import Console
 from rich.table import Table
 
 from .metrics import Metrics
-from .simrun import Verdict
+from .judge import Verdict
 
 
 def _fmt(value: float | None) -> str:

@@ -10,6 +10,7 @@ the DBC and the catalogue alone (cantools' generation date is replaced by the DB
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import hashlib
 import re
@@ -19,9 +20,9 @@ import cantools
 from cantools.database.can.c_source import camel_to_snake_case, generate
 
 from drivers import catalogue
+from drivers.dsp_params import DspParams
 from profiles import waveforms
 from profiles.model import CONTROLLERS
-from sim_backend.params import SimParams
 
 DATABASE_NAME = "ema_bench"
 HEADER, SOURCE, PROTOCOL_HEADER = f"{DATABASE_NAME}.h", f"{DATABASE_NAME}.c", f"{DATABASE_NAME}_protocol.h"
@@ -107,7 +108,7 @@ def protocol_header(db, digest: str) -> str:
     lines += [_define(f"REFERENCE_{_c_name(k)}", i) for i, k in enumerate(waveforms.REFERENCE_KINDS)]
     lines += [_define(f"LOAD_KIND_{_c_name(k)}", i) for i, k in enumerate(waveforms.LOAD_KINDS)]
     lines += [_define(f"CONTROLLER_{_c_name(c)}", i) for i, c in enumerate(CONTROLLERS)]
-    for f in SimParams.__dataclass_fields__.values():
+    for f in dataclasses.fields(DspParams):
         choices = f.metadata.get("choices")
         if choices and f.name in catalogue.parameter_table(catalogue.NODE_EMA):
             lines += ["", f"/* Codes of the option parameter {f.name}. */"]

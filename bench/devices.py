@@ -7,6 +7,7 @@ The runner sees only the two clients; it never knows which backend is behind the
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from drivers.can_transport import CanTransport
 from drivers.ema import EmaClient
@@ -15,10 +16,12 @@ from drivers.loadsim import LoadSimClient
 from drivers.pty import PtyPort, open_pty
 from drivers.resources import open_transport
 from drivers.serial_transport import SerialTransport
-from sim_backend.params import SimParams
 
 from .config import PTY, BenchConfig
 from .errors import BenchError
+
+if TYPE_CHECKING:  # the simulation backend is imported only to start virtual devices: never on the bench
+    from sim_backend.params import SimParams
 
 HOST_QUEUE_FRAMES = 20_000  # the host's receive queue on the in-process bus: back-pressure, bounded memory
 

@@ -2,11 +2,12 @@
 
 from drivers.errors import DriverError
 from profiles.errors import ProfileError
-from sim_backend.errors import SimError
 
 
 class BenchError(Exception):
     """Root of the application's own errors."""
 
 
-USER_ERRORS = (BenchError, ProfileError, SimError, DriverError)
+# sim_backend's own errors (a fault plan's; its parameter errors are the drivers' ParameterError) are turned
+# into a BenchError where bench calls it, so that a run on the bench never imports the simulator
+USER_ERRORS = (BenchError, ProfileError, DriverError)

@@ -24,7 +24,7 @@ from .errors import BenchError
 from .metrics import Metrics
 from .rerun_verdict import RunEnd, event_text
 from .rerun_view import RunInfo, describe_unit, run_info
-from .simrun import judge
+from .judge import judge
 
 
 @dataclass
@@ -81,12 +81,12 @@ def load(path: str, from_raw: bool = False) -> Recorded:
 def _info(log: mcaplog.RunLog, path: str, meta: dict, params: dict) -> RunInfo:
     """The run's identity and limits from its log: the attached profile, the parameters read back
     from the DSP, the configuration in force (its values are logged as 'VALUE (SOURCE)')."""
-    from sim_backend.params import SimParams
+    from drivers.dsp_params import DspParams
 
     from .config import BenchLimits
 
     profile = rundata.profile_of(log, meta.get("profile", ""), Path(path))
-    dsp = SimParams().with_dsp_values({k: float(v) for k, v in params.items() if k in SimParams.dsp_names()})
+    dsp = DspParams().with_dsp_values({k: float(v) for k, v in params.items() if k in DspParams.dsp_names()})
     config = {k: v.rsplit(" (", 1)[0] for k, v in log.metadata.get("config", {}).items()}
     limits = BenchLimits(*(float(config.get(f"limits.{k}", d)) for k, d in
                            (("travel_rad", 1.2), ("current_a", 15.0), ("load_torque_nm", 200.0))))

@@ -13,7 +13,7 @@ from . import derived, figures
 from .analysis import Backlash, FrequencyResponse
 from .metrics import Metrics
 from .rundata import RunData
-from .simrun import Verdict
+from .judge import Verdict
 
 
 @dataclass

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from drivers.dsp_params import DspParams
 from profiles import waveforms
 from profiles.model import Profile
 
@@ -205,12 +206,14 @@ def _loop_plot(info: RunInfo, lo: float, hi: float) -> XYPlot:
 
 
 def run_info(profile: Profile, controller: str, params, limits, **more) -> RunInfo:
-    """A run's :class:`RunInfo` from its profile, its parameters (a ``SimParams``) and the bench's limits."""
+    """A run's :class:`RunInfo` from its profile, its parameters (a ``DspParams``, or in simulation a
+    ``SimParams``) and the bench's limits."""
     values = {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
     p = params.dsp_view()  # the numbers as the DSP holds them: live and replay draw the same lines
     return RunInfo(profile, controller, p.gear_ratio, p.alpha_rad, p.v_max_v,
                    p.v_max_v / (p.pole_pairs * p.flux_wb) / p.gear_ratio,
-                   limits.travel_rad, limits.current_a, limits.load_torque_nm, changed_parameters(values), **more)
+                   limits.travel_rad, limits.current_a, limits.load_torque_nm, changed_parameters(values, type(params)()),
+                   **more)
 
 
 def describe_unit(unit: dict[str, str]) -> str:
@@ -218,14 +221,12 @@ def describe_unit(unit: dict[str, str]) -> str:
     return ", ".join(f"{k} {v}" for k, v in unit.items())
 
 
-def changed_parameters(values: dict[str, object]) -> dict[str, tuple[object, object]]:
-    """Name -> (value, default) of the parameters whose value differs from SimParams' default
-    (compared in float32 for numbers: the DSP holds its parameters so)."""
-    from sim_backend.params import SimParams
-
-    defaults = SimParams()
+def changed_parameters(values: dict[str, object], defaults: DspParams | None = None) -> dict[str, tuple[object, object]]:
+    """Name -> (value, default) of the parameters whose value differs from its default in ``defaults``
+    (the DSP's by default; compared in float32 for numbers: the DSP holds its parameters so)."""
+    defaults = DspParams() if defaults is None else defaults
     out = {}
-    for f in dataclasses.fields(SimParams):
+    for f in dataclasses.fields(defaults):
         if f.name not in values:
             continue
         value, default = values[f.name], getattr(defaults, f.name)

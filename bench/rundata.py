@@ -17,7 +17,7 @@ from profiles.model import Profile
 from . import mcaplog
 from .errors import BenchError
 from .metrics import Metrics
-from .simrun import Verdict, judge, metrics_for_signals
+from .judge import Verdict, judge, metrics_for_signals
 
 TOPICS = {"/ema/telemetry", "/load_sim/telemetry", "/events", "/metrics"}
 

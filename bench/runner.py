@@ -19,11 +19,11 @@ from dataclasses import dataclass, field
 
 from drivers.catalogue import AbortReason, HostState, State, StopCause
 from drivers.device import abort_all, start_all
+from drivers.dsp_params import DspParams
 from drivers.errors import DriverError
 from drivers.telemetry import EmaSample, LoadSample
 from profiles import envelope
 from profiles.model import Profile
-from sim_backend.params import SimParams
 
 from .config import BenchConfig
 from .devices import Devices
@@ -32,7 +32,7 @@ from .metrics import Metrics
 from .recorder import Recorder
 from .rerun_verdict import RunEnd, event_text
 from .signals import Interrupted, StopSignals
-from .simrun import Verdict, judge, metrics_for_signals, verdicts_json
+from .judge import Verdict, judge, metrics_for_signals, verdicts_json
 from .upload import upload
 
 
@@ -83,7 +83,7 @@ class LogUnwritable(BenchError):
     """The log could not be written before anything moved: the run is refused."""
 
 
-def actuator_of(params: SimParams) -> envelope.Actuator:
+def actuator_of(params: DspParams) -> envelope.Actuator:
     p = params
     return envelope.Actuator(
         gear_ratio=p.gear_ratio, torque_constant_nm_per_a=p.torque_constant_nm_per_a,
@@ -219,7 +219,7 @@ class Runner:
         self._event("host", "state", detail, state.value)
 
     # --- the run
-    def run(self, profile: Profile, params: SimParams, controller: str | None = None) -> RunResult:
+    def run(self, profile: Profile, params: DspParams, controller: str | None = None) -> RunResult:
         controller = controller or profile.controller
         t0 = time.perf_counter()
         cause, detail = EndCause.HOST_ERROR, ""
@@ -254,7 +254,7 @@ class Runner:
             raise reraise
         return result
 
-    def _start(self, profile: Profile, params: SimParams, controller: str) -> None:
+    def _start(self, profile: Profile, params: DspParams, controller: str) -> None:
         """Everything before the monitor: listeners, connect, envelope, upload with readback, arm, START."""
         d = self.devices
         d.ema.add_sample_listener(self._on_ema)
@@ -303,7 +303,7 @@ class Runner:
                 sink.on_identity(label, identity)
         self._set_state(RunState.CONNECTED)
 
-    def _check_envelope(self, profile: Profile, params: SimParams) -> None:
+    def _check_envelope(self, profile: Profile, params: DspParams) -> None:
         prediction, violations = envelope.check(profile, actuator_of(params), self.config.limits)
         self.recorder.metadata("envelope", {k: f"{v:.6g}" for k, v in envelope.describe(prediction).items()})
         if not violations:
@@ -410,7 +410,7 @@ class Runner:
         data = self.recorder.ema_telemetry()
         if data.get("t_s") is None or len(data["t_s"]) < 2:
             return None
-        model = SimParams()  # the DSP's model as read back: gear ratio and backlash for the gap metric
+        model = DspParams()  # the DSP's model as read back: gear ratio and backlash for the gap metric
         gear = self.readback.get("gear_ratio", model.gear_ratio)
         alpha = self.readback.get("alpha_rad", model.alpha_rad)
         return metrics_for_signals(profile, data, gear, alpha, self.devices.ema.telemetry_hz)

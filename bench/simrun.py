@@ -1,4 +1,4 @@
-"""``bench sim``'s job without the CLI: run a profile on the simulation core and judge its metrics."""
+"""``bench sim``'s job without the CLI: run a profile on the simulation core and judge its metrics (bench/judge.py)."""
 
 from __future__ import annotations
 
@@ -9,20 +9,13 @@ from typing import Callable
 
 import numpy as np
 
-from profiles.model import Limit, Profile
+from profiles.model import Profile
 from sim_backend.engine import N_LOG, Scenario, SimResult, Simulation
 from sim_backend.errors import ParameterError
 from sim_backend.params import SimParams
 
-from .metrics import Metrics, compute
-
-
-@dataclass(frozen=True)
-class Verdict:
-    metric: str
-    value: float | None
-    limit: Limit
-    passed: bool | None  # None: the metric does not apply
+from .judge import Verdict, judge, metrics_for_signals, verdicts_json
+from .metrics import Metrics
 
 
 @dataclass(frozen=True)
@@ -50,16 +43,6 @@ class SimOutcome:
         }
 
 
-def verdicts_json(verdicts: list[Verdict]) -> dict:
-    return {v.metric: {"min": v.limit.min, "max": v.limit.max, "abs": v.limit.abs, "value": v.value, "passed": v.passed}
-            for v in verdicts}
-
-
-def judge(metrics: Metrics, limits: dict[str, Limit]) -> list[Verdict]:
-    values = metrics.as_dict()
-    return [Verdict(name, values[name], lim, lim.check(values[name])) for name, lim in limits.items()]
-
-
 def scenario_for(profile: Profile) -> Scenario:
     """The profile as the devices hold it once uploaded: kind codes and float32 parameters."""
     rk, rp = profile.reference_code()
@@ -70,12 +53,6 @@ def scenario_for(profile: Profile) -> Scenario:
 def metrics_for(profile: Profile, result: SimResult) -> Metrics:
     p = result.params
     return metrics_for_signals(profile, result.data, p.gear_ratio, p.alpha_rad, result.sample_rate_hz)
-
-
-def metrics_for_signals(profile: Profile, signals: dict, gear_ratio: float, alpha_rad: float,
-                        sample_rate_hz: float) -> Metrics:
-    """The metrics of logged signals (a simulation's log, or telemetry read back from a run's MCAP)."""
-    return compute(signals, profile.reference.kind, profile.reference.params, gear_ratio, alpha_rad, sample_rate_hz)
 
 
 DEFAULT_SAMPLE_RATE_HZ = 1000.0  # the bench's telemetry rate: bench sim and bench run log alike

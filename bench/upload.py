@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
+from drivers.dsp_params import DspParams
 from drivers.ema import EmaClient
 from drivers.loadsim import LoadSimClient
 from profiles.model import CONTROLLERS, Profile
-from sim_backend.params import SimParams
 
 
-def upload(ema: EmaClient, load: LoadSimClient | None, profile: Profile, params: SimParams,
+def upload(ema: EmaClient, load: LoadSimClient | None, profile: Profile, params: DspParams,
            controller: str | None = None) -> dict[str, float]:
     """Write every DSP parameter (with readback), the reference, and the load schedule; returns the readback."""
     controller = controller or profile.controller

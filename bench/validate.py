@@ -16,7 +16,7 @@ import numpy as np
 from . import resim
 from .metrics import Metrics
 from .rundata import RunData
-from .simrun import metrics_for_signals
+from .judge import metrics_for_signals
 
 PARTING_WINDOW_S = 0.05
 PARTING_FRACTION = 0.1

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import enum
 import functools
+import math
+import struct
 from pathlib import Path
 
 import cantools
@@ -18,6 +20,15 @@ DBC_PATH = Path(__file__).resolve().parent / "ema_bench.dbc"
 # Node numbers as carried by ABORT.abort_source, and the message-name prefix of each device.
 NODE_HOST, NODE_EMA, NODE_LOAD_SIM = 0, 1, 2
 PREFIX = {NODE_EMA: "EMA", NODE_LOAD_SIM: "LOAD"}
+
+
+def f32(value: float) -> float:
+    """``value`` as the devices hold it: IEEE-754 single precision, as every float32 signal and parameter
+    (beyond float32's range: infinity, as the DSP's FPU rounds it)."""
+    try:
+        return struct.unpack("<f", struct.pack("<f", value))[0]
+    except OverflowError:
+        return math.copysign(math.inf, value)
 
 
 @functools.cache

@@ -22,7 +22,7 @@ from typing import Callable, NamedTuple
 from . import catalogue
 from .catalogue import (
     AbortReason, AccessStatus, Command, CommandStatus, DeviceType, Fault, HostState, ParamOp, ProfileField, State,
-    StopCause,
+    StopCause, f32,
 )
 from .errors import DeviceError, DeviceTimeoutError, DriverError, ProtocolError
 from .link import Link
@@ -60,11 +60,6 @@ class DeviceEvent(NamedTuple):
     kind: str  # "state", "fault", "abort", "transport"
     detail: str
     host_time_ns: int
-
-
-def f32(value: float) -> float:
-    """``value`` as the device stores it (IEEE-754 single precision)."""
-    return struct.unpack("<f", struct.pack("<f", value))[0]
 
 
 def _same_f32(a: float, b: float) -> bool:

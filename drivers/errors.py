@@ -11,6 +11,10 @@ class CodecError(DriverError, ValueError):
     """A frame or a value that the message catalogue cannot encode or decode."""
 
 
+class ParameterError(DriverError, ValueError):
+    """A parameter name or value that is not valid; the message says which and what is expected."""
+
+
 class TransportError(DriverError):
     """A transport that cannot be opened, or was closed under the caller."""
 

@@ -8,12 +8,13 @@ Everything between the markers is generated; the prose around it is written by h
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
 from drivers import catalogue
+from drivers.dsp_params import DspParams
 from profiles import waveforms
-from sim_backend.params import SimParams
 from sim_backend.virtual_ema import DEVICE_PARAMS as EMA_DEVICE
 from sim_backend.virtual_loadsim import DEVICE_PARAMS as LOAD_DEVICE
 
@@ -74,12 +75,12 @@ def signals_section(db) -> list[str]:
 
 
 def parameters_section() -> list[str]:
-    docs = {name: (unit, doc) for name, _, unit, _, doc in SimParams.describe()}
-    defaults = SimParams().dsp_values()
+    docs = {name: (unit, doc) for name, _, unit, _, doc in DspParams.describe()}
+    defaults = DspParams().dsp_values()
     out = ["", "### EMA parameters (`EMA_PARAM_WRITE` / `EMA_PARAM_READ` / `EMA_PARAM_VALUE`)", "",
            "Options are carried as their code (the position in the list given).", "",
            "| index | name | default | unit | meaning |", "|---|---|---|---|---|"]
-    choices = {f: m for f, m in ((f.name, f.metadata.get("choices")) for f in SimParams.__dataclass_fields__.values()) if m}
+    choices = {f: m for f, m in ((f.name, f.metadata.get("choices")) for f in dataclasses.fields(DspParams)) if m}
     for name, index in sorted(catalogue.parameter_table(catalogue.NODE_EMA).items(), key=lambda kv: kv[1]):
         if name in EMA_DEVICE:
             default, unit, doc = EMA_DEVICE[name]

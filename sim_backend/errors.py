@@ -1,9 +1,7 @@
-"""Errors the simulation backend raises for bad input (a parameter name or value)."""
+"""Errors the simulation backend raises for bad input (a fault plan, a parameter name or value)."""
+
+from drivers.errors import ParameterError  # noqa: F401  (the parameter model is the wire's: drivers/dsp_params.py)
 
 
 class SimError(Exception):
-    """Root of the simulation backend's errors; the CLI prints it as one line."""
-
-
-class ParameterError(SimError, ValueError):
-    """A parameter name or value that is not valid; the message says which and what is expected."""
+    """Root of the simulation backend's own errors; the CLI prints it as one line."""

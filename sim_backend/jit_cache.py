@@ -11,10 +11,11 @@ import hashlib
 from pathlib import Path
 
 _KERNEL_DIRS = ("sim_backend", "profiles")
+_KERNEL_FILES = ("drivers/dsp_params.py",)  # the DSP's fields lead the kernel's parameter tuple
 
 
 def _kernel_sources(root: Path) -> list[Path]:
-    return sorted(p for d in _KERNEL_DIRS for p in (root / d).glob("*.py"))
+    return sorted([p for d in _KERNEL_DIRS for p in (root / d).glob("*.py")] + [root / f for f in _KERNEL_FILES])
 
 
 def ensure_fresh(root: Path | None = None) -> bool:

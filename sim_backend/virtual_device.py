@@ -16,9 +16,8 @@ from typing import Any
 
 from drivers import catalogue
 from drivers.catalogue import (
-    AbortReason, AccessStatus, Command, CommandStatus, DeviceType, Fault, ParamOp, ProfileField, State, StopCause,
+    AbortReason, AccessStatus, Command, CommandStatus, DeviceType, Fault, ParamOp, ProfileField, State, StopCause, f32,
 )
-from drivers.device import f32
 from drivers.errors import TransportError
 from drivers.link import Link
 from drivers.transport import Frame, Transport

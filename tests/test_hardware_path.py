@@ -115,15 +115,14 @@ def test_a_soft_limit_aborts_and_leaves_the_devices_safe(rig, tmp_path):
 
 @pytest.mark.parametrize("rig", ["serial"], indirect=True)  # what the host imports does not depend on the wiring
 def test_the_host_imports_no_sim_backend_module(rig, config):
-    """What the host process holds beside the drivers: no virtual device (checked on every run above) and,
-    once issue 13 is done, no sim_backend module at all."""
+    """What the host process holds beside the drivers: no virtual device (checked on every run above) and
+    no sim_backend module at all (the DSP's parameters are the drivers', drivers/dsp_params.py)."""
     host = _run(rig, config, "step", "--duration", "0.2")
     assert host.returncode in (0, 1), host.stderr
     held = [m for m in host.modules if m.split(".")[0] == "sim_backend"]
-    if held:
-        pytest.xfail(f"bench run imports {held} on the hardware backend (bench.cli.run and bench.upload:"
-                     " sim_backend.params; bench.runner via bench.simrun and bench.cli.sim: sim_backend.engine);"
-                     " issue 13 moves them")
+    if held and "bench.cli.sim" in host.modules:  # every command imported at start-up: issue 14 loads them lazily
+        pytest.xfail(f"the CLI imports every command, and with them {held}")
+    assert held == [], f"bench run imports {held} on the hardware backend"
 
 
 @pytest.mark.parametrize("wiring", WIRINGS)

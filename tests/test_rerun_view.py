@@ -20,7 +20,7 @@ from bench.metrics import Metrics
 from bench.rerun_layout import TRAJECTORY
 from bench.rerun_verdict import RunEnd, failures, level, verdict
 from bench.rerun_view import ASPECT, changed_parameters, decade_for, plan, run_info, unit_label
-from bench.simrun import judge
+from bench.judge import judge
 from profiles import model
 from sim_backend.params import SimParams
 

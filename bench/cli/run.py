@@ -16,17 +16,16 @@ from pathlib import Path
 import click
 
 from drivers import catalogue
+from drivers.dsp_params import DspParams, parse_assignments
 from drivers.resources import TransportSpec
 from profiles import model
 from profiles.model import CONTROLLERS
-from sim_backend.params import SimParams, parse_assignments
 
 from .. import priority
 from ..config import BenchConfig, load_config
 from ..errors import BenchError
 from ..paramfile import overrides
 from ..signals import Interrupted, StopSignals
-from ..simrun import check_load_step
 from . import EXIT_ABORTED, EXIT_FAILED, EXIT_PASSED
 from .options import transport_options
 
@@ -164,14 +163,16 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     if duration is not None:
         prof = prof.with_duration(duration)
     controller = controller or prof.controller
-    params = SimParams().with_overrides(overrides(params_file, parse_assignments(assignments)))
-    rig = params.with_overrides(parse_assignments(rig_assignments))
-    unit = unit_identity(parse_assignments(unit_fields))
+    params = run_parameters(overrides(params_file, parse_assignments(assignments)), config.simulation)
     if rig_assignments and not config.simulation:
         raise BenchError("--rig is for the simulation backend only: on the bench the hardware is what it is")
+    rig = params.with_overrides(parse_assignments(rig_assignments))
+    unit = unit_identity(parse_assignments(unit_fields))
     if force_envelope and not config.simulation:
         raise BenchError("--force-envelope is for the simulation backend only; on the bench the envelope is the law")
     if config.simulation:
+        from ..simrun import check_load_step
+
         check_load_step(prof, rig)
 
     plan = _fault_plan(inject_path, config)
@@ -241,6 +242,18 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     raise SystemExit(EXIT_PASSED if result.passed else EXIT_FAILED)
 
 
+def run_parameters(values: dict[str, object], simulation: bool) -> DspParams:
+    """What the run uploads: the DSP's parameters; in simulation with the simulated hardware's (SimParams).
+
+    On the bench the simulator stays unimported unless a name is none of the DSP's (a fitted friction in a
+    parameter file, or a typo): such a name is checked as in simulation, and not uploaded."""
+    if simulation or not values.keys() <= set(DspParams.dsp_names()):
+        from sim_backend.params import SimParams
+
+        return SimParams().with_overrides(values)
+    return DspParams().with_overrides(values)
+
+
 # set by bench plan for its steps, which it indexes itself (not EMA_BENCH_*: the configuration's prefix)
 PLAN_STEP_ENV = "BENCH_PLAN_STEP"
 # what --unit may say: the identity fields, and the plan a run belongs to (bench plan passes those)
@@ -255,7 +268,7 @@ def unit_identity(fields: dict[str, str]) -> dict[str, str]:
     return fields
 
 
-def _rerun_sink(mode: str, target: str | None, prof, controller: str, params: SimParams, config: BenchConfig,
+def _rerun_sink(mode: str, target: str | None, prof, controller: str, params: DspParams, config: BenchConfig,
                 unit: dict[str, str]):
     from ..rerun_sink import RerunSink
     from ..rerun_view import describe_unit, run_info
@@ -276,8 +289,12 @@ def _fault_plan(path: str | None, config: BenchConfig):
     if not config.simulation:
         raise BenchError("--inject is for the simulation backend only: faults are not injected into real devices")
     from sim_backend import faults
+    from sim_backend.errors import SimError
 
-    plan = faults.load(path)
+    try:
+        plan = faults.load(path)
+    except SimError as err:  # bench.errors does not know sim_backend's errors: a bench run never imports it
+        raise BenchError(str(err)) from err
     if plan.needs_serial and config.transport("ema").kind != "serial":
         raise BenchError(f"fault plan '{path}' corrupts or removes the EMA's serial port, but the EMA is on"
                          f" {config.transport('ema').kind}; set ema.transport = \"serial\"")

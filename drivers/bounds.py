@@ -1,16 +1,11 @@
-"""Declared ranges of the simulation's parameters: what a value may be before anything runs."""
+"""Declared ranges of parameters (the DSP's and the simulated hardware's): what a value may be before anything runs."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
-
-def f32(value: float) -> float:
-    """``value`` as the DSP's float32 holds it."""
-    return float(np.float32(value))
+from .catalogue import f32
 
 
 @dataclass(frozen=True)
