@@ -21,8 +21,6 @@ from cantools.database.can.c_source import camel_to_snake_case, generate
 
 from drivers import catalogue
 from drivers.dsp_params import DspParams
-from profiles import waveforms
-from profiles.model import CONTROLLERS
 
 DATABASE_NAME = "ema_bench"
 HEADER, SOURCE, PROTOCOL_HEADER = f"{DATABASE_NAME}.h", f"{DATABASE_NAME}.c", f"{DATABASE_NAME}_protocol.h"
@@ -82,8 +80,7 @@ def _c_name(text: str) -> str:
 
 def _enums() -> list[type[enum.IntEnum]]:
     """Every enumeration the catalogue builds from the DBC's value descriptions, in its order."""
-    return [v for v in vars(catalogue).values()
-            if isinstance(v, type) and issubclass(v, enum.IntEnum) and v is not enum.IntEnum]
+    return catalogue.enums()
 
 
 def protocol_header(db, digest: str) -> str:
@@ -105,9 +102,9 @@ def protocol_header(db, digest: str) -> str:
         table = sorted(catalogue.parameter_table(node).items(), key=lambda kv: kv[1])
         lines += [_define(f"{label}_PARAM_{_c_name(name)}", index) for name, index in table]
     lines += ["", "/* PROFILE_SET kind (EMA reference kinds; load-simulator torque schedules) and controller. */"]
-    lines += [_define(f"REFERENCE_{_c_name(k)}", i) for i, k in enumerate(waveforms.REFERENCE_KINDS)]
-    lines += [_define(f"LOAD_KIND_{_c_name(k)}", i) for i, k in enumerate(waveforms.LOAD_KINDS)]
-    lines += [_define(f"CONTROLLER_{_c_name(c)}", i) for i, c in enumerate(CONTROLLERS)]
+    lines += [_define(f"REFERENCE_{m.name}", m.value) for m in catalogue.ReferenceKind]
+    lines += [_define(f"LOAD_KIND_{m.name}", m.value) for m in catalogue.LoadKind]
+    lines += [_define(f"CONTROLLER_{m.name}", m.value) for m in catalogue.Controller]
     for f in dataclasses.fields(DspParams):
         choices = f.metadata.get("choices")
         if choices and f.name in catalogue.parameter_table(catalogue.NODE_EMA):

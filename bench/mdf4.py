@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from drivers import catalogue
-from drivers.ema import FRAME_D, controller_terms
+from drivers.catalogue import FRAME_D
+from drivers.ema import controller_terms
 
 from . import mcaplog
 from .errors import BenchError

@@ -221,7 +221,8 @@ def describe_unit(unit: dict[str, str]) -> str:
     return ", ".join(f"{k} {v}" for k, v in unit.items())
 
 
-def changed_parameters(values: dict[str, object], defaults: DspParams | None = None) -> dict[str, tuple[object, object]]:
+def changed_parameters(values: dict[str, object],
+                       defaults: DspParams | None = None) -> dict[str, tuple[object, object]]:
     """Name -> (value, default) of the parameters whose value differs from its default in ``defaults``
     (the DSP's by default; compared in float32 for numbers: the DSP holds its parameters so)."""
     defaults = DspParams() if defaults is None else defaults

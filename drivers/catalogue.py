@@ -1,8 +1,10 @@
 """The message catalogue: the DBC file, its node and message names, and the enumerations it defines.
 
 ``drivers/ema_bench.dbc`` is the one definition of the wire protocol (docs/protocol.md describes
-it). Enumerations are built from the DBC's value descriptions, and parameter indices from its value
-tables, so that no second copy of a number lives in Python.
+it). Enumerations are built from the DBC's value descriptions and value tables (the reference kind,
+the load kind and the controller code), and parameter indices from its parameter tables, so that no
+second copy of a number lives in Python (profiles/ keeps the kinds' names, which it may not import from
+here; tests/test_codec.py holds them equal to the DBC's tables). Each is built when first used.
 """
 
 from __future__ import annotations
@@ -13,13 +15,15 @@ import math
 import struct
 from pathlib import Path
 
-import cantools
-
 DBC_PATH = Path(__file__).resolve().parent / "ema_bench.dbc"
 
 # Node numbers as carried by ABORT.abort_source, and the message-name prefix of each device.
 NODE_HOST, NODE_EMA, NODE_LOAD_SIM = 0, 1, 2
 PREFIX = {NODE_EMA: "EMA", NODE_LOAD_SIM: "LOAD"}
+
+# Telemetry frame D, one message per position controller (the name of its Controllers code): which one
+# the EMA sends says which controller runs, and its two last signals are that controller's terms.
+FRAME_D = {"cnftsmc": "EMA_TLM_D_SMC", "pid": "EMA_TLM_D_PID"}
 
 
 def f32(value: float) -> float:
@@ -32,8 +36,10 @@ def f32(value: float) -> float:
 
 
 @functools.cache
-def database() -> cantools.database.can.Database:
+def database() -> "cantools.database.can.Database":
     """The DBC, loaded once per process (strict: overlapping signals are an error)."""
+    import cantools  # here, not at import: a process that never touches the wire does not load it
+
     return cantools.database.load_file(str(DBC_PATH), strict=True)
 
 
@@ -49,23 +55,52 @@ def _choices(message: str, signal: str) -> dict[int, str]:
     return {int(k): str(v) for k, v in (sig.choices or {}).items()}
 
 
-def _enum(name: str, message: str, signal: str) -> type[enum.IntEnum]:
-    return enum.IntEnum(name, {v.upper(): k for k, v in _choices(message, signal).items()})
+def _table(name: str) -> dict[int, str]:
+    return {int(k): str(v) for k, v in database().dbc.value_tables[name].items()}
 
 
-State = _enum("State", "EMA_STATUS", "state")
-Fault = _enum("Fault", "EMA_STATUS", "fault_code")
-StopCause = _enum("StopCause", "EMA_STATUS", "stop_cause")
-DeviceType = _enum("DeviceType", "EMA_IDENTITY", "device_type")
-Command = _enum("Command", "EMA_COMMAND", "command")
-CommandStatus = _enum("CommandStatus", "EMA_CMD_ACK", "cmd_status")
-AccessStatus = _enum("AccessStatus", "EMA_PARAM_VALUE", "param_status")
-ParamOp = _enum("ParamOp", "EMA_PARAM_VALUE", "param_op")
-ProfileField = _enum("ProfileField", "EMA_PROFILE_SET", "profile_field")
-AbortReason = _enum("AbortReason", "ABORT", "abort_reason")
-HostState = _enum("HostState", "HOST_HEARTBEAT", "host_state")
+# Enumeration -> where the DBC defines it: a signal's value descriptions (message, signal), or a value
+# table by name (the codes a float32 field carries: PROFILE_SET's profile_value for kind and controller).
+SIGNAL_ENUMS = {
+    "State": ("EMA_STATUS", "state"),
+    "Fault": ("EMA_STATUS", "fault_code"),
+    "StopCause": ("EMA_STATUS", "stop_cause"),
+    "DeviceType": ("EMA_IDENTITY", "device_type"),
+    "Command": ("EMA_COMMAND", "command"),
+    "CommandStatus": ("EMA_CMD_ACK", "cmd_status"),
+    "AccessStatus": ("EMA_PARAM_VALUE", "param_status"),
+    "ParamOp": ("EMA_PARAM_VALUE", "param_op"),
+    "ProfileField": ("EMA_PROFILE_SET", "profile_field"),
+    "AbortReason": ("ABORT", "abort_reason"),
+    "HostState": ("HOST_HEARTBEAT", "host_state"),
+}
+TABLE_ENUMS = {"ReferenceKind": "ReferenceKinds", "LoadKind": "LoadKinds", "Controller": "Controllers"}
 
-PROFILE_PARAM_FIELDS = tuple(f for f in ProfileField if f.name.startswith("PARAM_"))
+
+@functools.cache
+def _enum(name: str) -> type[enum.IntEnum]:
+    codes = _table(TABLE_ENUMS[name]) if name in TABLE_ENUMS else _choices(*SIGNAL_ENUMS[name])
+    return enum.IntEnum(name, {v.upper(): k for k, v in codes.items()}, module=__name__)
+
+
+def enums() -> list[type[enum.IntEnum]]:
+    """Every enumeration of signal values, in the order above (the value tables' are not among them)."""
+    return [_enum(name) for name in SIGNAL_ENUMS]
+
+
+def __getattr__(name: str):
+    # The enumerations are built from the DBC when first used, not at import (which would parse the DBC
+    # for every process that imports the drivers, ``bench --help`` included).
+    if name in SIGNAL_ENUMS or name in TABLE_ENUMS:
+        return _enum(name)
+    if name == "PROFILE_PARAM_FIELDS":
+        return _profile_param_fields()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+@functools.cache
+def _profile_param_fields() -> tuple:
+    return tuple(f for f in _enum("ProfileField") if f.name.startswith("PARAM_"))
 
 
 @functools.cache

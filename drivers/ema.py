@@ -5,15 +5,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from . import catalogue
-from .catalogue import DeviceType, ProfileField
+from .catalogue import FRAME_D, DeviceType, ProfileField
 from .device import DeviceClient, profile_fields
 from .link import Link
 from .telemetry import EmaSample, SampleAssembler
 from .transport import Frame, Transport
 
-# Frame D exists twice: which one the EMA sends depends on its controller (same slots, own scaling).
-TELEMETRY_PARTS = {"EMA_TLM_A": 0, "EMA_TLM_B": 1, "EMA_TLM_C": 2, "EMA_TLM_D_SMC": 3, "EMA_TLM_D_PID": 3}
-FRAME_D = {"cnftsmc": "EMA_TLM_D_SMC", "pid": "EMA_TLM_D_PID"}  # controller -> its frame D
+# Frame D exists once per controller (catalogue.FRAME_D): the same slots, each with its own scaling.
+TELEMETRY_PARTS = {"EMA_TLM_A": 0, "EMA_TLM_B": 1, "EMA_TLM_C": 2, **{name: 3 for name in FRAME_D.values()}}
 
 
 def ema_sample(counter: int, parts: list, host_time_ns: int, telemetry_hz: float) -> EmaSample:

@@ -10,7 +10,8 @@ import math
 import numpy as np
 from numba import njit
 
-# Kind codes, shared with the profile model (and later the wire protocol). Order is the code.
+# Kind codes; order is the code. On the wire they are the DBC's ReferenceKinds and LoadKinds value tables
+# (profiles imports nothing of the drivers; tests/test_codec.py holds the two equal).
 REFERENCE_KINDS = ("step", "sinusoid", "multistep", "triangle", "chirp")
 LOAD_KINDS = ("none", "constant", "spring", "sinusoid", "damper")
 

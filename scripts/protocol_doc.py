@@ -99,25 +99,25 @@ def parameters_section() -> list[str]:
 
 
 def profile_section() -> list[str]:
-    from profiles.model import CONTROLLERS
-
     out = ["", "### Profile fields (`*_PROFILE_SET`)", "",
            "| field | EMA | load simulator |", "|---|---|---|",
-           "| `kind` | reference kind code | torque-schedule kind code |",
-           "| `controller` | position controller code: " + ", ".join(f"{i} `{c}`" for i, c in enumerate(CONTROLLERS))
-           + " | refused (`unknown_index`) |",
+           "| `kind` | reference kind code (value table `ReferenceKinds`) | torque-schedule kind code (`LoadKinds`) |",
+           "| `controller` | position controller code (`Controllers`): "
+           + ", ".join(f"{c.value} `{c.name.lower()}`" for c in catalogue.Controller) + " | refused (`unknown_index`) |",
            "| `duration_s` | run length, s; the device stops by itself after round(duration_s · telemetry_hz) samples |"
            " same, for the schedule |",
            "| `param_0` .. `param_7` | the kind's parameters, in the order below (unused: 0) | same |",
            "", "Reference kinds (EMA), evaluated by the device at its time t since START:", "",
            "| code | kind | param_0, param_1, ... |", "|---|---|---|"]
-    for code, kind in enumerate(waveforms.REFERENCE_KINDS):
-        out.append(f"| {code} | `{kind}` | {', '.join(f'`{p}`' for p in waveforms.REFERENCE_PARAMS[kind])} |")
+    for code in catalogue.ReferenceKind:
+        kind = code.name.lower()
+        out.append(f"| {code.value} | `{kind}` | {', '.join(f'`{p}`' for p in waveforms.REFERENCE_PARAMS[kind])} |")
     out += ["", "Torque-schedule kinds (load simulator; positive torque opposes positive flap motion):", "",
             "| code | kind | param_0, param_1, ... |", "|---|---|---|"]
-    for code, kind in enumerate(waveforms.LOAD_KINDS):
+    for code in catalogue.LoadKind:
+        kind = code.name.lower()
         params = ", ".join(f"`{p}`" for p in waveforms.LOAD_PARAMS[kind]) or "none"
-        out.append(f"| {code} | `{kind}` | {params} |")
+        out.append(f"| {code.value} | `{kind}` | {params} |")
     return out
 
 

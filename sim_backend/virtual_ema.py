@@ -17,8 +17,7 @@ import time
 import numpy as np
 
 from drivers import catalogue
-from drivers.catalogue import DeviceType, Fault, ProfileField, State, StopCause
-from drivers.ema import FRAME_D
+from drivers.catalogue import FRAME_D, DeviceType, Fault, ProfileField, State, StopCause
 from drivers.errors import TransportError
 from drivers.link import Link
 from drivers.transport import Transport

@@ -78,13 +78,35 @@ def test_encode_dict_names_missing_and_unknown_signals():
         CODEC["START"].encode_dict({"run_token": 1, "x": 2})
 
 
+def test_the_profiles_codes_are_the_dbc_s_value_tables():
+    """profiles/ may not import the drivers, so it names the codes itself; the DBC is their definition on the wire."""
+    from profiles import waveforms
+    from profiles.model import CONTROLLERS
+
+    for table, names in ((catalogue.ReferenceKind, waveforms.REFERENCE_KINDS),
+                         (catalogue.LoadKind, waveforms.LOAD_KINDS), (catalogue.Controller, CONTROLLERS)):
+        assert {m.value: m.name.lower() for m in table} == dict(enumerate(names)), table.__name__
+    assert set(catalogue.FRAME_D) == {m.name.lower() for m in catalogue.Controller}  # a frame D per controller
+    assert set(waveforms.REFERENCE_PARAMS) == set(waveforms.REFERENCE_KINDS)
+    assert set(waveforms.LOAD_PARAMS) == set(waveforms.LOAD_KINDS)
+
+
+def test_the_enumerations_are_built_when_used_and_once():
+    import pickle
+
+    assert catalogue.State is catalogue.State and catalogue.State.FAULT.name == "FAULT"
+    assert pickle.loads(pickle.dumps(catalogue.Controller.PID)) is catalogue.Controller.PID
+    with pytest.raises(AttributeError, match="no attribute 'Nope'"):
+        catalogue.Nope
+
+
 def test_parameter_tables_cover_every_dsp_parameter():
-    from sim_backend.params import SimParams
+    from drivers.dsp_params import DspParams
     from sim_backend.virtual_ema import DEVICE_DEFAULTS as EMA_DEVICE
     from sim_backend.virtual_loadsim import DEVICE_DEFAULTS as LOAD_DEVICE
 
     ema = catalogue.parameter_table(catalogue.NODE_EMA)
-    assert set(ema) == set(SimParams.dsp_names()) | set(EMA_DEVICE)
+    assert set(ema) == set(DspParams.dsp_names()) | set(EMA_DEVICE)
     assert set(catalogue.parameter_table(catalogue.NODE_LOAD_SIM)) == set(LOAD_DEVICE)
 
 

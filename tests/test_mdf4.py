@@ -77,7 +77,7 @@ def test_every_telemetry_channel_with_its_samples_units_and_device_time(exported
         np.testing.assert_allclose(sig.timestamps, publish_ns / 1e9, rtol=0, atol=1e-12, err_msg=field)
         assert sig.unit == dbc_unit(field if field not in names else names[field], topic), field
     assert mdf.get("theta_s_rad", group=group_index(mdf, GROUPS["/ema/telemetry"])).unit == "rad"
-    assert mdf.get("s1", group=group_index(mdf, GROUPS["/ema/telemetry"])).unit == ""
+    assert mdf.get("s1", group=group_index(mdf, GROUPS["/ema/telemetry"])).unit == "rad"
 
 
 def test_the_raw_frames_are_a_can_bus_log(exported):
@@ -135,7 +135,7 @@ def test_the_controller_terms_take_their_frame_d_units():
     messages = TELEMETRY["/ema/telemetry"][1]
     pid = channel_units(messages, "pid")
     assert pid["ctrl_a"][0] == "rad/s" and pid["ctrl_b"][0] == "A" and channel_name("ctrl_b", "pid") == "speed_int_a"
-    assert channel_units(messages, "cnftsmc")["ctrl_a"] == ("", "EMA_TLM_D_SMC.s1")
+    assert channel_units(messages, "cnftsmc")["ctrl_a"] == ("rad", "EMA_TLM_D_SMC.s1")
     unknown = channel_units(messages, "")
     assert unknown["ctrl_a"][0] == "" and channel_name("ctrl_a", "") == "ctrl_a" and unknown["u_q_v"][0] == "V"
 
