@@ -21,6 +21,8 @@ DBC_PATH = Path(__file__).resolve().parent / "ema_bench.dbc"
 NODE_HOST, NODE_EMA, NODE_LOAD_SIM = 0, 1, 2
 PREFIX = {NODE_EMA: "EMA", NODE_LOAD_SIM: "LOAD"}
 
+NO_DETAIL = 0xFFFF  # CMD_ACK.cmd_detail of an invalid_config when the profile, not a parameter, is at fault
+
 # Telemetry frame D, one message per position controller (the name of its Controllers code): which one
 # the EMA sends says which controller runs, and its two last signals are that controller's terms.
 FRAME_D = {"cnftsmc": "EMA_TLM_D_SMC", "pid": "EMA_TLM_D_PID"}

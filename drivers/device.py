@@ -2,64 +2,31 @@
 
 :class:`DeviceClient` holds what the EMA and the load simulator share (their message sets have the
 same shape, under the prefixes ``EMA_`` and ``LOAD_``); :mod:`drivers.ema` and
-:mod:`drivers.loadsim` add each one's telemetry. Requests wait for their reply with a timeout;
-a refusal is a :class:`DeviceError` naming the device's reason, a wrong readback a
-:class:`ProtocolError`.
+:mod:`drivers.loadsim` add each one's telemetry. The request and reply mechanics are
+:mod:`drivers.requests`', the status and events :mod:`drivers.status`'; here is what the replies mean:
+a refusal is a :class:`DeviceError` naming the device's reason, a wrong readback a :class:`ProtocolError`.
 """
 
 from __future__ import annotations
 
-import collections
 import math
-import queue
 import struct
-import threading
-import time
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
-from typing import Callable, NamedTuple
+from typing import Callable
 
 from . import catalogue
 from .catalogue import (
-    AbortReason, AccessStatus, Command, CommandStatus, DeviceType, Fault, HostState, ParamOp, ProfileField, State,
-    StopCause, f32,
+    NO_DETAIL, AbortReason, AccessStatus, Command, CommandStatus, DeviceType, HostState, ParamOp, ProfileField, State,
+    f32,
 )
-from .errors import DeviceError, DeviceTimeoutError, DriverError, ProtocolError
+from .errors import DeviceError, DriverError, ProtocolError
 from .link import Link
+from .requests import Requests
+from .status import DeviceEvent, Identity, Status, StatusWatch, decode
 from .telemetry import SampleAssembler
-from .transport import Frame, Transport
+from .transport import Transport
 
-PIPELINE_WINDOW = 8  # requests in flight at once: well inside a DSP's receive mailboxes
-
-
-@dataclass(frozen=True)
-class Identity:
-    device_type: DeviceType
-    protocol: tuple[int, int]
-    hw_revision: int
-    serial_number: int
-
-
-@dataclass(frozen=True)
-class Status:
-    state: State
-    fault: Fault
-    firmware: tuple[int, int, int]
-    boot_counter: int
-    stop_cause: StopCause
-    host_time_ns: int
-
-    @property
-    def firmware_version(self) -> str:
-        return ".".join(str(v) for v in self.firmware)
-
-
-class DeviceEvent(NamedTuple):
-    """A state change, a fault, an abort seen on the bus, or trouble on the transport."""
-
-    kind: str  # "state", "fault", "abort", "transport"
-    detail: str
-    host_time_ns: int
+__all__ = ["DeviceClient", "DeviceEvent", "Identity", "Status", "abort_all", "profile_fields", "start_all"]
 
 
 def _same_f32(a: float, b: float) -> bool:
@@ -74,35 +41,44 @@ class DeviceClient:
     def __init__(self, link: Link | Transport, *, timeout_s: float = 0.5, heartbeat_period_s: float = 0.05):
         self._owns_link = isinstance(link, Transport)
         self.link = Link(link) if isinstance(link, Transport) else link
-        self.timeout_s = timeout_s
         self.heartbeat_period_s = heartbeat_period_s
         self.identity: Identity | None = None
-        self.status: Status | None = None
         self.parameter_index = catalogue.parameter_table(self.NODE)
         self._names_by_index = {i: n for n, i in self.parameter_index.items()}
-        self._boxes = {s: queue.SimpleQueue() for s in ("IDENTITY", "PARAM_VALUE", "PROFILE_ACK", "CMD_ACK")}
-        self._status_cond = threading.Condition()
-        self._listeners: list[Callable[[DeviceEvent], None]] = []
+        self._requests = Requests(self.link, self.NODE, self.LABEL, timeout_s)
+        self._watch = StatusWatch(self.LABEL, self.link.name)
         self._sample_listeners: list[Callable] = []
         self.telemetry_hz = 1000.0
-        self.events: collections.deque[DeviceEvent] = collections.deque(maxlen=1000)
-        self._request_lock = threading.Lock()
         self._beating = False
         self._closed = False
         self._subscriptions: list[tuple[str, Callable]] = []
-        for suffix in self._boxes:
-            self._subscribe(self._msg(suffix), self._mailbox(suffix))
-        self._subscribe(self._msg("STATUS"), self._on_status)
-        self._subscribe("ABORT", self._on_abort)
-        self.link.add_event_handler(self._on_transport_event)
-
-    # --- naming
-    def _msg(self, suffix: str) -> str:
-        return catalogue.message_name(self.NODE, suffix)
+        self._subscribe(self._requests.message("STATUS"), self._watch.on_status)
+        self._subscribe("ABORT", self._watch.on_abort)
+        self.link.add_event_handler(self._watch.on_transport_event)
 
     def _subscribe(self, message: str, handler: Callable) -> None:
+        """Route ``message`` to ``handler`` until close (subclasses add their telemetry)."""
         self.link.subscribe(message, handler)
         self._subscriptions.append((message, handler))
+
+    @property
+    def timeout_s(self) -> float:
+        """How long a request waits for its reply, and a status wait by default."""
+        return self._requests.timeout_s
+
+    @timeout_s.setter
+    def timeout_s(self, value: float) -> None:
+        self._requests.timeout_s = value
+
+    @property
+    def status(self) -> Status | None:
+        """The device's latest status (None before the first)."""
+        return self._watch.status
+
+    @property
+    def events(self):
+        """The latest 1000 :class:`DeviceEvent` values."""
+        return self._watch.events
 
     def index_of(self, name: str) -> int:
         try:
@@ -115,11 +91,11 @@ class DeviceClient:
     # --- connection
     def connect(self) -> Identity:
         """Identify the device, check its type and protocol version, start the heartbeat."""
-        self.status = None
+        self._watch.forget()
         self._command(Command.IDENTIFY)
-        values = self._await("IDENTITY", lambda v: True, "identity")
+        values = self._requests.await_reply("IDENTITY", lambda v: True, "identity")
         device_type, major, minor, hw_revision, serial_number = values
-        identity = Identity(_enum(DeviceType, device_type), (major, minor), hw_revision, serial_number)
+        identity = Identity(decode(DeviceType, device_type), (major, minor), hw_revision, serial_number)
         if identity.device_type != self.DEVICE_TYPE:
             raise ProtocolError(
                 f"expected a {self.DEVICE_TYPE.name.lower()} on {self.link.name}, but got a"
@@ -179,44 +155,35 @@ class DeviceClient:
             )
 
     def _exchange(self, suffix: str, requests: list[tuple[int, tuple]], op: ParamOp) -> dict[int, float]:
-        """Send requests (key, values) with a window in flight; returns key -> value from the replies."""
-        message = self._msg(suffix)
-        results: dict[int, float] = {}
-        pending = collections.deque(requests)
-        in_flight: set[int] = set()
-        with self._request_lock:
-            while pending or in_flight:
-                while pending and len(in_flight) < PIPELINE_WINDOW:
-                    key, values = pending.popleft()
-                    self.link.send(message, values)
-                    in_flight.add(key)
-                index, value, status, reply_op = self._await(
-                    "PARAM_VALUE", lambda v: v[0] in in_flight and v[3] == op, f"{suffix.lower()} reply"
-                )
-                in_flight.discard(index)
-                if status != AccessStatus.OK:
-                    name = self._names_by_index.get(index, f"#{index}")
-                    reason = _enum(AccessStatus, status).name.lower()
-                    raise DeviceError(f"{self.LABEL} refused {op.name.lower()} of parameter '{name}': {reason}"
-                                      f"{self._state_note()}", code=reason)
-                results[index] = value
-        return results
+        """Parameter requests (index, values), pipelined; returns index -> the value the device replied."""
+
+        def check(reply: tuple) -> None:
+            index, _, status, _ = reply
+            if status != AccessStatus.OK:
+                name = self._names_by_index.get(index, f"#{index}")
+                reason = decode(AccessStatus, status).name.lower()
+                raise DeviceError(f"{self.LABEL} refused {op.name.lower()} of parameter '{name}': {reason}"
+                                  f"{self._watch.state_note()}", code=reason)
+
+        replies = self._requests.pipeline(suffix, requests, "PARAM_VALUE", key_of=lambda v: v[0],
+                                          match=lambda v: v[3] == op, what=f"{suffix.lower()} reply", check=check)
+        return {index: reply[1] for index, reply in replies.items()}
 
     # --- profile
     def upload_profile(self, fields: Mapping[ProfileField, float]) -> dict[ProfileField, float]:
         """Set each profile field and check the device's acknowledgement (value as stored, float32)."""
         stored = {}
-        with self._request_lock:
-            for field, value in fields.items():
-                self.link.send(self._msg("PROFILE_SET"), (int(field), float(value)))
-                _, got, status = self._await("PROFILE_ACK", lambda v: v[0] == int(field), "profile acknowledgement")
-                if status != AccessStatus.OK:
-                    reason = _enum(AccessStatus, status).name.lower()
-                    raise DeviceError(f"{self.LABEL} refused profile field '{field.name.lower()}' = {value!r}: "
-                                      f"{reason}{self._state_note()}", code=reason)
-                if not _same_f32(value, got):
-                    raise ProtocolError(f"{self.LABEL} profile field '{field.name.lower()}': expected {f32(value)!r}, but got {got!r}")
-                stored[field] = got
+        for field, value in fields.items():
+            _, got, status = self._requests.ask("PROFILE_SET", (int(field), float(value)), "PROFILE_ACK",
+                                                lambda v: v[0] == int(field), "profile acknowledgement")
+            if status != AccessStatus.OK:
+                reason = decode(AccessStatus, status).name.lower()
+                raise DeviceError(f"{self.LABEL} refused profile field '{field.name.lower()}' = {value!r}: "
+                                  f"{reason}{self._watch.state_note()}", code=reason)
+            if not _same_f32(value, got):
+                raise ProtocolError(f"{self.LABEL} profile field '{field.name.lower()}': expected {f32(value)!r},"
+                                    f" but got {got!r}")
+            stored[field] = got
         return stored
 
     # --- commands
@@ -242,18 +209,15 @@ class DeviceClient:
         self.link.send("ABORT", (catalogue.NODE_HOST, int(reason)))
 
     def _command(self, command: Command, arg: int = 0) -> None:
-        with self._request_lock:
-            self.link.send(self._msg("COMMAND"), (int(command), int(arg)))
-            _, status, detail = self._await("CMD_ACK", lambda v: v[0] == int(command), f"answer to {command.name.lower()}")
+        _, status, detail = self._requests.ask("COMMAND", (int(command), int(arg)), "CMD_ACK",
+                                               lambda v: v[0] == int(command), f"answer to {command.name.lower()}")
         if status != CommandStatus.OK:
-            reason = _enum(CommandStatus, status).name.lower()
+            reason = decode(CommandStatus, status).name.lower()
             note = ""
             if reason == "invalid_config":
-                note = " (the profile)" if detail == 0xFFFF else f" (parameter '{self._names_by_index.get(detail, detail)}')"
-            raise DeviceError(f"{self.LABEL} refused {command.name.lower()}: {reason}{note}{self._state_note()}", code=reason)
-
-    def _state_note(self) -> str:
-        return f" in state {self.status.state.name.lower()}" if self.status is not None else ""
+                note = " (the profile)" if detail == NO_DETAIL else f" (parameter '{self._names_by_index.get(detail, detail)}')"
+            raise DeviceError(f"{self.LABEL} refused {command.name.lower()}: {reason}{note}{self._watch.state_note()}",
+                              code=reason)
 
     # --- status
     def wait_for_state(self, states: set[State], timeout_s: float | None = None) -> Status:
@@ -262,65 +226,10 @@ class DeviceClient:
 
     def wait_for_status(self, predicate: Callable[[Status], bool], timeout_s: float | None = None,
                         what: str = "a status") -> Status:
-        deadline = time.monotonic() + (self.timeout_s if timeout_s is None else timeout_s)
-        with self._status_cond:
-            while self.status is None or not predicate(self.status):
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    seen = f" (last: {self.status.state.name.lower()})" if self.status else ""
-                    raise DeviceTimeoutError(f"{self.LABEL} on {self.link.name} did not report {what}{seen} in time")
-                self._status_cond.wait(remaining)
-            return self.status
+        return self._watch.wait(predicate, self.timeout_s if timeout_s is None else timeout_s, what)
 
     def add_listener(self, listener: Callable[[DeviceEvent], None]) -> None:
-        self._listeners.append(listener)
-
-    def _emit(self, kind: str, detail: str) -> None:
-        event = DeviceEvent(kind, detail, time.time_ns())
-        self.events.append(event)
-        for listener in self._listeners:
-            listener(event)
-
-    def _on_status(self, values: tuple, frame: Frame) -> None:
-        state, fault, major, minor, patch, boot, stop = values
-        new = Status(_enum(State, state), _enum(Fault, fault), (major, minor, patch), boot, _enum(StopCause, stop),
-                     frame.timestamp_ns)
-        old = self.status
-        with self._status_cond:
-            self.status = new
-            self._status_cond.notify_all()
-        if old is not None and new.state != old.state:
-            self._emit("state", f"{old.state.name.lower()} -> {new.state.name.lower()}"
-                       + (f" ({new.stop_cause.name.lower()})" if new.stop_cause != StopCause.NONE else ""))
-        if new.fault != Fault.NONE and (old is None or old.fault != new.fault):
-            self._emit("fault", new.fault.name.lower())
-
-    def _on_abort(self, values: tuple, frame: Frame) -> None:
-        source, reason = values
-        names = {catalogue.NODE_HOST: "host", catalogue.NODE_EMA: "ema", catalogue.NODE_LOAD_SIM: "load_sim"}
-        self._emit("abort", f"from {names.get(source, source)}: {_enum(AbortReason, reason).name.lower()}")
-
-    def _on_transport_event(self, event) -> None:
-        self._emit("transport", f"{event.kind}: {event.detail}")
-
-    def _mailbox(self, suffix: str) -> Callable[[tuple, Frame], None]:
-        box = self._boxes[suffix]
-        return lambda values, frame: box.put(values)
-
-    def _await(self, suffix: str, match: Callable[[tuple], bool], what: str) -> tuple:
-        box = self._boxes[suffix]
-        deadline = time.monotonic() + self.timeout_s
-        while True:
-            remaining = deadline - time.monotonic()
-            try:
-                values = box.get(timeout=max(remaining, 0.0)) if remaining > 0 else box.get_nowait()
-            except queue.Empty:
-                raise DeviceTimeoutError(
-                    f"{self.LABEL} on {self.link.name} sent no {what} within {self.timeout_s:g} s;"
-                    " check that it is powered, connected and configured for this bus"
-                ) from None
-            if match(values):
-                return values
+        self._watch.add_listener(listener)
 
     # --- heartbeat (one per link: clients sharing a bus share it)
     @property
@@ -377,6 +286,7 @@ class DeviceClient:
         self.stop_heartbeat()
         for message, handler in self._subscriptions:
             self.link.unsubscribe(message, handler)
+        self._requests.close()
         if self._owns_link:
             self.link.close()
 
@@ -387,13 +297,6 @@ class DeviceClient:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def _enum(kind, value: int):
-    try:
-        return kind(value)
-    except ValueError:
-        raise ProtocolError(f"expected a {kind.__name__} code, but got {value}") from None
 
 
 def profile_fields(kind: int, params: Sequence[float], duration_s: float,

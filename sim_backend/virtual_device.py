@@ -16,7 +16,8 @@ from typing import Any
 
 from drivers import catalogue
 from drivers.catalogue import (
-    AbortReason, AccessStatus, Command, CommandStatus, DeviceType, Fault, ParamOp, ProfileField, State, StopCause, f32,
+    NO_DETAIL, AbortReason, AccessStatus, Command, CommandStatus, DeviceType, Fault, ParamOp, ProfileField, State,
+    StopCause, f32,
 )
 from drivers.errors import TransportError
 from drivers.link import Link
@@ -26,7 +27,6 @@ FIRMWARE_VERSION = (1, 0, 0)
 STATUS_PERIOD_S = 0.1
 WATCHDOG_POLL_S = 0.01  # armed: the housekeeping thread's check; running, the run loop checks every sample
 WATCHDOG_BACKSTOP_S = 0.1  # running, and the run loop silent this much past the timeout: trip from housekeeping
-NO_DETAIL = 0xFFFF  # CMD_ACK.cmd_detail when the profile, not a parameter, is at fault
 
 
 class ConfigError(Exception):
