@@ -99,7 +99,7 @@ class McapSink:
         return 0.0 if self._chunk_t0_s is None else self._chunk_t1_s - self._chunk_t0_s
 
     def write_batch(self, batch: dict) -> None:
-        """``batch``: {"frames": {bus: [(id, data, host ns, is_rx)]}, "ema": [row], "load": [row], "other": [item]}."""
+        """``batch``: {"frames": {bus: [(id, data, host ns, is_rx, interface ns)]}, "ema": [row], "load": [row], "other": [item]}."""
         if self._full_at_s is not None and batch["ema"] and batch["ema"][-1][EMA_FIELDS.index("t_s")] >= self._full_at_s:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         for topic, name, fields, rows in (("/ema/telemetry", "EmaTelemetry", EMA_FIELDS, batch["ema"]),
@@ -136,8 +136,9 @@ class McapSink:
             self._add("/metrics", cls["Metrics"](passed=passed, end_cause=cause, **fields), t_ns)
 
     def _write_frames(self, bus: str, frames: list[tuple]) -> None:
-        ids, data, times, is_rx = zip(*frames)
-        msg = self._classes["RawFrames"](bus=bus, is_rx=is_rx, arbitration_id=ids, data=data, host_time_ns=times)
+        ids, data, times, is_rx, interface_times = zip(*frames)
+        msg = self._classes["RawFrames"](bus=bus, is_rx=is_rx, arbitration_id=ids, data=data, host_time_ns=times,
+                                         interface_time_ns=interface_times)
         self._add("/frames", msg, times[0])
         self.frames_written += len(frames)
         for frame in frames:
@@ -155,7 +156,7 @@ class McapSink:
         signals = " ".join(f"{n}={v:g}" if isinstance(v, float) else f"{n}={v}" for n, v in zip(codec.signal_names, values))
         device = {"EMA": "ema", "LOAD": "load_sim"}.get(codec.name.split("_")[0], "all")
         self._add("/commands", self._classes["Command"](device=device, message=codec.name, signals=signals,
-                                                        host_time_ns=frame.timestamp_ns), frame.timestamp_ns)
+                                                        host_time_ns=frame.host_time_ns), frame.host_time_ns)
 
     def _add(self, topic: str, message, log_time: int, publish_time: int | None = None) -> None:
         self._writer.add_message(self._channels[topic], log_time, message.SerializeToString(),

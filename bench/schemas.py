@@ -29,7 +29,8 @@ def _sample_fields(sample_type) -> list[tuple[str, str]]:
 MESSAGES: dict[str, list[tuple[str, str]]] = {
     # every raw frame of one bus over a few tens of ms: parallel arrays, one entry per frame
     "RawFrames": [("bus", "string"), ("is_rx", "repeated bool"), ("arbitration_id", "repeated uint32"),
-                  ("data", "repeated bytes"), ("host_time_ns", "repeated int64")],
+                  ("data", "repeated bytes"), ("host_time_ns", "repeated int64"),
+                  ("interface_time_ns", "repeated int64")],  # the CAN interface's clock; 0: none (serial, sent)
     "EmaTelemetry": _sample_fields(EmaSample),
     "LoadTelemetry": _sample_fields(LoadSample),
     "Event": [("source", "string"), ("kind", "string"), ("detail", "string"), ("state", "string"),

@@ -128,7 +128,7 @@ class CanTransport(Transport):
         if msg.is_extended_id and msg.arbitration_id not in self._extended_ids:
             self.ignored_frames += 1
             return None
-        return Frame(msg.arbitration_id, bytes(msg.data), int(msg.timestamp * 1e9), True)
+        return Frame(msg.arbitration_id, bytes(msg.data), time.time_ns(), True, int(msg.timestamp * 1e9))
 
     def _poll_state(self, force: bool = False) -> None:
         now = time.monotonic()

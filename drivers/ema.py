@@ -47,7 +47,7 @@ class EmaClient(DeviceClient):
         return self.upload_profile(profile_fields(kind, params, duration_s, {ProfileField.CONTROLLER: controller}))
 
     def _on_a(self, values: tuple, frame: Frame) -> None:
-        self.assembler.first(values[0], values, frame.timestamp_ns)
+        self.assembler.first(values[0], values, frame.host_time_ns)
 
     def _part_handler(self, index: int):
         part = self.assembler.part

@@ -33,7 +33,7 @@ class LoadSimClient(DeviceClient):
         return self.upload_profile(profile_fields(kind, params, duration_s))
 
     def _on_tlm(self, values: tuple, frame: Frame) -> None:
-        self.assembler.first(values[0], values, frame.timestamp_ns)
+        self.assembler.first(values[0], values, frame.host_time_ns)
 
     def _emit_sample(self, counter: int, parts: list, host_time_ns: int) -> None:
         self._deliver(load_sample(counter, parts, host_time_ns, self.telemetry_hz))

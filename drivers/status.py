@@ -103,7 +103,7 @@ class StatusWatch:
     def on_status(self, values: tuple, frame: Frame) -> None:
         state, fault, major, minor, patch, boot, stop = values
         new = Status(decode(State, state), decode(Fault, fault), (major, minor, patch), boot, decode(StopCause, stop),
-                     frame.timestamp_ns)
+                     frame.host_time_ns)
         old = self.status
         with self._cond:
             self.status = new

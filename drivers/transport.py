@@ -19,12 +19,18 @@ from .errors import TransportError
 
 
 class Frame(NamedTuple):
-    """One frame as it crossed the medium. ``timestamp_ns``: host clock (``time.time_ns()`` epoch)."""
+    """One frame as it crossed the medium.
+
+    ``host_time_ns``: the host's clock (``time.time_ns()``, epoch) when the frame was sent or taken off the
+    medium. ``interface_time_ns``: the CAN interface's own timestamp of it (python-can's, whose clock
+    depends on the interface: the kernel's for socketcan, the adapter's for some), 0 where the medium has
+    none (a serial line, a frame sent)."""
 
     arbitration_id: int
     data: bytes
-    timestamp_ns: int
+    host_time_ns: int
     is_rx: bool = True
+    interface_time_ns: int = 0
 
 
 class TransportEvent(NamedTuple):
@@ -32,7 +38,7 @@ class TransportEvent(NamedTuple):
 
     kind: str
     detail: str
-    timestamp_ns: int
+    host_time_ns: int
 
 
 EVENT_KINDS = ("error_frame", "bus_off", "bus_passive", "bus_active", "crc_error", "framing_error", "io_error")

@@ -48,6 +48,33 @@ class TroubledBus(can.BusABC):
         super().shutdown()
 
 
+class ClockedBus(TroubledBus):
+    """A python-can bus whose interface stamps frames on a clock of its own (seconds since it powered up)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.queue = [can.Message(arbitration_id=0x110, data=bytes(8), is_extended_id=False, timestamp=12.5)]
+
+
+def test_a_frame_carries_the_host_s_time_and_the_interface_s_apart():
+    t = CanTransport(bus=ClockedBus())
+    before = time.time_ns()
+    frame = t.recv(0.5)
+    assert before <= frame.host_time_ns <= time.time_ns()  # epoch, whatever the adapter's clock is
+    assert frame.interface_time_ns == 12_500_000_000
+    t.shutdown()
+    pty = open_pty()
+    device, host = SerialTransport(pty), SerialTransport(pty.slave_path)
+    try:
+        device.send(0x110, bytes(8))
+        frame = host.recv(2.0)
+        assert frame.interface_time_ns == 0 and before <= frame.host_time_ns <= time.time_ns()  # a line has no clock
+    finally:
+        host.shutdown()
+        device.shutdown()
+        pty.close()
+
+
 def test_error_frames_and_bus_off_are_events_not_crashes():
     t = CanTransport(bus=TroubledBus())
     events = []
