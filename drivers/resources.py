@@ -6,7 +6,8 @@ and CLI options produce a :class:`TransportSpec`; :func:`open_transport` makes t
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from .errors import TransportError
@@ -23,9 +24,13 @@ class TransportSpec:
     fd: bool = False  # can: CAN FD frames (the protocol fits classic CAN; FD is for adapters that need it)
     port: str = ""  # serial: device path or pyserial URL
     baudrate: int = 921_600  # serial
-    options: dict[str, Any] = field(default_factory=dict)  # passed on to can.Bus / pyserial
+    # passed on to can.Bus / pyserial; given as a mapping, held as sorted (name, value) pairs, so that the
+    # frozen spec is immutable and hashable all through
+    options: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
+        pairs = self.options.items() if isinstance(self.options, Mapping) else self.options
+        object.__setattr__(self, "options", tuple(sorted((str(k), v) for k, v in pairs)))
         if self.kind not in KINDS:
             raise TransportError(f"expected transport kind one of {', '.join(KINDS)}, but got '{self.kind}'")
         if self.kind == "serial" and not self.port:
@@ -46,7 +51,7 @@ def open_transport(spec: TransportSpec):
     if spec.kind == "serial":
         from .serial_transport import SerialTransport
 
-        return SerialTransport(spec.port, baudrate=spec.baudrate, **spec.options)
+        return SerialTransport(spec.port, baudrate=spec.baudrate, **dict(spec.options))
     from .can_transport import CanTransport
 
     options = dict(spec.options)

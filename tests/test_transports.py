@@ -149,6 +149,17 @@ def test_open_transport_errors_are_one_line():
         TransportSpec(kind="usb")
 
 
+def test_a_transport_spec_is_immutable_all_through():
+    import dataclasses
+
+    spec = TransportSpec(interface="pcan", channel="PCAN_USBBUS1", options={"fd": False, "auto_reset": True})
+    assert spec == TransportSpec(interface="pcan", channel="PCAN_USBBUS1", options={"auto_reset": True, "fd": False})
+    assert len({spec, dataclasses.replace(spec)}) == 1  # hashable: its options are not a dict behind a frozen field
+    assert dict(spec.options) == {"auto_reset": True, "fd": False}
+    with pytest.raises(TypeError):
+        spec.options["fd"] = True  # type: ignore[index]
+
+
 @pytest.mark.parametrize("kind", ["can", "serial"])
 def test_random_frames_do_not_break_devices_or_clients(kind):
     w = make_wire(kind)
