@@ -53,7 +53,8 @@ class DspParams:
     b_flap_nms_per_rad: float = _p(0.12, "N·m·s/rad", "flap viscous friction B_s", "plant", bounds=_r(0, 1e5))
     gear_ratio: float = _p(30.0, "-", "gear reduction ratio eta", "plant", bounds=_r(1, 1000))
     k_t_nm_per_rad: float = _p(
-        160.0, "N·m/rad", "gear stiffness k_T at the motor side (Table 1 prints N·m/rad/s: a typo)", "plant",
+        160.0, "N·m/rad", "gear stiffness k_T at the motor side (Table 1 prints N·m/rad/s: a typo); the paper's"
+        " symbol, not the torque constant 1.5·p·phi_f (N·m/A)", "plant",
         bounds=_r(1e-3, 1e7),
     )
     alpha_rad: float = _p(
@@ -123,10 +124,12 @@ class DspParams:
     )
     smc_sw1_limit_rad_s2: float = _p(
         640.0, "rad/s²", "anti-windup: |theta_sw| limit, the flap acceleration the drive can reach at i_max"
-        " (eta·K_t·i_max/(J_s + eta²·J)); 0 = none, as printed in the paper", "cnftsmc", bounds=_r(0, 1e9),
+        " (eta·1.5·p·phi_f·i_max/(J_s + eta²·J)); 0 = none, as printed in the paper", "cnftsmc",
+        bounds=_r(0, 1e9),
     )
     smc_sw2_limit_rad_s2: float = _p(
-        50000.0, "rad/s²", "anti-windup: |i_qsw| limit, the motor acceleration K_t·i_max/J; 0 = none", "cnftsmc",
+        50000.0, "rad/s²", "anti-windup: |i_qsw| limit, the motor acceleration 1.5·p·phi_f·i_max/J; 0 = none",
+        "cnftsmc",
         bounds=_r(0, 1e9),
     )
     smc_motor_accel_measured: float = _p(
