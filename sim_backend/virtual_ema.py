@@ -18,6 +18,7 @@ import numpy as np
 
 from drivers import catalogue
 from drivers.catalogue import FRAME_D, DeviceType, Fault, ProfileField, State, StopCause
+from drivers.device_params import EMA_DEVICE_PARAMS as DEVICE_PARAMS
 from drivers.errors import TransportError
 from drivers.link import Link
 from drivers.transport import Transport
@@ -31,12 +32,6 @@ from .params import SimParams
 from .virtual_device import NO_DETAIL, ConfigError, VirtualDevice
 
 # Firmware defaults of the parameters that are the device's own, not the simulation's.
-DEVICE_PARAMS = {  # name: (default, unit, meaning)
-    "watchdog_timeout_s": (0.25, "s", "armed or running with no host heartbeat for this long: fault watchdog"),
-    "telemetry_hz": (1000.0, "Hz", "telemetry samples per second; must divide current_loop_hz"),
-    "travel_limit_rad": (1.5, "rad", "|theta_s| beyond this: fault over_travel"),
-    "overcurrent_trip_a": (20.0, "A", "|i_q| beyond this: fault overcurrent"),
-}
 DEVICE_DEFAULTS = {name: spec[0] for name, spec in DEVICE_PARAMS.items()}
 FAST_CHUNK_SAMPLES = 50  # as fast as possible: samples per compiled call (abort latency 50 ms of device time)
 RUN_AHEAD_BYTES = 2048  # about 35 samples of four frames: 35 ms of device time in flight on the line

@@ -13,6 +13,7 @@ import numpy as np
 
 from drivers import catalogue
 from drivers.catalogue import DeviceType, Fault, ProfileField, State, StopCause
+from drivers.device_params import LOAD_SIM_DEVICE_PARAMS as DEVICE_PARAMS
 from drivers.errors import TransportError
 from drivers.link import Link
 from drivers.transport import Transport
@@ -21,12 +22,6 @@ from profiles import waveforms
 from .engine import COL
 from .virtual_device import ConfigError, VirtualDevice
 
-DEVICE_PARAMS = {  # name: (default, unit, meaning)
-    "watchdog_timeout_s": (0.25, "s", "armed or running with no host heartbeat for this long: fault watchdog"),
-    "telemetry_hz": (1000.0, "Hz", "telemetry samples per second (the EMA's rate: both share the run's timeline)"),
-    "torque_limit_nm": (300.0, "N·m", "|commanded torque| beyond this: fault over_torque (checked at arm for"
-                                      " constant and sinusoidal schedules)"),
-}
 DEVICE_DEFAULTS = {name: spec[0] for name, spec in DEVICE_PARAMS.items()}
 
 

@@ -102,8 +102,7 @@ def test_the_enumerations_are_built_when_used_and_once():
 
 def test_parameter_tables_cover_every_dsp_parameter():
     from drivers.dsp_params import DspParams
-    from sim_backend.virtual_ema import DEVICE_DEFAULTS as EMA_DEVICE
-    from sim_backend.virtual_loadsim import DEVICE_DEFAULTS as LOAD_DEVICE
+    from drivers.device_params import EMA_DEVICE_PARAMS as EMA_DEVICE, LOAD_SIM_DEVICE_PARAMS as LOAD_DEVICE
 
     ema = catalogue.parameter_table(catalogue.NODE_EMA)
     assert set(ema) == set(DspParams.dsp_names()) | set(EMA_DEVICE)
