@@ -7,6 +7,7 @@ import threading
 from rich.console import Console
 from rich.table import Table
 
+from .listener import Listener
 from .metrics import Metrics
 from .simrun import Verdict
 
@@ -31,10 +32,11 @@ def metrics_table(title: str, metrics: Metrics, verdicts: list[Verdict]) -> Tabl
     return table
 
 
-class LiveProgress:
-    """A progress bar with elapsed and remaining time and the latest key values, refreshed 5 times a second.
+class LiveProgress(Listener):
+    """A progress bar with elapsed and remaining time and the latest key values, refreshed 5 times a second,
+    from its construction until :meth:`close`.
 
-    ``on_sample`` only stores the sample; rich's refresh thread renders it, so acquisition never waits.
+    ``on_ema`` only stores the sample; a thread of its own renders it, so acquisition never waits.
     """
 
     def __init__(self, console: Console, label: str, duration_s: float):
@@ -50,8 +52,10 @@ class LiveProgress:
         self._latest = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._refresh, name="progress", daemon=True)
+        self._progress.start()
+        self._thread.start()
 
-    def on_sample(self, sample) -> None:
+    def on_ema(self, sample) -> None:
         self._latest = sample
 
     def _refresh(self) -> None:
@@ -66,12 +70,9 @@ class LiveProgress:
             values=f"θs {s.theta_s_rad:+.4f}/{s.theta_s_ref_rad:+.4f} rad i_q {s.i_q_a:+5.2f} A",
         )
 
-    def __enter__(self) -> "LiveProgress":
-        self._progress.start()
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
+    def close(self) -> None:
+        if self._stop.is_set():
+            return
         self._stop.set()
         self._thread.join()
         if self._latest is not None:

@@ -23,19 +23,16 @@ import os
 import pickle
 import signal
 import socket
-import struct
-import tempfile
 import threading
 import time
 from pathlib import Path
-
-import numpy as np
 
 from drivers.link import Link
 from drivers.telemetry import EmaSample
 
 from . import mcapwriter
 from .errors import BenchError
+from .listener import Event, Listener, RunEnd
 from .signals import STOP_SIGNALS
 
 BATCH_S = 0.02  # wall time between batches at most
@@ -48,7 +45,10 @@ BACKLOG_WAIT_S = 1.0  # and at most this long: a stuck writer is the sender's to
 SYNC_TIMEOUT_S = 30.0
 
 
-class Recorder:
+class Recorder(Listener):
+    """A listener (bench/listener.py) that logs the stream, and the log's own writer of metadata,
+    attachments and raw frames."""
+
     def __init__(self, path: str | Path, *, library: str = "ema-bench", quota_bytes: int | None = None,
                  full_at_s: float | None = None):
         """``quota_bytes``, ``full_at_s``: the log's disk fills after that many bytes, or at that device
@@ -79,17 +79,14 @@ class Recorder:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         child_conn.close()
         self._status = self._expect("ready")
-        # The EMA's samples, also as raw float64 rows in a temporary file: the run's metrics read them
-        # back at once, and memory stays flat however long the run (bench/runner.py).
-        self._spool = tempfile.TemporaryFile()
-        self._row = struct.Struct(f"<{len(EmaSample._fields)}d")
         # one queue per kind, appended to by bound methods: the acquisition path pays one append
         self._queue: collections.deque = collections.deque()  # events, metadata, attachments, metrics
         self._frames: dict[str, collections.deque] = {}
         self._ema: collections.deque = collections.deque()
         self._load: collections.deque = collections.deque()
-        self.ema_sample = self._bounded(self._ema)
-        self.load_sample = self._bounded(self._load)
+        # the listener's on_ema and on_load: bound appends (see _bounded), set per instance
+        self.on_ema = self._bounded(self._ema)
+        self.on_load = self._bounded(self._load)
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._wake = threading.Event()  # the sender's alarm: stop, or a queue past its bound
@@ -157,7 +154,7 @@ class Recorder:
         """Record every frame that crosses ``link``, both directions."""
         link.add_tap(self._frames.setdefault(bus, collections.deque()).append)
 
-    # ema_sample(sample) and load_sample(sample): see _bounded
+    # on_ema(sample) and on_load(sample): see _bounded
 
     def _bounded(self, queue: collections.deque):
         """An append that waits while ``queue`` holds more than BACKLOG_SAMPLES: back-pressure on the
@@ -182,18 +179,20 @@ class Recorder:
                         self.holding_back -= 1
         return add
 
-    def event(self, source: str, kind: str, detail: str = "", state: str = "", t_s: float = 0.0) -> None:
-        """``t_s``: the device time the event belongs to (that device's latest sample; the host's: the EMA's)."""
-        self._queue.append(("event", source, kind, detail, state, time.time_ns(), t_s))
+    def on_event(self, event: Event) -> None:
+        self._queue.append(("event", event.source, event.kind, event.detail, event.state, event.host_time_ns,
+                            event.t_s))
+
+    def on_end(self, end: RunEnd) -> None:
+        """The metrics as the runner judged them (none: a run that measured nothing logs none)."""
+        if end.metrics:
+            self._queue.append(("metrics", dict(end.metrics), end.passed, end.end_cause, time.time_ns()))
 
     def metadata(self, name: str, data: dict) -> None:
         self._queue.append(("metadata", name, {str(k): str(v) for k, v in data.items()}))
 
     def attachment(self, name: str, media_type: str, data: bytes) -> None:
         self._queue.append(("attachment", name, media_type, bytes(data), time.time_ns()))
-
-    def metrics(self, values: dict, passed: bool, end_cause: str) -> None:
-        self._queue.append(("metrics", dict(values), passed, end_cause, time.time_ns()))
 
     def sync(self) -> None:
         """Wait until everything queued so far is in the file (a chunk closed and flushed)."""
@@ -233,29 +232,12 @@ class Recorder:
         batch = {"other": _take(self._queue), "ema": [tuple(s) for s in _take(self._ema)],
                  "load": [tuple(s) for s in _take(self._load)],
                  "frames": {bus: [tuple(f) for f in _take(q)] for bus, q in self._frames.items()}}
-        if batch["ema"]:
-            pack = self._row.pack
-            try:
-                self._spool.write(b"".join([pack(*row) for row in batch["ema"]]))
-            except OSError as err:
-                raise self._fail(f"the sample spool (for the metrics): {mcapwriter.write_error(err)}") from None
         with self._taken:
             self._taken.notify_all()
         if kind != "batch" or any(batch.values()):
             self._conn.send_bytes(pickle.dumps((kind, batch), protocol=pickle.HIGHEST_PROTOCOL))
         ema = batch["ema"]
         return ema[-1][T_S] - ema[0][T_S] if len(ema) > 1 else 0.0
-
-    def ema_telemetry(self) -> dict[str, np.ndarray]:
-        """Every EMA sample recorded so far, channel-major, in sample order (call :meth:`sync` first)."""
-        with self._send_lock:  # the sender appends to the spool; read it whole, without moving its position
-            self._spool.flush()
-            size = os.fstat(self._spool.fileno()).st_size
-            data = os.pread(self._spool.fileno(), size, 0)
-        rows = np.frombuffer(data, dtype="<f8").reshape(-1, len(EmaSample._fields))
-        if rows.shape[0] > 1 and not np.all(np.diff(rows[:, 0]) > 0):  # arrival order is sample order, as a rule
-            rows = rows[np.argsort(rows[:, 0], kind="stable")]
-        return {name: rows[:, i] for i, name in enumerate(EmaSample._fields)}
 
     # --- lifetime
     @property
@@ -282,7 +264,6 @@ class Recorder:
         finally:
             self._process.join(timeout=SYNC_TIMEOUT_S)
             self._conn.close()
-            self._spool.close()
 
 
 def _take(queue: collections.deque) -> list:

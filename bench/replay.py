@@ -1,4 +1,5 @@
-"""A recorded run as a stream again: the samples and events of an MCAP file, fed to the live sinks.
+"""A recorded run as a stream again: the samples and events of an MCAP file, fed to the listeners
+(bench/listener.py) as a live run feeds them.
 
 The logged telemetry is used as it was recorded; ``from_raw`` decodes the raw frames again through
 the clients' own assembly (``drivers``), so a changed DBC can be checked against an old run.
@@ -21,8 +22,8 @@ from profiles.model import METRIC_NAMES
 
 from . import mcaplog, rundata
 from .errors import BenchError
+from .listener import Event, Listener, RunEnd, RunStart
 from .metrics import Metrics
-from .rerun_verdict import RunEnd, event_text
 from .rerun_view import RunInfo, describe_unit, run_info
 from .simrun import judge
 
@@ -32,7 +33,7 @@ class Recorded:
     info: RunInfo  # the run's profile, controller, parameters and limits, as its log holds them
     ema: dict  # channel-major arrays, EmaSample's fields, in sample order
     load: dict
-    events: list  # (t_s, source, kind, text)
+    events: list[Event]
     end: RunEnd | None  # the verdict as the run judged it; None for a log cut short before its end
     identities: dict  # device -> its identity, as the run recorded it when it connected
 
@@ -72,7 +73,7 @@ def load(path: str, from_raw: bool = False) -> Recorded:
         raise BenchError(f"'{path}' holds no EMA telemetry to replay")
     recorded = log.events()
     t_of = _device_time(ema, load_samples)
-    events = [(t_of(m), m.source, m.kind, event_text(m.kind, m.detail, m.state)) for m in recorded]
+    events = [Event(t_of(m), m.source, m.kind, m.detail, m.state, m.host_time_ns) for m in recorded]
     info = _info(log, path, meta, params)
     identities = {d: log.metadata[f"{d}_identity"] for d in ("ema", "load_sim") if f"{d}_identity" in log.metadata}
     return Recorded(info, ema, load_samples, events, _end(log, info, recorded), identities)
@@ -160,13 +161,12 @@ def _from_frames(log: mcaplog.RunLog, telemetry_hz: float) -> tuple[list, list]:
     return ema_out, load_out
 
 
-def feed(data: Recorded, sink, speed: float = 0.0, block_s: float = 0.1) -> None:
-    """Samples (as column blocks) and events to ``sink`` in device-time order; ``speed`` > 0 paces
-    them to the wall clock, else everything goes at once."""
+def feed(data: Recorded, listener: Listener, speed: float = 0.0, block_s: float = 0.1) -> None:
+    """The run's start, samples (as column blocks) and events to ``listener`` in device-time order,
+    then its end; ``speed`` > 0 paces them to the wall clock, else everything goes at once."""
     t0 = time.perf_counter()
-    for device, identity in data.identities.items():
-        sink.on_identity(device, identity)
-    events = sorted(data.events, key=lambda ev: ev[0])  # stable: same-time events keep the logged order
+    listener.on_start(RunStart(data.identities))
+    events = sorted(data.events, key=lambda ev: ev.t_s)  # stable: same-time events keep the logged order
     t = data.ema["t_s"]
     t_load = data.load["t_s"] if data.load else np.zeros(0)
     edges = np.arange(t[0], t[-1] + block_s, block_s) if speed > 0 else np.array([t[0]])
@@ -175,16 +175,16 @@ def feed(data: Recorded, sink, speed: float = 0.0, block_s: float = 0.1) -> None
         t_end = edges[k + 1] if k + 1 < len(edges) else np.inf
         j, lj = int(np.searchsorted(t, t_end)), int(np.searchsorted(t_load, t_end))
         while e < len(events) and events[e][0] < t_end:
-            sink.on_event(*events[e])
+            listener.on_event(events[e])
             e += 1
         if j > i:
-            sink.on_ema_columns({n: v[i:j] for n, v in data.ema.items()})
+            listener.on_ema_columns({n: v[i:j] for n, v in data.ema.items()})
         if lj > li:
-            sink.on_load_columns({n: v[li:lj] for n, v in data.load.items()})
+            listener.on_load_columns({n: v[li:lj] for n, v in data.load.items()})
         i, li = j, lj
         if speed > 0 and np.isfinite(t_end):
             delay = t0 + (t_end - t[0]) / speed - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
     if data.end is not None:
-        sink.on_end(data.end)
+        listener.on_end(data.end)

@@ -1,7 +1,6 @@
 """The Rerun stream: samples and events to a viewer (spawned, served, connected to) or an .rrd file.
 
-A listener like the recorder: ``on_ema``, ``on_load``, ``on_event`` and ``on_end`` only append to
-queues; a thread sends what has gathered every ``BATCH_S`` as columns (``send_columns``), on the
+A listener (bench/listener.py) like the recorder: its calls only append to queues; a thread sends what has gathered every ``BATCH_S`` as columns (``send_columns``), on the
 device's timeline ``device_time``. If sending fails (the viewer went away), the run goes on and the
 sink says so once. ``bench replay`` feeds a recorded run to the same sink, so live and replay look
 alike. What is drawn is planned once per run (:mod:`bench.rerun_view`, :mod:`bench.rerun_layout`);
@@ -21,8 +20,8 @@ from drivers.telemetry import EmaSample, LoadSample
 
 from . import rerun_verdict
 from .errors import BenchError
+from .listener import Event, Listener, RunEnd, RunStart
 from .rerun_layout import GREEN, RED, TIMELINE, TRAJECTORY, blueprint, log_static
-from .rerun_verdict import RunEnd
 from .rerun_view import RunInfo, ViewPlan, plan
 
 EMA_FIELDS, LOAD_FIELDS = EmaSample._fields, LoadSample._fields
@@ -43,7 +42,7 @@ def parse_mode(spec: str) -> tuple[str, str | None]:
     return mode, target or None
 
 
-class RerunSink:
+class RerunSink(Listener):
     def __init__(self, mode: str, target: str | None, *, info: RunInfo, recording_name: str = "ema-bench run",
                  bind_ip: str = "127.0.0.1", warn: Callable[[str], None] | None = None):
         try:
@@ -104,18 +103,19 @@ class RerunSink:
         self._load.append(sample)
 
     def on_ema_columns(self, columns: dict) -> None:
-        """A block of samples at once, channel-major (bench replay)."""
+        """A block of samples at once, channel-major (bench replay): sent as it is, no rows made."""
         self._blocks.append(("ema", columns))
 
     def on_load_columns(self, columns: dict) -> None:
         self._blocks.append(("load", columns))
 
-    def on_event(self, t_s: float, source: str, kind: str, detail: str) -> None:
-        self._events.append((t_s, source, kind, detail))
+    def on_event(self, event: Event) -> None:
+        self._events.append(event)
 
-    def on_identity(self, device: str, identity: dict) -> None:
-        """A device as it identified itself (the verdict panel names the EMA's serial number)."""
-        self._identities.append((device, dict(identity)))
+    def on_start(self, start: RunStart) -> None:
+        """The devices as they identified themselves (the verdict panel names the EMA's serial number)."""
+        for device, identity in start.identities.items():
+            self._identities.append((device, dict(identity)))
 
     def on_end(self, end: RunEnd) -> None:
         """The run's verdict: the metrics against the limits and the end cause, after the last sample."""
@@ -235,8 +235,9 @@ class RerunSink:
         self._columns("/load/torque_meas", t, c["torque_meas_nm"])
 
     def _send_events(self, events: list) -> None:
-        for t_s, source, kind, detail in events:
-            self._text(t_s, f"{source} {kind}: {detail}", rerun_verdict.level(source, kind, detail))
+        for e in events:
+            text = rerun_verdict.event_text(e.kind, e.detail, e.state)
+            self._text(e.t_s, f"{e.source} {e.kind}: {text}", rerun_verdict.level(e.source, e.kind, text))
 
     def _text(self, t_s: float, text: str, level: str) -> None:
         self.rec.set_time(TIMELINE, duration=t_s)

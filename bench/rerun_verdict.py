@@ -8,20 +8,9 @@ metrics against the profile's limits with PASS/FAIL and the end cause.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
+from .listener import RunEnd
 from .rerun_view import RunInfo
-
-
-@dataclass(frozen=True)
-class RunEnd:
-    """How a run ended, as the runner judged it (or as its log says, on replay)."""
-
-    end_cause: str  # EndCause's value: complete, soft_limit, ...
-    detail: str
-    metrics: dict[str, float | None]  # Metrics.as_dict()
-    verdicts: list  # simrun.Verdict
-    passed: bool
 
 
 def identity(info: RunInfo) -> str:

@@ -28,11 +28,12 @@ from sim_backend.params import SimParams
 from .config import BenchConfig
 from .devices import Devices
 from .errors import BenchError
+from .listener import Broadcast, Event, Listener, RunEnd, RunStart
 from .metrics import Metrics
 from .recorder import Recorder
-from .rerun_verdict import RunEnd, event_text
 from .signals import Interrupted, StopSignals
 from .simrun import Verdict, judge, metrics_for_signals, verdicts_json
+from .spool import SampleSpool
 from .upload import upload
 
 
@@ -127,16 +128,17 @@ class RunResult:
 
 class Runner:
     def __init__(self, devices: Devices, config: BenchConfig, recorder: Recorder, *, force_envelope: bool = False,
-                 on_sample=None, sinks=(), signals: StopSignals | None = None):
-        """``sinks``: listeners beside the recorder (the Rerun stream) with on_identity, on_ema, on_load, on_event
-        and on_end. ``signals``: the CLI's stop signals, held while the run is finished."""
+                 listeners: tuple[Listener, ...] = (), signals: StopSignals | None = None):
+        """``listeners``: the run's outputs beside the recorder and the metrics spool (the Rerun stream,
+        the console), told of everything as the recorder is (bench/listener.py); their caller closes
+        them. ``signals``: the CLI's stop signals, held while the run is finished."""
         self.signals = signals
         self.devices = devices
         self.config = config
         self.recorder = recorder
         self.force_envelope = force_envelope
-        self.on_sample = on_sample  # the console's live view: latest sample only
-        self.sinks = list(sinks)
+        self.spool = SampleSpool()  # the samples as recorded, for the metrics
+        self.listeners = Broadcast([recorder, self.spool, *listeners])
         # device time of each device's latest sample: a device's event goes on the timeline at its own
         # device's time (its status frames follow its samples on its link, in order); the host's at the EMA's
         self._t_s = {"ema": 0.0, "load_sim": 0.0}
@@ -155,6 +157,7 @@ class Runner:
         limits = config.limits
         self._travel, self._current, self._torque = limits.travel_rad, limits.current_a, limits.load_torque_nm
         recorder.on_failure = lambda reason: self._stop_for(EndCause.LOG_FAILED, reason)  # a run not recorded stops
+        self.spool.on_failure = recorder.on_failure
 
     # --- monitors (link threads)
     def _stop_for(self, cause: EndCause, detail: str) -> None:
@@ -163,9 +166,7 @@ class Runner:
             self._flag.set()
 
     def _on_ema(self, s: EmaSample) -> None:
-        self.recorder.ema_sample(s)
-        for sink in self.sinks:
-            sink.on_ema(s)
+        self.listeners.on_ema(s)
         self._t_s["ema"] = s.t_s
         self.ema_samples += 1
         self._last_sample = time.monotonic()
@@ -175,13 +176,9 @@ class Runner:
         elif abs(s.i_q_a) > self._current:
             self._stop_for(EndCause.SOFT_LIMIT, f"|i_q| = {abs(s.i_q_a):.4g} A > current_a {self._current:g}"
                            f" at t = {s.t_s:.3f} s")
-        if self.on_sample is not None:
-            self.on_sample(s)
 
     def _on_load(self, s: LoadSample) -> None:
-        self.recorder.load_sample(s)
-        for sink in self.sinks:
-            sink.on_load(s)
+        self.listeners.on_load(s)
         self._t_s["load_sim"] = s.t_s
         self.load_samples += 1
         self._last_load_sample = time.monotonic()
@@ -206,10 +203,7 @@ class Runner:
         return handler
 
     def _event(self, source: str, kind: str, detail: str = "", state: str = "") -> None:
-        t_s, text = self._t_s.get(source, self._t_s["ema"]), event_text(kind, detail, state)
-        self.recorder.event(source, kind, detail, state, t_s=t_s)
-        for sink in self.sinks:
-            sink.on_event(t_s, source, kind, text)
+        self.listeners.on_event(Event.now(self._t_s.get(source, self._t_s["ema"]), source, kind, detail, state))
 
     def _set_state(self, state: RunState, detail: str = "") -> None:
         self.state = state
@@ -249,7 +243,10 @@ class Runner:
         gc.unfreeze()
         if self._collecting:
             gc.enable()
-        result = self._finish(cause, detail, profile, controller, self.expected, t0, self.readback)
+        try:
+            result = self._finish(cause, detail, profile, controller, self.expected, t0, self.readback)
+        finally:
+            self.spool.close()
         if reraise is not None:
             raise reraise
         return result
@@ -289,6 +286,7 @@ class Runner:
 
     def _connect(self) -> None:
         d = self.devices
+        identities = {}
         for label, client in (("ema", d.ema), ("load_sim", d.load)):
             ident = client.connect()
             self._boot[label] = client.status.boot_counter
@@ -298,9 +296,9 @@ class Runner:
                 "firmware": client.status.firmware_version, "boot_counter": client.status.boot_counter,
                 "link": client.link.name, "heartbeat_scheduling": client.link.heartbeat_priority,
             }
-            self.recorder.metadata(f"{label}_identity", identity)
-            for sink in self.sinks:
-                sink.on_identity(label, identity)
+            self.recorder.metadata(f"{label}_identity", identity)  # each as it answers: the log has what it can
+            identities[label] = identity
+        self.listeners.on_start(RunStart(identities))
         self._set_state(RunState.CONNECTED)
 
     def _check_envelope(self, profile: Profile, params: SimParams) -> None:
@@ -394,11 +392,8 @@ class Runner:
         wall = time.perf_counter() - t0
         result = RunResult(profile, controller, cause, detail, str(self.recorder.path), metrics, verdicts,
                            received, expected, dropped, wall, readback)
-        if metrics is not None:
-            self.recorder.metrics(metrics.as_dict(), result.passed, cause.value)
-        end = RunEnd(cause.value, detail, metrics.as_dict() if metrics is not None else {}, verdicts, result.passed)
-        for sink in self.sinks:
-            sink.on_end(end)
+        self.listeners.on_end(RunEnd(cause.value, detail, metrics.as_dict() if metrics is not None else {}, verdicts,
+                                     result.passed))
         self.recorder.metadata("result", {"end_cause": cause.value, "detail": detail, "passed": result.passed,
                                           "samples": received, "expected_samples": expected,
                                           "dropped_samples": dropped, "wall_time_s": f"{wall:.3f}"})
@@ -406,8 +401,8 @@ class Runner:
 
     def _metrics(self, profile: Profile, controller: str) -> Metrics | None:
         """From the samples as recorded, computed as bench sim computes them."""
-        self.recorder.sync()
-        data = self.recorder.ema_telemetry()
+        self.recorder.sync()  # the log is well: a run whose log failed as it ended is not judged
+        data = self.spool.columns()
         if data.get("t_s") is None or len(data["t_s"]) < 2:
             return None
         model = SimParams()  # the DSP's model as read back: gear ratio and backlash for the gap metric

@@ -20,6 +20,7 @@ import time
 
 from bench.config import load_config
 from bench.devices import open_devices
+from bench.listener import SampleWatcher
 from bench.recorder import Recorder
 from bench.runner import Runner
 from bench.simrun import run_profile
@@ -38,10 +39,10 @@ def full_run(duration_s: float, realtime: bool = False, record: bool = True, on_
         recorder = Recorder(os.path.join(tmp, "run.mcap"))
         if not record:  # the clients and monitors alone: nothing written
             recorder.attach = lambda link, bus: None
-            recorder.ema_sample = recorder.load_sample = lambda s: None
+            recorder.on_ema = recorder.on_load = lambda s: None
         devices = open_devices(config)
         try:
-            runner = Runner(devices, config, recorder, on_sample=on_sample)
+            runner = Runner(devices, config, recorder, listeners=[SampleWatcher(on_sample)] if on_sample else [])
             t0 = time.perf_counter()
             result = runner.run(model.load("step").with_duration(duration_s), SimParams())
             wall = time.perf_counter() - t0

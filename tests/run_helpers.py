@@ -13,6 +13,7 @@ import time
 from bench import mcaplog
 from bench.config import load_config
 from bench.devices import open_devices
+from bench.listener import SampleWatcher
 from bench.recorder import Recorder
 from bench.runner import Runner
 from drivers.link import default_codec
@@ -83,7 +84,7 @@ def runner_run(tmp_path, profile="step", duration_s=3.0, realtime=True, override
             fired.set()
             threading.Thread(target=during, args=(devices,), daemon=True).start()
 
-    runner = Runner(devices, config, recorder, on_sample=watch)
+    runner = Runner(devices, config, recorder, listeners=[SampleWatcher(watch)])
     try:
         result = runner.run(model.load(profile).with_duration(duration_s), SimParams())
         states = (devices.ema.status.state, devices.load.status.state)

@@ -25,6 +25,7 @@ import pytest
 from bench import mcaplog
 from bench.config import load_config
 from bench.devices import open_devices
+from bench.listener import SampleWatcher
 from bench.recorder import Recorder
 from bench.runner import EndCause, Runner, RunState
 from drivers import catalogue
@@ -134,7 +135,7 @@ def test_the_safe_abort(bench_config, tmp_path):
             fired.set()
             _thread.interrupt_main()  # as Ctrl-C: the runner's own way out
 
-    runner = Runner(devices, config, recorder, on_sample=abort_midway)
+    runner = Runner(devices, config, recorder, listeners=[SampleWatcher(abort_midway)])
     try:
         result = runner.run(model.load(str(HERE / "slow_sine.toml")), SimParams())
         states = {"ema": devices.ema.status, "load_sim": devices.load.status}

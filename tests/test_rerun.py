@@ -20,6 +20,7 @@ from bench.rerun_sink import parse_mode
 from bench.runner import Runner
 from bench.errors import BenchError
 from profiles import model
+from probe import Probe
 from sim_backend.params import SimParams
 
 RERUN = shutil.which("rerun")
@@ -50,37 +51,6 @@ def ours(rows: Counter) -> dict:
     return {e: n for e, n in rows.items() if e.startswith(ROOTS)}
 
 
-class Capture:
-    """A sink that keeps what it is given, and in which order (what a device sent before an event)."""
-
-    def __init__(self):
-        self.ema, self.load, self.events, self.ends, self.order, self.identities = [], [], [], [], [], []
-
-    def on_ema(self, s):
-        self.ema.append(s)
-        self.order.append(("ema", s.t_s))
-
-    def on_load(self, s):
-        self.load.append(s)
-        self.order.append(("load_sim", s.t_s))
-
-    def on_event(self, t_s, source, kind, detail):
-        self.events.append((t_s, source, kind, detail))
-        self.order.append(("event", (t_s, source, kind, detail)))
-
-    def on_end(self, end):
-        self.ends.append(end)
-
-    def on_identity(self, device, identity):
-        self.identities.append((device, identity))
-
-    def on_ema_columns(self, c):
-        self.ema += [tuple(row) for row in zip(*c.values())]
-
-    def on_load_columns(self, c):
-        self.load += [tuple(row) for row in zip(*c.values())]
-
-
 @needs_rerun
 def test_a_run_streamed_to_an_rrd_verifies_and_holds_every_entity(tmp_path):
     rrd = tmp_path / "live.rrd"
@@ -101,17 +71,17 @@ def test_a_run_streamed_to_an_rrd_verifies_and_holds_every_entity(tmp_path):
     assert rows["/flap/limits/0"] == 3  # a line: its style and two points, at 0 and at the run's end
 
 
-def run_live(tmp_path, name: str, duration_s: float) -> Capture:
-    """A run through the Runner with a Capture sink, logged as bench run logs it (the profile attached)."""
+def run_live(tmp_path, name: str, duration_s: float) -> Probe:
+    """A run through the Runner with a Probe listener, logged as bench run logs it (the profile attached)."""
     config = load_config(None, env={}, overrides={"run.output_dir": str(tmp_path)})
     recorder = Recorder(tmp_path / "run.mcap")
     prof = model.load(name)
     recorder.metadata("run", {"profile": name, "controller": prof.controller, "duration_s": duration_s})
     recorder.attachment(f"{name}.toml", "application/toml", model.resolve(name).read_bytes())
     devices = open_devices(config)
-    live = Capture()
+    live = Probe()
     try:
-        Runner(devices, config, recorder, sinks=[live]).run(prof.with_duration(duration_s), SimParams())
+        Runner(devices, config, recorder, listeners=[live]).run(prof.with_duration(duration_s), SimParams())
     finally:
         devices.close()
         recorder.close()
@@ -122,7 +92,7 @@ def test_replay_feeds_the_sinks_what_the_live_run_fed_them(tmp_path):
     live = run_live(tmp_path, "multistep", 1.0)
     for from_raw in (False, True):
         data = replay.load(str(tmp_path / "run.mcap"), from_raw=from_raw)
-        again = Capture()
+        again = Probe()
         replay.feed(data, again)
         assert again.ema == [tuple(s) for s in live.ema]  # every field, host receive time included
         assert again.load == [tuple(s) for s in live.load]
@@ -144,14 +114,13 @@ def test_device_events_sit_at_their_own_devices_latest_sample(tmp_path):
         if kind != "event":
             latest[kind] = item
             continue
-        t_s, source, event, text = item
-        if source in latest:
-            assert t_s == latest[source], (item, latest)
-            checked[source] += 1
+        if item.source in latest:
+            assert item.t_s == latest[item.source], (item, latest)
+            checked[item.source] += 1
     assert checked["ema"] >= 3 and checked["load_sim"] >= 3
     last_load = live.load[-1].t_s
-    stopping = [e for e in live.events if e[1] == "load_sim" and "running -> stopping" in e[3]]
-    assert stopping and stopping[0][0] == last_load == pytest.approx(0.499)
+    stopping = [e for e in live.events if e.source == "load_sim" and "running -> stopping" in e.detail]
+    assert stopping and stopping[0].t_s == last_load == pytest.approx(0.499)
 
 
 @needs_rerun

@@ -18,7 +18,8 @@ from bench.cli import cli
 from bench.config import load_config
 from bench.metrics import Metrics
 from bench.rerun_layout import TRAJECTORY
-from bench.rerun_verdict import RunEnd, failures, level, verdict
+from bench.listener import RunEnd
+from bench.rerun_verdict import failures, level, verdict
 from bench.rerun_view import ASPECT, changed_parameters, decade_for, plan, run_info, unit_label
 from bench.simrun import judge
 from profiles import model

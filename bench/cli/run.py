@@ -191,7 +191,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
         scheduled.close()
         raise
     devices = None
-    sinks = []
+    outputs = []  # the run's listeners beside the recorder (bench/listener.py): a new output is one line here
     try:
         _describe_run(recorder, config, prof, controller)
         if unit:
@@ -201,28 +201,27 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
             recorder.metadata("fault_plan", {str(i + 1): f.describe() for i, f in enumerate(plan.faults)})
             recorder.attachment(Path(plan.source).name, "application/toml", plan.text.encode())
         if rerun_mode != "off":
-            sinks.append(_rerun_sink(rerun_mode, rerun_target, prof, controller, params, config, unit))
+            outputs.append(_rerun_sink(rerun_mode, rerun_target, prof, controller, params, config, unit))
         devices = open_devices(config, rig=rig if config.simulation else None, faults=plan)
         console = _console(as_json)
         if console is not None:
             from ..console import LiveProgress
 
-            with LiveProgress(console, f"{prof.name} · {controller}", prof.duration_s) as live:
-                result = Runner(devices, config, recorder, force_envelope=force_envelope,
-                                on_sample=live.on_sample, sinks=sinks, signals=signals).run(prof, params, controller)
-        else:
-            result = Runner(devices, config, recorder, force_envelope=force_envelope,
-                            sinks=sinks, signals=signals).run(prof, params, controller)
+            outputs.append(LiveProgress(console, f"{prof.name} · {controller}", prof.duration_s))
+        result = Runner(devices, config, recorder, force_envelope=force_envelope,
+                        listeners=outputs, signals=signals).run(prof, params, controller)
     except Interrupted as err:  # before the runner had the devices: nothing moved
-        recorder.event("host", "end", "operator" if err.by_operator else "terminated", err.describe())
+        from ..listener import Event
+
+        recorder.on_event(Event.now(0.0, "host", "end", "operator" if err.by_operator else "terminated", err.describe()))
         raise
     finally:
         signals.hold()
         try:
             if devices is not None:
                 devices.close()
-            for sink in sinks:
-                sink.close()
+            for output in reversed(outputs):
+                output.close()
         finally:
             recorder.close()
             scheduled.close()

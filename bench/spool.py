@@ -1,0 +1,68 @@
+"""The metrics spool: a run's EMA samples as raw float64 rows in a temporary file, a listener.
+
+The runner computes the run's metrics from the samples as they arrived (bench/runner.py), with the
+same function as ``bench sim``; holding them in a file rather than in memory keeps the bench's
+memory flat however long the run.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import tempfile
+import threading
+
+import numpy as np
+
+from drivers.telemetry import EmaSample
+
+from .errors import BenchError
+from .listener import Listener
+
+FIELDS = EmaSample._fields
+ROWS_PER_WRITE = 1000  # a second of samples at 1 kHz: one array conversion and one write each
+
+
+class SampleSpool(Listener):
+    def __init__(self):
+        self._file = tempfile.TemporaryFile()
+        self._pending: collections.deque = collections.deque()
+        self._lock = threading.Lock()  # the EMA's reader writes, the runner reads at the end
+        self.error: str | None = None  # why the spool could not be written, once it could not
+        self.on_failure = None  # called once with the reason (the runner stops the run: log_failed)
+
+    def on_ema(self, sample: EmaSample) -> None:
+        self._pending.append(sample)
+        if len(self._pending) >= ROWS_PER_WRITE:
+            self._write()
+
+    def _write(self) -> None:
+        with self._lock:
+            rows = [self._pending.popleft() for _ in range(len(self._pending))]
+            if not rows or self.error is not None:
+                return
+            try:
+                self._file.write(np.array(rows, dtype="<f8").tobytes())
+            except OSError as err:
+                from .mcapwriter import write_error
+
+                self.error = f"the sample spool (for the metrics): {write_error(err)}"
+                if self.on_failure is not None:
+                    self.on_failure(self.error)
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Every EMA sample so far, channel-major, in sample order."""
+        self._write()
+        if self.error is not None:
+            raise BenchError(self.error)
+        with self._lock:
+            self._file.flush()
+            size = os.fstat(self._file.fileno()).st_size
+            data = os.pread(self._file.fileno(), size, 0)
+        rows = np.frombuffer(data, dtype="<f8").reshape(-1, len(FIELDS))
+        if rows.shape[0] > 1 and not np.all(np.diff(rows[:, 0]) > 0):  # arrival order is sample order, as a rule
+            rows = rows[np.argsort(rows[:, 0], kind="stable")]
+        return {name: rows[:, i] for i, name in enumerate(FIELDS)}
+
+    def close(self) -> None:
+        self._file.close()
