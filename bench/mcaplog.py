@@ -7,88 +7,25 @@ second on. CRCs are checked where the file has them (chunks, attachments, the da
 summary): a damaged record is reported as corruption at its byte offset and skipped, and only a file
 that ends inside a record is called truncated. Messages of topics a caller does not keep in memory
 can be streamed to a handler (``bench inspect``) or copied raw (``bench recover``).
+
+What is read goes into a :class:`bench.runlog.RunLog`; bench/mcapload.py reads topics in parallel.
 """
 
 from __future__ import annotations
 
 import gc
 import mmap
-import operator
 import os
 import struct
 import zlib
-from collections import Counter, defaultdict
-from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import zstandard
 from mcap.records import Attachment, Channel, Message, Schema
 from mcap_protobuf.decoder import DecoderFactory
 
 from .errors import BenchError
-
-
-@dataclass
-class RunLog:
-    path: Path
-    schemas: dict[int, Schema] = field(default_factory=dict)
-    channels: dict[int, Channel] = field(default_factory=dict)
-    messages: dict[str, list] = field(default_factory=lambda: defaultdict(list))  # topic -> [(log_time, decoded)]
-    raw: list[Message] = field(default_factory=list)
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    attachments: dict[str, Attachment] = field(default_factory=dict)
-    skipped: Counter = field(default_factory=Counter)
-    streamed: Counter = field(default_factory=Counter)  # topic -> messages handed to a handler, not kept
-    header: tuple[str, str] | None = None  # (profile, library) of the Header record
-    time_range_ns: tuple[int, int] | None = None  # first and last message log time, from the chunks read
-    complete: bool = False  # the footer was reached: the writer closed the file
-    truncated: bool = False  # the file ends inside a record (a killed writer)
-    error: str = ""  # why reading stopped early
-    corruption: list[str] = field(default_factory=list)  # damaged records, each with its byte offset
-
-    @property
-    def counts(self) -> Counter:
-        return Counter({topic: len(msgs) for topic, msgs in self.messages.items()}) + self.skipped + self.streamed
-
-    def telemetry(self, topic: str = "/ema/telemetry") -> dict[str, np.ndarray]:
-        """Channel-major arrays of a telemetry topic, in sample order."""
-        msgs = self.messages.get(topic, [])
-        if not msgs:
-            return {}
-        names = [f.name for f in msgs[0][1].DESCRIPTOR.fields]
-        ints = [n for n in names if n in ("sample_counter", "host_time_ns")]  # exact: host ns exceed 2**53
-        floats = [n for n in names if n not in ints]
-        get_f, get_i = operator.attrgetter(*floats), operator.attrgetter(*ints)
-        frows = np.array([get_f(m) for _, m in msgs], dtype=float)  # one C call per message for all fields
-        irows = np.array([get_i(m) for _, m in msgs], dtype=np.int64).reshape(len(msgs), len(ints))
-        order = np.argsort(irows[:, ints.index("sample_counter")], kind="stable")
-        if not np.all(order == np.arange(order.size)):
-            frows, irows = frows[order], irows[order]
-        data = {n: frows[:, i] for i, n in enumerate(floats)}
-        data.update({n: irows[:, i] for i, n in enumerate(ints)})
-        return {n: data[n] for n in names}
-
-    def frames(self):
-        """Every raw frame: (bus, is_rx, arbitration_id, data, host_time_ns), in the order logged."""
-        for _, batch in self.messages.get("/frames", []):
-            for is_rx, fid, data, t in zip(batch.is_rx, batch.arbitration_id, batch.data, batch.host_time_ns):
-                yield batch.bus, is_rx, fid, data, t
-
-    def events(self) -> list:
-        return [m for _, m in self.messages.get("/events", [])]
-
-    @property
-    def end_cause(self) -> str | None:
-        ends = [e for e in self.events() if e.kind == "end"]
-        return ends[-1].detail if ends else None
-
-    @property
-    def duration_s(self) -> float:
-        """From the first to the last message of any topic (the chunks' time ranges)."""
-        if self.time_range_ns is None:
-            return 0.0
-        return (self.time_range_ns[1] - self.time_range_ns[0]) / 1e9
+from .runlog import RunLog  # the run model this parser fills; callers name it mcaplog.RunLog too
 
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -338,24 +275,3 @@ class _ChunkState:
 def _string(buf: bytes, pos: int) -> tuple[str, int]:
     (n,) = struct.unpack_from("<I", buf, pos)
     return bytes(buf[pos + 4:pos + 4 + n]).decode(), pos + 4 + n
-
-
-def _topic_columns(path: str, topic: str) -> dict[str, np.ndarray]:
-    return read(path, topics={topic}).telemetry(topic)
-
-
-def telemetry_columns(path: str | Path, topics: list[str], while_reading=None) -> dict[str, dict[str, np.ndarray]]:
-    """Several telemetry topics as arrays, each read by a process of its own (one core each: a
-    10-minute run's two topics take about 4.5 s apiece, most of it protobuf decoding).
-    ``while_reading()`` runs in this process meanwhile; its result is returned under ``None``."""
-    import concurrent.futures
-    import multiprocessing
-
-    path = str(path)
-    with concurrent.futures.ProcessPoolExecutor(max_workers=len(topics),
-                                                mp_context=multiprocessing.get_context("fork")) as pool:
-        futures = {t: pool.submit(_topic_columns, path, t) for t in topics}
-        extra = while_reading() if while_reading is not None else None
-        out = {t: f.result() for t, f in futures.items()}
-    out[None] = extra
-    return out

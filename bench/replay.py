@@ -20,7 +20,7 @@ from drivers.telemetry import EmaSample, LoadSample, SampleAssembler
 
 from profiles.model import METRIC_NAMES
 
-from . import mcaplog, rundata
+from . import mcapload, mcaplog, rundata
 from .errors import BenchError
 from .listener import Event, Listener, RunEnd, RunStart
 from .metrics import Metrics
@@ -58,7 +58,7 @@ def load(path: str, from_raw: bool = False) -> Recorded:
     if from_raw:
         log = mcaplog.read(path, topics={"/events", "/metrics", "/frames"})
     else:
-        columns = mcaplog.telemetry_columns(path, ["/ema/telemetry", "/load_sim/telemetry"],
+        columns = mcapload.telemetry_columns(path, ["/ema/telemetry", "/load_sim/telemetry"],
                                             while_reading=lambda: mcaplog.read(path, topics={"/events", "/metrics"}))
         log = columns[None]
     meta = log.metadata.get("run", {})

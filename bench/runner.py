@@ -15,7 +15,6 @@ import random
 import threading
 import time
 import traceback
-from dataclasses import dataclass, field
 
 from drivers.catalogue import AbortReason, HostState, State, StopCause
 from drivers.device import abort_all, start_all
@@ -28,11 +27,12 @@ from sim_backend.params import SimParams
 from .config import BenchConfig
 from .devices import Devices
 from .errors import BenchError
-from .listener import Broadcast, Event, Listener, RunEnd, RunStart
+from .listener import Broadcast, Event, Listener, RunStart
 from .metrics import Metrics
 from .recorder import Recorder
+from .runresult import EndCause, RunResult, dropped  # EndCause, RunResult: the runner's callers import them here too
 from .signals import Interrupted, StopSignals
-from .simrun import Verdict, judge, metrics_for_signals, verdicts_json
+from .simrun import judge, metrics_for_signals
 from .spool import SampleSpool
 from .upload import upload
 
@@ -46,20 +46,6 @@ class RunState(enum.Enum):
     STOPPING = "stopping"
     SAFE = "safe"
     FAULTED = "faulted"
-
-
-class EndCause(str, enum.Enum):
-    COMPLETE = "complete"
-    SOFT_LIMIT = "soft_limit"
-    TELEMETRY_TIMEOUT = "telemetry_timeout"
-    DEVICE_FAULT = "device_fault"
-    DROPPED_SAMPLES = "dropped_samples"
-    OPERATOR = "operator"  # Ctrl-C (SIGINT)
-    TERMINATED = "terminated"  # SIGTERM, SIGHUP
-    HOST_ERROR = "host_error"  # an exception in the host
-    LOG_FAILED = "log_failed"  # the run log could not be written (no space, an I/O error, the writer gone)
-    LINK_LOST = "link_lost"  # a transport failed under the run (a port gone, a bus off)
-    REFUSED = "refused"  # the envelope check refused the profile: nothing moved
 
 
 ABORT_REASON = {
@@ -92,38 +78,6 @@ def actuator_of(params: SimParams) -> envelope.Actuator:
         v_max_v=p.v_max_v, i_max_a=p.i_max_a, j_motor_side_kgm2=p.j_motor_kgm2 + p.j_flap_kgm2 / p.gear_ratio**2,
         b_motor_side_nms_per_rad=p.b_motor_nms_per_rad + p.b_flap_nms_per_rad / p.gear_ratio**2,
     )
-
-
-@dataclass
-class RunResult:
-    profile: Profile
-    controller: str
-    end_cause: EndCause
-    detail: str
-    mcap: str
-    metrics: Metrics | None
-    verdicts: list[Verdict]
-    samples: int
-    expected_samples: int
-    dropped_samples: int
-    wall_time_s: float
-    readback: dict[str, float] = field(default_factory=dict)
-
-    @property
-    def passed(self) -> bool:
-        # a run with no metrics (every sample lost) measured nothing: it cannot pass
-        return (self.end_cause == EndCause.COMPLETE and self.metrics is not None
-                and all(v.passed is not False for v in self.verdicts))
-
-    def as_json(self) -> dict:
-        metrics = self.metrics.as_dict() if self.metrics is not None else {}
-        return {
-            "profile": self.profile.name, "controller": self.controller, "sim_time_s": self.profile.duration_s,
-            "wall_time_s": self.wall_time_s, "metrics": metrics,
-            "limits": verdicts_json(self.verdicts),
-            "passed": self.passed, "mcap": self.mcap, "end_cause": self.end_cause.value, "detail": self.detail,
-            "samples": self.samples, "dropped_samples": self.dropped_samples,
-        }
 
 
 class Runner:
@@ -360,49 +314,47 @@ class Runner:
     def _finish(self, cause: EndCause, detail: str, profile: Profile, controller: str, expected: int,
                 t0: float, readback: dict) -> RunResult:
         d = self.devices
-        reached_devices = self.state not in (RunState.IDLE,)
-        if reached_devices:
-            self._set_state(RunState.STOPPING, cause.value)
-            errors = abort_all([d.ema, d.load], ABORT_REASON[cause])
-            for err in errors:
-                self._event("host", "abort_failed", err)
-            states = []
-            for label, client in (("ema", d.ema), ("load_sim", d.load)):
-                try:
-                    states.append(client.wait_for_state({State.SAFE, State.FAULT, State.IDLE}, SAFE_WAIT_S).state)
-                except DriverError as err:
-                    self._event("host", "not_safe", f"{label}: {err}")
-                    states.append(None)
-            final = RunState.FAULTED if State.FAULT in states or None in states else RunState.SAFE
-            self._set_state(final)
+        if self.state is not RunState.IDLE:  # the devices were reached: stop them, whatever happened
+            self._stop_safely(cause)
         d.ema.assembler.finish()
         d.load.assembler.finish()
         received = self.ema_samples
-        dropped = d.ema.dropped_samples
-        if cause == EndCause.COMPLETE:  # samples missing at the end of a whole run were lost, too
-            dropped += max(expected - received - d.ema.dropped_samples, 0)
         self._event("host", "end", cause.value, detail)
-        metrics, verdicts = None, []
-        if (cause == EndCause.COMPLETE or received > 10) and self.recorder.error is None:
-            try:
-                metrics = self._metrics(profile, controller)
-            except BenchError:  # the log failed as the run ended: the CLI reports log_failed
-                metrics = None
-            verdicts = judge(metrics, profile.limits) if metrics else []
-        wall = time.perf_counter() - t0
+        metrics = self._metrics(profile) if cause == EndCause.COMPLETE or received > 10 else None
+        verdicts = judge(metrics, profile.limits) if metrics else []
         result = RunResult(profile, controller, cause, detail, str(self.recorder.path), metrics, verdicts,
-                           received, expected, dropped, wall, readback)
-        self.listeners.on_end(RunEnd(cause.value, detail, metrics.as_dict() if metrics is not None else {}, verdicts,
-                                     result.passed))
-        self.recorder.metadata("result", {"end_cause": cause.value, "detail": detail, "passed": result.passed,
-                                          "samples": received, "expected_samples": expected,
-                                          "dropped_samples": dropped, "wall_time_s": f"{wall:.3f}"})
+                           received, expected, dropped(cause, expected, received, d.ema.dropped_samples),
+                           time.perf_counter() - t0, readback)
+        self.listeners.on_end(result.as_end())
+        self.recorder.metadata("result", result.as_metadata())
         return result
 
-    def _metrics(self, profile: Profile, controller: str) -> Metrics | None:
-        """From the samples as recorded, computed as bench sim computes them."""
-        self.recorder.sync()  # the log is well: a run whose log failed as it ended is not judged
-        data = self.spool.columns()
+    def _stop_safely(self, cause: EndCause) -> None:
+        """ABORT on every link, then wait for each device's safe state (a device that does not get
+        there leaves the run faulted)."""
+        d = self.devices
+        self._set_state(RunState.STOPPING, cause.value)
+        for err in abort_all([d.ema, d.load], ABORT_REASON[cause]):
+            self._event("host", "abort_failed", err)
+        states = []
+        for label, client in (("ema", d.ema), ("load_sim", d.load)):
+            try:
+                states.append(client.wait_for_state({State.SAFE, State.FAULT, State.IDLE}, SAFE_WAIT_S).state)
+            except DriverError as err:
+                self._event("host", "not_safe", f"{label}: {err}")
+                states.append(None)
+        self._set_state(RunState.FAULTED if State.FAULT in states or None in states else RunState.SAFE)
+
+    def _metrics(self, profile: Profile) -> Metrics | None:
+        """From the samples as recorded, computed as bench sim computes them; none from a run whose
+        log failed (the CLI reports log_failed)."""
+        if self.recorder.error is not None:
+            return None
+        try:
+            self.recorder.sync()  # the log is well: a run whose log failed as it ended is not judged
+            data = self.spool.columns()
+        except BenchError:
+            return None
         if data.get("t_s") is None or len(data["t_s"]) < 2:
             return None
         model = SimParams()  # the DSP's model as read back: gear ratio and backlash for the gap metric
