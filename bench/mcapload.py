@@ -19,11 +19,12 @@ def telemetry_columns(path: str | Path, topics: list[str], while_reading=None) -
     10-minute run's two topics take about 4.5 s apiece, most of it protobuf decoding).
     ``while_reading()`` runs in this process meanwhile; its result is returned under ``None``."""
     import concurrent.futures
-    import multiprocessing
+
+    from . import start_method
 
     path = str(path)
-    with concurrent.futures.ProcessPoolExecutor(max_workers=len(topics),
-                                                mp_context=multiprocessing.get_context("fork")) as pool:
+    # with fork, the pool forks its workers before it starts its own threads (bench/start_method.py)
+    with concurrent.futures.ProcessPoolExecutor(max_workers=len(topics), mp_context=start_method.context()) as pool:
         futures = {t: pool.submit(_topic_columns, path, t) for t in topics}
         extra = while_reading() if while_reading is not None else None
         out = {t: f.result() for t, f in futures.items()}

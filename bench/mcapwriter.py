@@ -184,7 +184,7 @@ def serve(path: str, library: str, conn, parent_end=None, quota_bytes: int | Non
           full_at_s: float | None = None) -> None:
     """The child process: batches from ``conn`` until ``close`` or the end of the pipe.
 
-    It ignores SIGINT, SIGTERM and SIGHUP (blocked by the parent across the fork): the bench closes
+    It ignores SIGINT, SIGTERM and SIGHUP (blocked by the parent across the start): the bench closes
     the log after a stop signal. It still ends with the bench: the pipe's end finishes the file.
     A write that fails (no space, an I/O error) is reported at once as ``failed`` with the OS's
     reason, and the file is left as it is: every record before the failing one stays readable.
@@ -193,7 +193,7 @@ def serve(path: str, library: str, conn, parent_end=None, quota_bytes: int | Non
         signal.signal(signum, signal.SIG_IGN)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
     if parent_end is not None:
-        parent_end.close()  # the fork copied the bench's end too: hold it and the pipe never ends
+        parent_end.close()  # a fork copies the bench's end too (spawn is handed it): hold it and the pipe never ends
     start_cpu = time.process_time()
     status = {"messages_written": 0, "frames_written": 0, "cpu_s": 0.0, "error": None}
     sink = None

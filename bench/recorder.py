@@ -18,7 +18,6 @@ of telemetry: device time since START, ns.
 from __future__ import annotations
 
 import collections
-import multiprocessing
 import os
 import pickle
 import signal
@@ -30,7 +29,7 @@ from pathlib import Path
 from drivers.link import Link
 from drivers.telemetry import EmaSample
 
-from . import mcapwriter
+from . import mcapwriter, start_method
 from .errors import BenchError
 from .listener import Event, Listener, RunEnd
 from .signals import STOP_SIGNALS
@@ -61,8 +60,8 @@ class Recorder(Listener):
             raise BenchError(f"cannot write the run log '{self.path}': {err.strerror or err}; check run.output_dir") from err
         self.error: str | None = None  # why the log could not be written, once it could not
         self.on_failure = None  # called once, from any thread, with the reason in one line
-        # fork: the child needs no imports of its own and starts at once; it touches no thread of ours
-        ctx = multiprocessing.get_context("fork")
+        ctx = start_method.context()  # fork when it is safe, at once; else spawn (bench/start_method.py)
+        self.start_method = ctx.get_start_method()
         self._conn, child_conn = ctx.Pipe()
         for end, option in ((self._conn, socket.SO_SNDBUF), (child_conn, socket.SO_RCVBUF)):
             # a small pipe: batches wait in the queues, whose bound holds the devices back (see _bounded)
@@ -71,7 +70,8 @@ class Recorder(Listener):
         self._process = ctx.Process(target=mcapwriter.serve, name="ema-bench recorder", daemon=True,
                                     args=(str(self.path), library, child_conn, self._conn, quota_bytes, full_at_s))
         # The writer ignores the stop signals (a Ctrl-C reaches the whole process group): the bench
-        # closes the log. Blocked across the fork, so that none reaches the child before it ignores them.
+        # closes the log. Blocked across the start (a fork, or spawn's fork and exec: the mask is
+        # inherited through both), so that none reaches the child before it ignores them.
         mask = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
         try:
             self._process.start()

@@ -6,6 +6,7 @@ Prints, in one run:
 - a 10 s ``step`` through the whole stack (virtual EMA on a pty, virtual load simulator on the
   in-process CAN bus, host clients, monitors, MCAP recorder) as fast as possible, side by side with
   ``bench sim`` of the same profile (no wire) and with the host's clients alone (no recorder);
+- the recorder's start, its writer forked and spawned (bench/start_method.py);
 - the recorder's writer thread's CPU time during a 10 s run paced to real time, as a share of one core;
 - resident memory sampled through a long run (default 600 s simulated), as fast as possible.
 """
@@ -54,6 +55,29 @@ def full_run(duration_s: float, realtime: bool = False, record: bool = True, on_
     return wall, recorder, size
 
 
+def recorder_start_s(method: str, tries: int = 5) -> float:
+    """Best time from ``Recorder(path)`` to its writer's ready handshake, forked (this process runs one
+    thread) or spawned (a thread is running: bench/start_method.py)."""
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait) if method == "spawn" else None
+    if other is not None:
+        other.start()
+    best = float("inf")
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for i in range(tries):
+                t0 = time.perf_counter()
+                recorder = Recorder(os.path.join(tmp, f"{i}.mcap"))
+                best = min(best, time.perf_counter() - t0)
+                assert recorder.start_method == method
+                recorder.close()
+    finally:
+        stop.set()
+        if other is not None:
+            other.join()
+    return best
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--long-s", type=float, default=600.0, help="simulated seconds of the memory run")
@@ -69,6 +93,10 @@ def main() -> None:
           f" (runs: {', '.join(f'{w:.2f}' for w in walls)})")
     print(f"  same run without the recorder: {bare:.2f} s = {10 / bare:.1f}x;"
           f" bench sim (no wire): {sim:.3f} s = {10 / sim:.0f}x; wire/sim {wall / sim:.0f}x slower")
+
+    fork, spawn = recorder_start_s("fork"), recorder_start_s("spawn")
+    print(f"recorder start to its writer's ready (best of 5): forked {1e3 * fork:.0f} ms, spawned {1e3 * spawn:.0f} ms"
+          f" ({spawn / fork:.0f}x; bench run forks: it starts the recorder with one thread)")
 
     wall_rt, recorder, size = full_run(10.0, realtime=True)
     print(f"recorder at 1 kHz telemetry, 10 s in real time ({wall_rt:.2f} s wall): writer thread {recorder.cpu_s:.3f} s CPU"
