@@ -165,17 +165,20 @@ def bench_ingest_pty(frames) -> float:
 
 
 def bench_whole_run(kind: str, duration_s: float) -> tuple[float, float]:
-    """Virtual devices as fast as possible, a host receiving: (x real time, frames/s)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-    from wire_helpers import make_wire
-
+    """Virtual devices as fast as possible, both on ``kind`` (one CAN bus, or a pty each), a host
+    receiving: (x real time, frames/s)."""
+    from bench.config import load_config
+    from bench.devices import open_devices
     from bench.upload import upload
     from drivers.catalogue import State
     from drivers.device import start_all
     from profiles.model import load
     from sim_backend.params import SimParams
 
-    w = make_wire(kind, timeout_s=5.0)
+    serial = {"load_sim.port": "pty"} if kind == "serial" else {}  # a fresh pseudo-terminal each
+    config = load_config(None, env={}, overrides={"ema.transport": kind, "load_sim.transport": kind,
+                                                  "backend.realtime": False, **serial})
+    w = open_devices(config, timeout_s=5.0)
     try:
         w.ema.connect()
         w.load.connect()

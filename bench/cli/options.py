@@ -5,6 +5,8 @@ After python-can's ``cli.add_bus_arguments(prefix=...)``: one decorator, used fo
 
 from __future__ import annotations
 
+import functools
+
 import click
 
 from drivers.resources import TransportSpec
@@ -25,10 +27,9 @@ def transport_options(prefix: str, what: str):
                          help=f"{what}: serial port instead of CAN (path or pyserial URL)."),
             click.option(f"--{prefix}-baud", default=None, type=int, metavar="BD", help=f"{what}: serial baud rate [921600]."),
         ]
-        for option in reversed(options):
-            func = option(func)
         names = [f"{prefix}_{s}" for s in ("interface", "channel", "bitrate", "fd", "serial", "baud")]
 
+        @functools.wraps(func)  # click's documented way to wrap a command's function: its options come along
         def wrapper(*args, **kwargs):
             interface, channel, bitrate, fd, serial, baud = (kwargs.pop(n) for n in names)
             spec = None
@@ -40,10 +41,8 @@ def transport_options(prefix: str, what: str):
             kwargs[f"{prefix}_transport"] = spec
             return func(*args, **kwargs)
 
-        wrapper.__name__ = func.__name__
-        wrapper.__doc__ = func.__doc__
-        wrapper.__click_params__ = func.__click_params__
-        del func.__click_params__
+        for option in reversed(options):
+            wrapper = option(wrapper)
         return wrapper
 
     return decorator
