@@ -8,7 +8,8 @@ summary): a damaged record is reported as corruption at its byte offset and skip
 that ends inside a record is called truncated. Messages of topics a caller does not keep in memory
 can be streamed to a handler (``bench inspect``) or copied raw (``bench recover``).
 
-What is read goes into a :class:`bench.runlog.RunLog`; bench/mcapload.py reads topics in parallel.
+What is read goes into a :class:`bench.runlog.RunLog`; telemetry topics can be decoded a chunk at a
+time straight into arrays (bench/pbcolumns.py), about five times faster than message by message.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import struct
 import zlib
 from pathlib import Path
 
+import numpy as np
 import zstandard
 from mcap.records import Attachment, Channel, Message, Schema
 from mcap_protobuf.decoder import DecoderFactory
@@ -39,13 +41,16 @@ class _Stop(Exception):
 
 
 def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = None, handlers=None,
-         on_raw=None) -> RunLog:
+         on_raw=None, columns: set[str] = frozenset()) -> RunLog:
     """Every intact record of the file; a truncated tail or a damaged record is reported in the RunLog
     (``truncated``, ``corruption``, ``error``), not raised.
     ``topics``: decode and keep only these (the others are still counted in ``skipped``).
     ``handlers``: topic -> ``handler(log_time, message)`` for topics decoded but not kept (streaming).
     ``on_raw(log, channel_id, sequence, log_time, publish_time, data)``: every message, decodable or not
     (``log``: this RunLog as read so far, with the channels and schemas seen).
+    ``columns``: topics decoded a chunk at a time straight into arrays (``log.columns``, and
+    ``log.telemetry``), not kept as messages; one whose schema bench/pbcolumns.py cannot read is
+    kept as messages instead (``log.telemetry`` gives the same arrays either way).
 
     The file is walked record by record over a memory map: chunks are decompressed and their
     records parsed here; indexes and the summary are skipped (they only repeat what the chunks hold).
@@ -61,7 +66,9 @@ def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = Non
         if size < len(MAGIC) or f.read(len(MAGIC)) != MAGIC:
             raise BenchError(f"'{path}' is not an MCAP file (no MCAP magic at its start)")
         buf = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-    state = _ChunkState(log, DecoderFactory(), topics, keep_raw, handlers or {}, on_raw)
+    if topics is not None:
+        topics = set(topics) | set(columns)
+    state = _ChunkState(log, DecoderFactory(), topics, keep_raw, handlers or {}, on_raw, set(columns))
     collecting = gc.isenabled()
     gc.disable()  # a million decoded messages: the collector's passes over them would cost more than the read
     try:
@@ -181,12 +188,16 @@ class _ChunkState:
     """Parses the records inside chunks directly: the mcap package's generic record reader costs
     about 20 µs a message, this loop about 1 µs (a 10-minute run holds 1.2 million messages)."""
 
-    def __init__(self, log: RunLog, factory, topics, keep_raw: bool, handlers: dict, on_raw):
+    def __init__(self, log: RunLog, factory, topics, keep_raw: bool, handlers: dict, on_raw,
+                 columns: set[str] = frozenset()):
         self.log, self.factory, self.topics, self.keep_raw = log, factory, topics, keep_raw
         self.handlers, self.on_raw = handlers, on_raw
         self.wanted: dict[int, tuple] = {}  # channel id -> (topic, decode, deliver) for channels to decode
         self.skipped: dict[int, int] = {}  # channel id -> messages not decoded
         self.zstd = zstandard.ZstdDecompressor()
+        # columns need the compiled walk, which sees no single message: not with keep_raw or on_raw
+        self.columns = columns if not keep_raw and on_raw is None else frozenset()
+        self.gathers: dict[int, tuple] = {}  # channel id -> (topic, pbcolumns.Gather)
 
     def decompress(self, compression: str, data, uncompressed_size: int) -> bytes:
         if compression == "zstd":
@@ -200,6 +211,8 @@ class _ChunkState:
         raise ValueError(f"unknown chunk compression '{compression}'")
 
     def records(self, buf: bytes) -> None:
+        if self.columns:
+            return self._records_compiled(buf)
         wanted, skipped = self.wanted, self.skipped
         header = _HEADER.unpack_from
         unpack_msg = _MESSAGE.unpack_from
@@ -231,7 +244,38 @@ class _ChunkState:
             elif op == 0x04:
                 self._channel(buf, body)
 
+    def _records_compiled(self, buf: bytes) -> None:
+        """The chunk's records indexed by a compiled walk; the column topics' messages decoded into
+        arrays there, the other wanted messages one by one as :meth:`records` does, in their order."""
+        from . import pbcolumns
+
+        data = np.frombuffer(buf, np.uint8)
+        ops, starts, ends, channels, stop = pbcolumns.index_records(data)
+        for i in np.flatnonzero((ops == 0x03) | (ops == 0x04)):  # every chunk repeats what its messages use
+            (self._schema if ops[i] == 0x03 else self._channel)(buf, int(starts[i]) + 9)
+        is_message = ops == 0x05
+        ids, m_starts, m_ends = channels[is_message], starts[is_message], ends[is_message]
+        one_by_one = np.zeros(ids.size, np.bool_)
+        for channel_id in np.unique(ids).tolist():
+            mine = ids == channel_id
+            if channel_id in self.gathers:
+                self.gathers[channel_id][1].add(data, m_starts[mine], m_ends[mine])
+            elif channel_id in self.wanted:
+                one_by_one |= mine
+            else:
+                self.skipped[channel_id] = self.skipped.get(channel_id, 0) + int(np.count_nonzero(mine))
+        unpack_msg = _MESSAGE.unpack_from
+        for i in np.flatnonzero(one_by_one).tolist():
+            body, end = int(m_starts[i]) + 9, int(m_ends[i])
+            target = self.wanted[int(ids[i])]
+            _, _, log_time, _ = unpack_msg(buf, body)
+            target[2]((log_time, target[1](buf[body + 22:end])))
+        if stop != len(buf) and len(buf) - stop >= 9:
+            raise ValueError(f"a record inside the chunk runs past its end (at byte {stop} of {len(buf)})")
+
     def finish(self) -> None:
+        for topic, gather in self.gathers.values():
+            self.log.columns[topic] = gather.columns()
         for channel_id, n in self.skipped.items():
             channel = self.log.channels.get(channel_id)
             if channel is not None:
@@ -256,8 +300,17 @@ class _ChunkState:
         self.log.channels[channel.id] = channel
         topic = channel.topic
         handler = self.handlers.get(topic)
-        if channel.id in self.wanted or (handler is None and self.topics is not None and topic not in self.topics):
+        if channel.id in self.wanted or channel.id in self.gathers or (
+                handler is None and self.topics is not None and topic not in self.topics):
             return  # known already (every chunk repeats its channels), or not wanted
+        schema = self.log.schemas.get(channel.schema_id)
+        if topic in self.columns and handler is None and channel.message_encoding == "protobuf" and schema is not None:
+            from . import pbcolumns
+
+            lay = pbcolumns.layout(schema.name, schema.data)
+            if lay is not None:
+                self.gathers[channel.id] = (topic, pbcolumns.Gather(lay))
+                return
         decode = self.factory.decoder_for(channel.message_encoding, self.log.schemas.get(channel.schema_id))
         if decode is None:
             return

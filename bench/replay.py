@@ -20,12 +20,14 @@ from drivers.telemetry import EmaSample, LoadSample, SampleAssembler
 
 from profiles.model import METRIC_NAMES
 
-from . import mcapload, mcaplog, rundata
+from . import mcaplog, rundata
 from .errors import BenchError
 from .listener import Event, Listener, RunEnd, RunStart
 from .metrics import Metrics
 from .rerun_view import RunInfo, describe_unit, run_info
 from .simrun import judge
+
+TELEMETRY = ("/ema/telemetry", "/load_sim/telemetry")
 
 
 @dataclass
@@ -57,10 +59,8 @@ class Recorded:
 def load(path: str, from_raw: bool = False) -> Recorded:
     if from_raw:
         log = mcaplog.read(path, topics={"/events", "/metrics", "/frames"})
-    else:
-        columns = mcapload.telemetry_columns(path, ["/ema/telemetry", "/load_sim/telemetry"],
-                                            while_reading=lambda: mcaplog.read(path, topics={"/events", "/metrics"}))
-        log = columns[None]
+    else:  # the telemetry decoded a chunk at a time into arrays (bench/pbcolumns.py)
+        log = mcaplog.read(path, topics={"/events", "/metrics"}, columns=set(TELEMETRY))
     meta = log.metadata.get("run", {})
     params = log.metadata.get("parameters", {})
     telemetry_hz = float(params.get("telemetry_hz", 1000.0))
@@ -68,7 +68,7 @@ def load(path: str, from_raw: bool = False) -> Recorded:
         ema, load_samples = (_columns(samples, cls) for samples, cls in zip(_from_frames(log, telemetry_hz),
                                                                               (EmaSample, LoadSample)))
     else:
-        ema, load_samples = columns["/ema/telemetry"], columns["/load_sim/telemetry"]
+        ema, load_samples = (log.telemetry(topic) for topic in TELEMETRY)
     if not ema:
         raise BenchError(f"'{path}' holds no EMA telemetry to replay")
     recorded = log.events()

@@ -29,13 +29,17 @@ class RunLog:
     truncated: bool = False  # the file ends inside a record (a killed writer)
     error: str = ""  # why reading stopped early
     corruption: list[str] = field(default_factory=list)  # damaged records, each with its byte offset
+    columns: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # topic -> arrays, read as columns
 
     @property
     def counts(self) -> Counter:
-        return Counter({topic: len(msgs) for topic, msgs in self.messages.items()}) + self.skipped + self.streamed
+        gathered = Counter({topic: len(next(iter(c.values()), ())) for topic, c in self.columns.items()})
+        return Counter({topic: len(msgs) for topic, msgs in self.messages.items()}) + self.skipped + self.streamed + gathered
 
     def telemetry(self, topic: str = "/ema/telemetry") -> dict[str, np.ndarray]:
         """Channel-major arrays of a telemetry topic, in sample order."""
+        if topic in self.columns:
+            return self.columns[topic]
         msgs = self.messages.get(topic, [])
         if not msgs:
             return {}

@@ -1,6 +1,6 @@
-"""Why the recorder and the replay's readers may fork (bench/start_method.py): they do only while the
-process runs one thread, which is the case in ``bench run`` and ``bench replay``; with threads
-running they spawn, and the log writer behaves the same (it ignores the stop signals, ends complete)."""
+"""Why the recorder may fork (bench/start_method.py): it does only while the process runs one thread,
+which is the case in ``bench run``; with threads running it spawns, and the log writer behaves the
+same (it ignores the stop signals, ends complete)."""
 
 import json
 import os
@@ -61,7 +61,7 @@ def test_the_log_writer_ignores_the_stop_signals_whether_forked_or_spawned(tmp_p
         assert (event.t_s, event.state, event.host_time_ns) == (0.5, "running", 123)
 
 
-def test_bench_run_and_bench_replay_fork(tmp_path, monkeypatch):
+def test_bench_run_forks(tmp_path, monkeypatch):
     """They start their helper processes before any thread of theirs: a change of order would show here."""
     used = []
     context = start_method.context
@@ -75,7 +75,5 @@ def test_bench_run_and_bench_replay_fork(tmp_path, monkeypatch):
     res = CliRunner().invoke(cli, ["run", "step", "--duration", "0.3", "--json", "--output-dir", str(tmp_path)],
                              env=ENV)
     assert res.exit_code in (0, 1), res.output  # complete (a short step may fail its limits)
-    res = CliRunner().invoke(cli, ["replay", json.loads(res.stdout)["mcap"], "--rerun", f"save:{tmp_path / 'r.rrd'}"],
-                             env=ENV)
-    assert res.exit_code == 0, res.output
-    assert used == ["fork", "fork"]  # the recorder's writer, the replay's readers
+    assert json.loads(res.stdout)["end_cause"] == "complete"
+    assert used == ["fork"]
