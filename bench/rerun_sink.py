@@ -223,9 +223,22 @@ class RerunSink(Listener):
     def _send_strips(self, path: str, t: np.ndarray, strips: list) -> None:
         rr = self.rr
         rr.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                        columns=rr.LineStrips2D.columns(strips=strips, colors=np.tile(TRAJECTORY, (len(strips), 1)),
+                        columns=rr.LineStrips2D.columns(strips=self._strips_array(strips),
+                                                        colors=np.tile(TRAJECTORY, (len(strips), 1)),
                                                         radii=np.full(len(strips), -1.0, dtype=np.float32)),
                         recording=self.rec)
+
+    def _strips_array(self, strips: list):
+        """The strips as one Arrow list array, as the SDK would build it strip by strip (a replay sends
+        thousands at once, and the SDK's per-strip conversion cost more than sending them)."""
+        import pyarrow as pa
+
+        dtype = self.rr.components.LineStrip2DBatch._ARROW_DATATYPE
+        offsets = np.zeros(len(strips) + 1, np.int32)
+        np.cumsum([len(strip) for strip in strips], out=offsets[1:])
+        points = np.concatenate(strips).astype(np.float32).ravel()
+        return pa.ListArray.from_arrays(pa.array(offsets), pa.FixedSizeListArray.from_arrays(points, type=dtype.value_type),
+                                        type=dtype)
 
     def _send_load(self, c: dict) -> None:
         t = np.asarray(c["t_s"], dtype=float)
