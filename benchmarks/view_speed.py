@@ -28,6 +28,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+# the commands run outside any checkout: ``python -m bench`` puts its working directory first on the
+# path, which from a checkout would run that checkout's code whatever PYTHONPATH says
+CWD = tempfile.gettempdir()
 
 
 def environment(code: Path, timeout_s: float | None) -> dict:
@@ -38,13 +41,13 @@ def environment(code: Path, timeout_s: float | None) -> dict:
 
 
 def bench(env: dict, *args) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "bench", *args], capture_output=True, text=True, env=env)
+    return subprocess.run([sys.executable, "-m", "bench", *args], capture_output=True, text=True, env=env, cwd=CWD)
 
 
 def timed(cmd: list[str], env: dict) -> tuple[float, float]:
     """(wall time, CPU time) of a command."""
     t0, c0 = time.perf_counter(), children_cpu()
-    subprocess.run(cmd, check=True, capture_output=True, env=env)
+    subprocess.run(cmd, check=True, capture_output=True, env=env, cwd=CWD)
     return time.perf_counter() - t0, children_cpu() - c0
 
 
