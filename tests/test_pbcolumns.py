@@ -99,3 +99,12 @@ def test_a_run_replayed_from_columns_is_the_logged_run(tmp_path):
         same(by_columns.telemetry(topic), by_messages.telemetry(topic))
     assert by_columns.counts == by_messages.counts and by_columns.counts[TOPIC] == 1000
     assert [e.kind for e in by_columns.events()] == [e.kind for e in by_messages.events()]
+
+    cut = tmp_path / "cut.mcap"  # as a killed writer leaves it: read up to the cut, both ways alike
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size * 2 // 3])
+    by_columns = mcaplog.read(cut, topics={"/events"}, columns=topics)
+    by_messages = mcaplog.read(cut, topics={"/events"} | topics)
+    assert by_columns.truncated and by_messages.truncated
+    for topic in topics:
+        same(by_columns.telemetry(topic), by_messages.telemetry(topic))
+    assert 0 < by_columns.counts[TOPIC] < 1000
