@@ -7,18 +7,18 @@ second on. CRCs are checked where the file has them (chunks, attachments, the da
 summary): a damaged record is reported as corruption at its byte offset and skipped, and only a file
 that ends inside a record is called truncated. Messages of topics a caller does not keep in memory
 can be streamed to a handler (``bench inspect``) or copied raw (``bench recover``).
+
+What is read goes into a :class:`bench.runlog.RunLog`; telemetry topics can be decoded a chunk at a
+time straight into arrays (bench/pbcolumns.py), about five times faster than message by message.
 """
 
 from __future__ import annotations
 
 import gc
 import mmap
-import operator
 import os
 import struct
 import zlib
-from collections import Counter, defaultdict
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -27,68 +27,7 @@ from mcap.records import Attachment, Channel, Message, Schema
 from mcap_protobuf.decoder import DecoderFactory
 
 from .errors import BenchError
-
-
-@dataclass
-class RunLog:
-    path: Path
-    schemas: dict[int, Schema] = field(default_factory=dict)
-    channels: dict[int, Channel] = field(default_factory=dict)
-    messages: dict[str, list] = field(default_factory=lambda: defaultdict(list))  # topic -> [(log_time, decoded)]
-    raw: list[Message] = field(default_factory=list)
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    attachments: dict[str, Attachment] = field(default_factory=dict)
-    skipped: Counter = field(default_factory=Counter)
-    streamed: Counter = field(default_factory=Counter)  # topic -> messages handed to a handler, not kept
-    header: tuple[str, str] | None = None  # (profile, library) of the Header record
-    time_range_ns: tuple[int, int] | None = None  # first and last message log time, from the chunks read
-    complete: bool = False  # the footer was reached: the writer closed the file
-    truncated: bool = False  # the file ends inside a record (a killed writer)
-    error: str = ""  # why reading stopped early
-    corruption: list[str] = field(default_factory=list)  # damaged records, each with its byte offset
-
-    @property
-    def counts(self) -> Counter:
-        return Counter({topic: len(msgs) for topic, msgs in self.messages.items()}) + self.skipped + self.streamed
-
-    def telemetry(self, topic: str = "/ema/telemetry") -> dict[str, np.ndarray]:
-        """Channel-major arrays of a telemetry topic, in sample order."""
-        msgs = self.messages.get(topic, [])
-        if not msgs:
-            return {}
-        names = [f.name for f in msgs[0][1].DESCRIPTOR.fields]
-        ints = [n for n in names if n in ("sample_counter", "host_time_ns")]  # exact: host ns exceed 2**53
-        floats = [n for n in names if n not in ints]
-        get_f, get_i = operator.attrgetter(*floats), operator.attrgetter(*ints)
-        frows = np.array([get_f(m) for _, m in msgs], dtype=float)  # one C call per message for all fields
-        irows = np.array([get_i(m) for _, m in msgs], dtype=np.int64).reshape(len(msgs), len(ints))
-        order = np.argsort(irows[:, ints.index("sample_counter")], kind="stable")
-        if not np.all(order == np.arange(order.size)):
-            frows, irows = frows[order], irows[order]
-        data = {n: frows[:, i] for i, n in enumerate(floats)}
-        data.update({n: irows[:, i] for i, n in enumerate(ints)})
-        return {n: data[n] for n in names}
-
-    def frames(self):
-        """Every raw frame: (bus, is_rx, arbitration_id, data, host_time_ns), in the order logged."""
-        for _, batch in self.messages.get("/frames", []):
-            for is_rx, fid, data, t in zip(batch.is_rx, batch.arbitration_id, batch.data, batch.host_time_ns):
-                yield batch.bus, is_rx, fid, data, t
-
-    def events(self) -> list:
-        return [m for _, m in self.messages.get("/events", [])]
-
-    @property
-    def end_cause(self) -> str | None:
-        ends = [e for e in self.events() if e.kind == "end"]
-        return ends[-1].detail if ends else None
-
-    @property
-    def duration_s(self) -> float:
-        """From the first to the last message of any topic (the chunks' time ranges)."""
-        if self.time_range_ns is None:
-            return 0.0
-        return (self.time_range_ns[1] - self.time_range_ns[0]) / 1e9
+from .runlog import RunLog  # the run model this parser fills; callers name it mcaplog.RunLog too
 
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -102,13 +41,16 @@ class _Stop(Exception):
 
 
 def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = None, handlers=None,
-         on_raw=None) -> RunLog:
+         on_raw=None, columns: set[str] = frozenset()) -> RunLog:
     """Every intact record of the file; a truncated tail or a damaged record is reported in the RunLog
     (``truncated``, ``corruption``, ``error``), not raised.
     ``topics``: decode and keep only these (the others are still counted in ``skipped``).
     ``handlers``: topic -> ``handler(log_time, message)`` for topics decoded but not kept (streaming).
     ``on_raw(log, channel_id, sequence, log_time, publish_time, data)``: every message, decodable or not
     (``log``: this RunLog as read so far, with the channels and schemas seen).
+    ``columns``: topics decoded a chunk at a time straight into arrays (``log.columns``, and
+    ``log.telemetry``), not kept as messages; one whose schema bench/pbcolumns.py cannot read is
+    kept as messages instead (``log.telemetry`` gives the same arrays either way).
 
     The file is walked record by record over a memory map: chunks are decompressed and their
     records parsed here; indexes and the summary are skipped (they only repeat what the chunks hold).
@@ -124,7 +66,9 @@ def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = Non
         if size < len(MAGIC) or f.read(len(MAGIC)) != MAGIC:
             raise BenchError(f"'{path}' is not an MCAP file (no MCAP magic at its start)")
         buf = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-    state = _ChunkState(log, DecoderFactory(), topics, keep_raw, handlers or {}, on_raw)
+    if topics is not None:
+        topics = set(topics) | set(columns)
+    state = _ChunkState(log, DecoderFactory(), topics, keep_raw, handlers or {}, on_raw, set(columns))
     collecting = gc.isenabled()
     gc.disable()  # a million decoded messages: the collector's passes over them would cost more than the read
     try:
@@ -244,12 +188,16 @@ class _ChunkState:
     """Parses the records inside chunks directly: the mcap package's generic record reader costs
     about 20 µs a message, this loop about 1 µs (a 10-minute run holds 1.2 million messages)."""
 
-    def __init__(self, log: RunLog, factory, topics, keep_raw: bool, handlers: dict, on_raw):
+    def __init__(self, log: RunLog, factory, topics, keep_raw: bool, handlers: dict, on_raw,
+                 columns: set[str] = frozenset()):
         self.log, self.factory, self.topics, self.keep_raw = log, factory, topics, keep_raw
         self.handlers, self.on_raw = handlers, on_raw
         self.wanted: dict[int, tuple] = {}  # channel id -> (topic, decode, deliver) for channels to decode
         self.skipped: dict[int, int] = {}  # channel id -> messages not decoded
         self.zstd = zstandard.ZstdDecompressor()
+        # columns need the compiled walk, which sees no single message: not with keep_raw or on_raw
+        self.columns = columns if not keep_raw and on_raw is None else frozenset()
+        self.gathers: dict[int, tuple] = {}  # channel id -> (topic, pbcolumns.Gather)
 
     def decompress(self, compression: str, data, uncompressed_size: int) -> bytes:
         if compression == "zstd":
@@ -263,6 +211,8 @@ class _ChunkState:
         raise ValueError(f"unknown chunk compression '{compression}'")
 
     def records(self, buf: bytes) -> None:
+        if self.columns:
+            return self._records_compiled(buf)
         wanted, skipped = self.wanted, self.skipped
         header = _HEADER.unpack_from
         unpack_msg = _MESSAGE.unpack_from
@@ -294,7 +244,38 @@ class _ChunkState:
             elif op == 0x04:
                 self._channel(buf, body)
 
+    def _records_compiled(self, buf: bytes) -> None:
+        """The chunk's records indexed by a compiled walk; the column topics' messages decoded into
+        arrays there, the other wanted messages one by one as :meth:`records` does, in their order."""
+        from . import pbcolumns
+
+        data = np.frombuffer(buf, np.uint8)
+        ops, starts, ends, channels, stop = pbcolumns.index_records(data)
+        for i in np.flatnonzero((ops == 0x03) | (ops == 0x04)):  # every chunk repeats what its messages use
+            (self._schema if ops[i] == 0x03 else self._channel)(buf, int(starts[i]) + 9)
+        is_message = ops == 0x05
+        ids, m_starts, m_ends = channels[is_message], starts[is_message], ends[is_message]
+        one_by_one = np.zeros(ids.size, np.bool_)
+        for channel_id in np.unique(ids).tolist():
+            mine = ids == channel_id
+            if channel_id in self.gathers:
+                self.gathers[channel_id][1].add(data, m_starts[mine], m_ends[mine])
+            elif channel_id in self.wanted:
+                one_by_one |= mine
+            else:
+                self.skipped[channel_id] = self.skipped.get(channel_id, 0) + int(np.count_nonzero(mine))
+        unpack_msg = _MESSAGE.unpack_from
+        for i in np.flatnonzero(one_by_one).tolist():
+            body, end = int(m_starts[i]) + 9, int(m_ends[i])
+            target = self.wanted[int(ids[i])]
+            _, _, log_time, _ = unpack_msg(buf, body)
+            target[2]((log_time, target[1](buf[body + 22:end])))
+        if stop != len(buf) and len(buf) - stop >= 9:
+            raise ValueError(f"a record inside the chunk runs past its end (at byte {stop} of {len(buf)})")
+
     def finish(self) -> None:
+        for topic, gather in self.gathers.values():
+            self.log.columns[topic] = gather.columns()
         for channel_id, n in self.skipped.items():
             channel = self.log.channels.get(channel_id)
             if channel is not None:
@@ -319,8 +300,17 @@ class _ChunkState:
         self.log.channels[channel.id] = channel
         topic = channel.topic
         handler = self.handlers.get(topic)
-        if channel.id in self.wanted or (handler is None and self.topics is not None and topic not in self.topics):
+        if channel.id in self.wanted or channel.id in self.gathers or (
+                handler is None and self.topics is not None and topic not in self.topics):
             return  # known already (every chunk repeats its channels), or not wanted
+        schema = self.log.schemas.get(channel.schema_id)
+        if topic in self.columns and handler is None and channel.message_encoding == "protobuf" and schema is not None:
+            from . import pbcolumns
+
+            lay = pbcolumns.layout(schema.name, schema.data)
+            if lay is not None:
+                self.gathers[channel.id] = (topic, pbcolumns.Gather(lay))
+                return
         decode = self.factory.decoder_for(channel.message_encoding, self.log.schemas.get(channel.schema_id))
         if decode is None:
             return
@@ -338,24 +328,3 @@ class _ChunkState:
 def _string(buf: bytes, pos: int) -> tuple[str, int]:
     (n,) = struct.unpack_from("<I", buf, pos)
     return bytes(buf[pos + 4:pos + 4 + n]).decode(), pos + 4 + n
-
-
-def _topic_columns(path: str, topic: str) -> dict[str, np.ndarray]:
-    return read(path, topics={topic}).telemetry(topic)
-
-
-def telemetry_columns(path: str | Path, topics: list[str], while_reading=None) -> dict[str, dict[str, np.ndarray]]:
-    """Several telemetry topics as arrays, each read by a process of its own (one core each: a
-    10-minute run's two topics take about 4.5 s apiece, most of it protobuf decoding).
-    ``while_reading()`` runs in this process meanwhile; its result is returned under ``None``."""
-    import concurrent.futures
-    import multiprocessing
-
-    path = str(path)
-    with concurrent.futures.ProcessPoolExecutor(max_workers=len(topics),
-                                                mp_context=multiprocessing.get_context("fork")) as pool:
-        futures = {t: pool.submit(_topic_columns, path, t) for t in topics}
-        extra = while_reading() if while_reading is not None else None
-        out = {t: f.result() for t, f in futures.items()}
-    out[None] = extra
-    return out

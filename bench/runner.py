@@ -15,7 +15,6 @@ import random
 import threading
 import time
 import traceback
-from dataclasses import dataclass, field
 
 from drivers.catalogue import AbortReason, HostState, State, StopCause
 from drivers.device import abort_all, start_all
@@ -28,11 +27,13 @@ from profiles.model import Profile
 from .config import BenchConfig
 from .devices import Devices
 from .errors import BenchError
+from .listener import Broadcast, Event, Listener, RunStart
 from .metrics import Metrics
 from .recorder import Recorder
-from .rerun_verdict import RunEnd, event_text
+from .runresult import EndCause, RunResult, dropped  # EndCause, RunResult: the runner's callers import them here too
 from .signals import Interrupted, StopSignals
-from .judge import Verdict, judge, metrics_for_signals, verdicts_json
+from .judge import judge, metrics_for_signals
+from .spool import SampleSpool
 from .upload import upload
 
 
@@ -45,20 +46,6 @@ class RunState(enum.Enum):
     STOPPING = "stopping"
     SAFE = "safe"
     FAULTED = "faulted"
-
-
-class EndCause(str, enum.Enum):
-    COMPLETE = "complete"
-    SOFT_LIMIT = "soft_limit"
-    TELEMETRY_TIMEOUT = "telemetry_timeout"
-    DEVICE_FAULT = "device_fault"
-    DROPPED_SAMPLES = "dropped_samples"
-    OPERATOR = "operator"  # Ctrl-C (SIGINT)
-    TERMINATED = "terminated"  # SIGTERM, SIGHUP
-    HOST_ERROR = "host_error"  # an exception in the host
-    LOG_FAILED = "log_failed"  # the run log could not be written (no space, an I/O error, the writer gone)
-    LINK_LOST = "link_lost"  # a transport failed under the run (a port gone, a bus off)
-    REFUSED = "refused"  # the envelope check refused the profile: nothing moved
 
 
 ABORT_REASON = {
@@ -93,50 +80,19 @@ def actuator_of(params: DspParams) -> envelope.Actuator:
     )
 
 
-@dataclass
-class RunResult:
-    profile: Profile
-    controller: str
-    end_cause: EndCause
-    detail: str
-    mcap: str
-    metrics: Metrics | None
-    verdicts: list[Verdict]
-    samples: int
-    expected_samples: int
-    dropped_samples: int
-    wall_time_s: float
-    readback: dict[str, float] = field(default_factory=dict)
-
-    @property
-    def passed(self) -> bool:
-        # a run with no metrics (every sample lost) measured nothing: it cannot pass
-        return (self.end_cause == EndCause.COMPLETE and self.metrics is not None
-                and all(v.passed is not False for v in self.verdicts))
-
-    def as_json(self) -> dict:
-        metrics = self.metrics.as_dict() if self.metrics is not None else {}
-        return {
-            "profile": self.profile.name, "controller": self.controller, "sim_time_s": self.profile.duration_s,
-            "wall_time_s": self.wall_time_s, "metrics": metrics,
-            "limits": verdicts_json(self.verdicts),
-            "passed": self.passed, "mcap": self.mcap, "end_cause": self.end_cause.value, "detail": self.detail,
-            "samples": self.samples, "dropped_samples": self.dropped_samples,
-        }
-
-
 class Runner:
     def __init__(self, devices: Devices, config: BenchConfig, recorder: Recorder, *, force_envelope: bool = False,
-                 on_sample=None, sinks=(), signals: StopSignals | None = None):
-        """``sinks``: listeners beside the recorder (the Rerun stream) with on_identity, on_ema, on_load, on_event
-        and on_end. ``signals``: the CLI's stop signals, held while the run is finished."""
+                 listeners: tuple[Listener, ...] = (), signals: StopSignals | None = None):
+        """``listeners``: the run's outputs beside the recorder and the metrics spool (the Rerun stream,
+        the console), told of everything as the recorder is (bench/listener.py); their caller closes
+        them. ``signals``: the CLI's stop signals, held while the run is finished."""
         self.signals = signals
         self.devices = devices
         self.config = config
         self.recorder = recorder
         self.force_envelope = force_envelope
-        self.on_sample = on_sample  # the console's live view: latest sample only
-        self.sinks = list(sinks)
+        self.spool = SampleSpool()  # the samples as recorded, for the metrics
+        self.listeners = Broadcast([recorder, self.spool, *listeners])
         # device time of each device's latest sample: a device's event goes on the timeline at its own
         # device's time (its status frames follow its samples on its link, in order); the host's at the EMA's
         self._t_s = {"ema": 0.0, "load_sim": 0.0}
@@ -155,6 +111,7 @@ class Runner:
         limits = config.limits
         self._travel, self._current, self._torque = limits.travel_rad, limits.current_a, limits.load_torque_nm
         recorder.on_failure = lambda reason: self._stop_for(EndCause.LOG_FAILED, reason)  # a run not recorded stops
+        self.spool.on_failure = recorder.on_failure
 
     # --- monitors (link threads)
     def _stop_for(self, cause: EndCause, detail: str) -> None:
@@ -163,9 +120,7 @@ class Runner:
             self._flag.set()
 
     def _on_ema(self, s: EmaSample) -> None:
-        self.recorder.ema_sample(s)
-        for sink in self.sinks:
-            sink.on_ema(s)
+        self.listeners.on_ema(s)
         self._t_s["ema"] = s.t_s
         self.ema_samples += 1
         self._last_sample = time.monotonic()
@@ -175,13 +130,9 @@ class Runner:
         elif abs(s.i_q_a) > self._current:
             self._stop_for(EndCause.SOFT_LIMIT, f"|i_q| = {abs(s.i_q_a):.4g} A > current_a {self._current:g}"
                            f" at t = {s.t_s:.3f} s")
-        if self.on_sample is not None:
-            self.on_sample(s)
 
     def _on_load(self, s: LoadSample) -> None:
-        self.recorder.load_sample(s)
-        for sink in self.sinks:
-            sink.on_load(s)
+        self.listeners.on_load(s)
         self._t_s["load_sim"] = s.t_s
         self.load_samples += 1
         self._last_load_sample = time.monotonic()
@@ -206,10 +157,7 @@ class Runner:
         return handler
 
     def _event(self, source: str, kind: str, detail: str = "", state: str = "") -> None:
-        t_s, text = self._t_s.get(source, self._t_s["ema"]), event_text(kind, detail, state)
-        self.recorder.event(source, kind, detail, state, t_s=t_s)
-        for sink in self.sinks:
-            sink.on_event(t_s, source, kind, text)
+        self.listeners.on_event(Event.now(self._t_s.get(source, self._t_s["ema"]), source, kind, detail, state))
 
     def _set_state(self, state: RunState, detail: str = "") -> None:
         self.state = state
@@ -249,7 +197,10 @@ class Runner:
         gc.unfreeze()
         if self._collecting:
             gc.enable()
-        result = self._finish(cause, detail, profile, controller, self.expected, t0, self.readback)
+        try:
+            result = self._finish(cause, detail, profile, controller, self.expected, t0, self.readback)
+        finally:
+            self.spool.close()
         if reraise is not None:
             raise reraise
         return result
@@ -289,6 +240,7 @@ class Runner:
 
     def _connect(self) -> None:
         d = self.devices
+        identities = {}
         for label, client in (("ema", d.ema), ("load_sim", d.load)):
             ident = client.connect()
             self._boot[label] = client.status.boot_counter
@@ -298,9 +250,9 @@ class Runner:
                 "firmware": client.status.firmware_version, "boot_counter": client.status.boot_counter,
                 "link": client.link.name, "heartbeat_scheduling": client.link.heartbeat_priority,
             }
-            self.recorder.metadata(f"{label}_identity", identity)
-            for sink in self.sinks:
-                sink.on_identity(label, identity)
+            self.recorder.metadata(f"{label}_identity", identity)  # each as it answers: the log has what it can
+            identities[label] = identity
+        self.listeners.on_start(RunStart(identities))
         self._set_state(RunState.CONNECTED)
 
     def _check_envelope(self, profile: Profile, params: DspParams) -> None:
@@ -362,52 +314,47 @@ class Runner:
     def _finish(self, cause: EndCause, detail: str, profile: Profile, controller: str, expected: int,
                 t0: float, readback: dict) -> RunResult:
         d = self.devices
-        reached_devices = self.state not in (RunState.IDLE,)
-        if reached_devices:
-            self._set_state(RunState.STOPPING, cause.value)
-            errors = abort_all([d.ema, d.load], ABORT_REASON[cause])
-            for err in errors:
-                self._event("host", "abort_failed", err)
-            states = []
-            for label, client in (("ema", d.ema), ("load_sim", d.load)):
-                try:
-                    states.append(client.wait_for_state({State.SAFE, State.FAULT, State.IDLE}, SAFE_WAIT_S).state)
-                except DriverError as err:
-                    self._event("host", "not_safe", f"{label}: {err}")
-                    states.append(None)
-            final = RunState.FAULTED if State.FAULT in states or None in states else RunState.SAFE
-            self._set_state(final)
+        if self.state is not RunState.IDLE:  # the devices were reached: stop them, whatever happened
+            self._stop_safely(cause)
         d.ema.assembler.finish()
         d.load.assembler.finish()
         received = self.ema_samples
-        dropped = d.ema.dropped_samples
-        if cause == EndCause.COMPLETE:  # samples missing at the end of a whole run were lost, too
-            dropped += max(expected - received - d.ema.dropped_samples, 0)
         self._event("host", "end", cause.value, detail)
-        metrics, verdicts = None, []
-        if (cause == EndCause.COMPLETE or received > 10) and self.recorder.error is None:
-            try:
-                metrics = self._metrics(profile, controller)
-            except BenchError:  # the log failed as the run ended: the CLI reports log_failed
-                metrics = None
-            verdicts = judge(metrics, profile.limits) if metrics else []
-        wall = time.perf_counter() - t0
+        metrics = self._metrics(profile) if cause == EndCause.COMPLETE or received > 10 else None
+        verdicts = judge(metrics, profile.limits) if metrics else []
         result = RunResult(profile, controller, cause, detail, str(self.recorder.path), metrics, verdicts,
-                           received, expected, dropped, wall, readback)
-        if metrics is not None:
-            self.recorder.metrics(metrics.as_dict(), result.passed, cause.value)
-        end = RunEnd(cause.value, detail, metrics.as_dict() if metrics is not None else {}, verdicts, result.passed)
-        for sink in self.sinks:
-            sink.on_end(end)
-        self.recorder.metadata("result", {"end_cause": cause.value, "detail": detail, "passed": result.passed,
-                                          "samples": received, "expected_samples": expected,
-                                          "dropped_samples": dropped, "wall_time_s": f"{wall:.3f}"})
+                           received, expected, dropped(cause, expected, received, d.ema.dropped_samples),
+                           time.perf_counter() - t0, readback)
+        self.listeners.on_end(result.as_end())
+        self.recorder.metadata("result", result.as_metadata())
         return result
 
-    def _metrics(self, profile: Profile, controller: str) -> Metrics | None:
-        """From the samples as recorded, computed as bench sim computes them."""
-        self.recorder.sync()
-        data = self.recorder.ema_telemetry()
+    def _stop_safely(self, cause: EndCause) -> None:
+        """ABORT on every link, then wait for each device's safe state (a device that does not get
+        there leaves the run faulted)."""
+        d = self.devices
+        self._set_state(RunState.STOPPING, cause.value)
+        for err in abort_all([d.ema, d.load], ABORT_REASON[cause]):
+            self._event("host", "abort_failed", err)
+        states = []
+        for label, client in (("ema", d.ema), ("load_sim", d.load)):
+            try:
+                states.append(client.wait_for_state({State.SAFE, State.FAULT, State.IDLE}, SAFE_WAIT_S).state)
+            except DriverError as err:
+                self._event("host", "not_safe", f"{label}: {err}")
+                states.append(None)
+        self._set_state(RunState.FAULTED if State.FAULT in states or None in states else RunState.SAFE)
+
+    def _metrics(self, profile: Profile) -> Metrics | None:
+        """From the samples as recorded, computed as bench sim computes them; none from a run whose
+        log failed (the CLI reports log_failed)."""
+        if self.recorder.error is not None:
+            return None
+        try:
+            self.recorder.sync()  # the log is well: a run whose log failed as it ended is not judged
+            data = self.spool.columns()
+        except BenchError:
+            return None
         if data.get("t_s") is None or len(data["t_s"]) < 2:
             return None
         model = DspParams()  # the DSP's model as read back: gear ratio and backlash for the gap metric
