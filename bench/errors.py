@@ -1,4 +1,7 @@
-"""The errors the CLI reports as one line (no traceback unless --debug)."""
+"""The errors the CLI reports as one line (no traceback unless --debug).
+
+Each layer's error module imports nothing heavy, so that the CLI can know them at start-up.
+"""
 
 from drivers.errors import DriverError
 from profiles.errors import ProfileError

@@ -1,5 +1,6 @@
-"""The simulation backend: the paper's plant, the DSP's loops and controllers, and (later) virtual devices."""
+"""The simulation backend: the paper's plant, the DSP's loops and controllers, and the virtual devices.
 
-from .jit_cache import ensure_fresh as _ensure_fresh
-
-_ensure_fresh()
+Importing the package does nothing: the kernels' cache is checked by the kernel modules themselves
+(sim_backend/jit_cache.py), so that a process that needs only the error classes or the parameters
+does not pay for it.
+"""

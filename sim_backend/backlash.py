@@ -9,6 +9,8 @@ import math
 
 from numba import njit
 
+from . import jit_cache  # noqa: F401  (stale cached kernels dropped before numba can load them)
+
 LN2 = math.log(2.0)
 
 

@@ -27,6 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
+from . import jit_cache  # noqa: F401  (stale cached kernels dropped before numba can load them)
 from .backlash import smooth_stiffness, smooth_torque, smooth_torque_inverse, tau, tau_rate
 
 TWO_PI = 2.0 * math.pi

@@ -10,6 +10,8 @@ import math
 import numpy as np
 from numba import njit
 
+from . import jit_cache  # noqa: F401  (stale cached kernels dropped before numba can load them)
+
 TWO_PI = 2.0 * math.pi
 
 # Indices into the DSP state array.

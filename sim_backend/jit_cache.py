@@ -40,3 +40,6 @@ def ensure_fresh(root: Path | None = None) -> bool:
     except OSError:  # a read-only install still works, it only compiles every time
         pass
     return True
+
+
+ensure_fresh()

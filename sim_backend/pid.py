@@ -9,6 +9,8 @@ output is limited in the direction of the error). Gains and their derivation: do
 import numpy as np
 from numba import njit
 
+from . import jit_cache  # noqa: F401  (stale cached kernels dropped before numba can load them)
+
 POS_INT, SPEED_INT, OMEGA_REF, SPEED_ERR = range(4)
 N_STATE = 4
 

@@ -10,6 +10,8 @@ import math
 import numpy as np
 from numba import njit
 
+from . import jit_cache  # noqa: F401  (stale cached kernels dropped before numba can load them)
+
 from .backlash import dead_zone_torque
 
 THETA, OMEGA, THETA_S, OMEGA_S, I_D, I_Q = range(6)

@@ -1,0 +1,73 @@
+"""Start-up stays light: the CLI and its help import no heavy package, and commands load when used."""
+
+import json
+import os
+import subprocess
+import sys
+
+import click
+import pytest
+from click.testing import CliRunner
+from click.utils import make_default_short_help
+
+from bench.cli import COMMANDS, cli
+
+# top-level packages that each cost tens to hundreds of milliseconds to import
+HEAVY = ("numba", "numpy", "scipy", "cantools", "can", "mcap", "mcap_protobuf", "google", "asammdf", "rerun", "rich")
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def imported_after(code: str) -> set[str]:
+    """The top-level packages a fresh interpreter has imported after running ``code`` (this worktree first on the
+    path); the CLI's None sentinel for asammdf is no import."""
+    probe = code + "\nimport json, sys; print(json.dumps(sorted({m.split('.')[0] for m, v in sys.modules.items() if v is not None})))"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, check=True, cwd=ROOT)
+    return set(json.loads(out.stdout.splitlines()[-1]))
+
+
+def test_importing_the_cli_imports_no_heavy_package():
+    assert imported_after("import bench.cli") & set(HEAVY) == set()
+
+
+def test_bench_help_imports_no_heavy_package_and_no_command():
+    code = ("import sys, contextlib, io\nsys.argv = ['bench', '--help']\nimport bench.cli\n"
+            "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n    bench.cli.main()\n"
+            "assert not [m for m in sys.modules if m.startswith('bench.cli.')], sorted(sys.modules)")
+    assert imported_after(code) & set(HEAVY) == set()
+
+
+def test_the_help_lists_every_command_with_its_summary():
+    out = CliRunner().invoke(cli, ["--help"]).output
+    for name in COMMANDS:
+        assert f"  {name} " in out
+
+
+@pytest.mark.parametrize("name", sorted(COMMANDS))
+def test_each_summary_is_the_commands_own_short_help(name):
+    """The listing reads the summaries so as not to import the commands; they must say what the commands say."""
+    command = cli.get_command(click.Context(cli), name)
+    assert command is not None and command.name == name
+    for limit in (30, 45, 60, 120, 10_000):
+        assert make_default_short_help(COMMANDS[name][2], limit) == command.get_short_help_str(limit)
+
+
+@pytest.mark.parametrize("name", sorted(COMMANDS))
+def test_each_commands_help_works(name):
+    res = CliRunner().invoke(cli, [name, "--help"])
+    assert res.exit_code == 0, res.output
+    assert res.output.startswith("Usage: ")
+
+
+def test_a_command_that_cannot_load_is_one_line_and_exit_2(monkeypatch):
+    monkeypatch.setitem(COMMANDS, "broken", ("no_such_module", "broken", "A command whose module is missing."))
+    res = CliRunner().invoke(cli, ["broken"])
+    assert res.exit_code == 2
+    assert res.output.count("\n") == 1 and "'bench broken' cannot load" in res.output
+    assert "broken" in CliRunner().invoke(cli, ["--help"]).output  # the others still list and run
+    assert CliRunner().invoke(cli, ["dbc", "--help"]).exit_code == 0
+
+
+def test_an_unknown_command_is_one_line_and_exit_2():
+    res = CliRunner().invoke(cli, ["nosuch"])
+    assert res.exit_code == 2 and res.output.count("\n") == 1 and "No such command" in res.output
