@@ -15,19 +15,24 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from drivers.resources import TransportSpec
-from profiles.envelope import BenchLimits
-from profiles.model import read_toml
+from typing import TYPE_CHECKING
 
 from .errors import BenchError
 
+if TYPE_CHECKING:  # imported where used: the configuration loads without the drivers or the compiled waveforms
+    from drivers.resources import TransportSpec
+    from profiles.envelope import BenchLimits
+
 BACKENDS = ("simulation", "hardware")
+DEVICE_HOSTS = ("process", "thread")  # simulation: where the virtual devices run (bench/devices.py)
 PTY = "pty"  # serial port value: a fresh pseudo-terminal (simulation backend only)
 
 # dotted key: (type, default, help)
 SCHEMA: dict[str, tuple[type, Any, str]] = {
-    "backend.kind": (str, "simulation", "simulation: run the virtual devices in this process; hardware: connect to real ones"),
+    "backend.kind": (str, "simulation", "simulation: run the virtual devices; hardware: connect to real ones"),
     "backend.realtime": (bool, False, "simulation: pace the virtual devices to the wall clock"),
+    "backend.devices": (str, "process", "simulation: the virtual devices in a process of their own (process),"
+                        " or on threads of the bench's (thread)"),
     "ema.transport": (str, "serial", "can or serial"),
     "ema.interface": (str, "virtual", "python-can interface"),
     "ema.channel": (str, "ema-bench", "python-can channel"),
@@ -78,6 +83,8 @@ class BenchConfig:
         return self.backend == "simulation"
 
     def transport(self, device: str) -> TransportSpec:
+        from drivers.resources import TransportSpec
+
         v = self.values
         return TransportSpec(
             kind=v[f"{device}.transport"], interface=v[f"{device}.interface"], channel=v[f"{device}.channel"],
@@ -87,6 +94,8 @@ class BenchConfig:
 
     @property
     def limits(self) -> BenchLimits:
+        from profiles.envelope import BenchLimits
+
         v = self.values
         return BenchLimits(v["limits.travel_rad"], v["limits.current_a"], v["limits.load_torque_nm"])
 
@@ -174,6 +183,8 @@ def load_config(path: str | os.PathLike | None = None, env: Mapping[str, str] | 
 
 
 def _read_toml(file: Path) -> dict[str, Any]:
+    from profiles.model import read_toml
+
     if not file.exists():
         raise BenchError(f"{file}: no such configuration file; give an existing bench.toml to --config")
     data = read_toml(file, BenchError)
@@ -195,6 +206,9 @@ def _validate(config: BenchConfig) -> None:
     v, s = config.values, config.sources
     if v["backend.kind"] not in BACKENDS:
         raise BenchError(f"{s['backend.kind']}: 'backend.kind' expects one of {', '.join(BACKENDS)}, but got '{v['backend.kind']}'")
+    if v["backend.devices"] not in DEVICE_HOSTS:
+        raise BenchError(f"{s['backend.devices']}: 'backend.devices' expects one of {', '.join(DEVICE_HOSTS)},"
+                         f" but got '{v['backend.devices']}'")
     for device in ("ema", "load_sim"):
         key = f"{device}.transport"
         if v[key] not in ("can", "serial"):
@@ -206,7 +220,7 @@ def _validate(config: BenchConfig) -> None:
                 v[key] == "serial" and v[f"{device}.port"] == PTY)
             if not in_process:
                 raise BenchError(
-                    f"the simulation backend runs its devices in this process, on python-can 'virtual' or a 'pty'; "
+                    f"the simulation backend runs its devices on media of its own (python-can 'virtual' or a 'pty'); "
                     f"{device} is configured on {config.transport(device).describe()}: set backend.kind = \"hardware\""
                     " (for bench sim-device in another process too)")
         elif v[key] == "serial" and v[f"{device}.port"] == PTY:

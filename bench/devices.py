@@ -1,11 +1,13 @@
-"""The devices of a run, however they are reached: the simulation backend's virtual devices in this
-process, or real ones (or ``bench sim-device`` in another process) on the configured transports.
+"""The devices of a run, however they are reached: the simulation backend's virtual devices (in a
+process of their own, ``backend.devices = "process"``, the default; or on threads of this one,
+"thread"), or real ones (or a ``bench sim-device`` started by hand) on the configured transports.
 
 The runner sees only the two clients; it never knows which backend is behind them.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 from drivers.can_transport import CanTransport
@@ -18,6 +20,7 @@ from drivers.serial_transport import SerialTransport
 from sim_backend.params import SimParams
 
 from .config import PTY, BenchConfig
+from .device_process import DeviceProcess
 from .errors import BenchError
 
 HOST_QUEUE_FRAMES = 20_000  # the host's receive queue on the in-process bus: back-pressure, bounded memory
@@ -28,8 +31,18 @@ class Devices:
     ema: EmaClient
     load: LoadSimClient
     links: dict[str, Link]  # bus label -> link (one link when both devices share a bus)
-    virtual: object | None = None  # the VirtualBench of the simulation backend
+    virtual: object | None = None  # the VirtualBench of the simulation backend, when it runs on threads here
+    process: DeviceProcess | None = None  # the simulation backend's devices in a process of their own
     _ptys: list[PtyPort] = field(default_factory=list)
+
+    def describe(self) -> dict[str, str]:
+        """Where the devices are, for the log: the backend's and each link's medium."""
+        where = {name: link.name for name, link in self.links.items()}
+        if self.process is not None:
+            where["devices"] = f"virtual, in process {self.process.pid} (bench sim-device)"
+        elif self.virtual is not None:
+            where["devices"] = "virtual, on threads of the bench's process"
+        return where
 
     def close(self) -> None:
         """Clients, links, virtual devices, pseudo-terminals; each once."""
@@ -39,6 +52,8 @@ class Devices:
             link.close()
         if self.virtual is not None:
             self.virtual.close()
+        if self.process is not None:
+            self.process.close()
         for pty in self._ptys:
             pty.close()
 
@@ -53,6 +68,8 @@ def open_devices(config: BenchConfig, rig: SimParams | None = None, timeout_s: f
     shared = specs["ema"].same_medium(specs["load_sim"])
     opened: list = []
     try:
+        if config.simulation and _own_process(config, faults):
+            return _device_process(config, specs, shared, rig, timeout_s, opened, faults)
         if config.simulation:
             return _simulation(config, specs, shared, rig, timeout_s, opened, faults)
         ema_link = Link(open_transport(specs["ema"]))
@@ -90,5 +107,67 @@ def _simulation(config, specs, shared, rig, timeout_s, opened, faults=None) -> D
     links = {name: Link(t) for name, t in host_side.items()}
     load_link = links["ema"] if shared else links["load_sim"]
     return Devices(EmaClient(links["ema"], timeout_s=timeout_s), LoadSimClient(load_link, timeout_s=timeout_s),
-                   links, virtual, ptys)
+                   links, virtual, _ptys=ptys)
 
+
+
+def _own_process(config: BenchConfig, faults) -> bool:
+    """The devices in a process of their own, unless configured on threads here or a fault plan disturbs the
+    load simulator's CAN bus (error frames, bus-off: python-can's in-process bus is the simulated medium that
+    carries them)."""
+    return config["backend.devices"] == "process" and not (faults is not None and faults.needs_can)
+
+
+def _device_process(config, specs, shared, rig, timeout_s, opened, faults=None) -> Devices:
+    """``bench sim-device`` on one pseudo-terminal per device (one for both when they share a CAN bus, which
+    the line then stands for: python-can's virtual bus does not cross processes), the same framing as the
+    EMA's default serial line."""
+    names = ["ema"] if shared else ["ema", "load_sim"]
+    ptys = {name: open_pty() for name in names}
+    try:
+        process = DeviceProcess(ptys, rig, realtime=config["backend.realtime"],
+                                fault_plan=_plan_file(faults))
+    finally:
+        host_ends = {name: pty.slave_path for name, pty in ptys.items()}
+        for pty in ptys.values():  # the child holds the device ends now; the bench keeps none
+            pty.close()
+    opened.append(_ProcessCloser(process))
+    _load_waveform_kernels()
+    process.wait_ready()
+    host_side = {}
+    for name in names:
+        baudrate = specs[name].baudrate if specs[name].kind == "serial" else 921_600
+        host_side[name] = SerialTransport(host_ends[name], baudrate=baudrate)
+        opened.append(host_side[name])
+    links = {name: Link(t) for name, t in host_side.items()}
+    load_link = links["ema"] if shared else links["load_sim"]
+    return Devices(EmaClient(links["ema"], timeout_s=timeout_s), LoadSimClient(load_link, timeout_s=timeout_s),
+                   links, process=process)
+
+
+def _load_waveform_kernels() -> None:
+    """Load the compiled waveforms that the envelope check runs here, while the devices' process loads its own
+    kernels on the other core: numba's first call costs about 0.6 s (its target's set-up), paid once either way,
+    so overlapping the two takes it off the run's start-up (benchmarks/run_speed.py)."""
+    import numpy as np
+
+    from profiles import waveforms
+
+    t = np.zeros(2)
+    ref = waveforms.reference_trace(0, np.zeros(waveforms.MAX_PARAMS), t)
+    waveforms.load_trace(0, np.zeros(waveforms.MAX_PARAMS), t, ref[:, 0], ref[:, 1])
+
+
+def _plan_file(faults) -> str | None:
+    if faults is None:
+        return None
+    if faults.source and os.path.isfile(faults.source):
+        return faults.source
+    raise BenchError("a fault plan for the devices' own process must come from a file (--inject PLAN.toml)")
+
+
+class _ProcessCloser:
+    """The device process among the things to undo if opening the devices fails half-way."""
+
+    def __init__(self, process: DeviceProcess):
+        self.shutdown = process.close

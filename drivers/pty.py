@@ -26,6 +26,15 @@ class PtyPort:
         self.is_open = True
 
     @property
+    def master_fd(self) -> int:
+        return self._fd
+
+    @property
+    def slave_fd(self) -> int:
+        """Held open by whoever owns the master, so that it can be handed on with it (bench/device_process.py)."""
+        return self._slave_fd
+
+    @property
     def in_waiting(self) -> int:
         return struct.unpack("I", fcntl.ioctl(self._fd, termios.FIONREAD, b"\0\0\0\0"))[0]
 

@@ -14,11 +14,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import waveforms
-from .model import Profile
+if TYPE_CHECKING:  # the compiled waveforms load when a profile is checked, not with BenchLimits (bench/config.py)
+    from .model import Profile
 
 
 @dataclass(frozen=True)
@@ -99,6 +100,8 @@ def grid(profile: Profile) -> tuple[np.ndarray, bool]:
 
 def _windows(profile: Profile) -> list[tuple[float, float, float]]:
     """(start, end, period there) of each stretch where the reference can peak."""
+    from . import waveforms
+
     p, kind, end = profile.reference.params, profile.reference.kind, profile.duration_s
     edge = 0.01  # s around an instant where a step-like reference jumps
     if kind == "step":
@@ -123,6 +126,8 @@ def _window(duration: float, start: float, stop: float, period: float) -> np.nda
 
 
 def predict(profile: Profile, actuator: Actuator) -> Prediction:
+    from . import waveforms
+
     t, windowed = grid(profile)
     kind, ref_p = profile.reference_code()
     ref = waveforms.reference_trace(kind, ref_p, t)

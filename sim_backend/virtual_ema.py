@@ -60,6 +60,7 @@ class VirtualEma(VirtualDevice):
         self.realtime = realtime
         self.load_sim = load_sim
         self.samples_sent = 0
+        self.bench_pid: int | None = None  # the bench's process when it is not this one (bench sim-device)
         self.watchdog_trip: tuple[int, float | None] | None = None  # (sample, last heartbeat's device time)
         # Fault injection, for tests of the host's monitors: "mute" silences telemetry (a cut cable),
         # "drop_every" = N leaves frame C out of every Nth sample (a lossy bus).
@@ -214,10 +215,11 @@ class VirtualEma(VirtualDevice):
             inj.runaway = (self._t_s, args["rate_nm_per_s"])
         elif kind == "serial_vanish":
             self.link.transport.port.close()
-        elif kind == "kill":  # the virtual devices live in the bench's process: this sample is never sent
+        elif kind == "kill":  # the bench never receives this sample; in its process this is the devices' end too
+            pid = self.bench_pid or os.getpid()
             if args["target"] == "group":
-                os.killpg(os.getpgrp(), signal.SIGKILL)
-            os.kill(os.getpid(), signal.SIGKILL)
+                os.killpg(os.getpgid(pid), signal.SIGKILL)
+            os.kill(pid, signal.SIGKILL)  # in a process of their own the devices run on, until their watchdog trips
         return None
 
     def _hold_back(self) -> None:

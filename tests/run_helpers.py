@@ -70,10 +70,11 @@ def host_states(log: mcaplog.RunLog) -> list[str]:
 
 def runner_run(tmp_path, profile="step", duration_s=3.0, realtime=True, overrides=None, during=None, after=50,
                quota_bytes=None, faults=None):
-    """A run through :class:`Runner` in this process; ``during(devices)`` runs on a thread of its own
-    once ``after`` samples have arrived. Returns the result, the runner, the devices' final states, the log."""
+    """A run through :class:`Runner` in this process, the virtual devices on threads of it so that ``during(devices)``
+    can reach into them (on a thread of its own once ``after`` samples have arrived). Returns the result, the
+    runner, the devices' final states, the log."""
     config = load_config(None, env={}, overrides={"backend.realtime": realtime, "run.output_dir": str(tmp_path),
-                                                  **(overrides or {})})
+                                                  "backend.devices": "thread", **(overrides or {})})
     recorder = Recorder(tmp_path / "run.mcap", quota_bytes=quota_bytes)
     devices = open_devices(config, faults=faults)
     fired = threading.Event()

@@ -54,7 +54,7 @@ def test_a_log_that_cannot_be_written_refuses_the_run_before_anything_moves(tmp_
     with pytest.raises(BenchError, match=r"No space left on device \(ENOSPC\)"):
         Recorder(tmp_path / "run.mcap", quota_bytes=20)  # not even the header fits: refused at once
     # the header fits, the first chunk does not: refused at the check before arming, nothing moved
-    config = load_config(None, env={}, overrides={"run.output_dir": str(tmp_path)})
+    config = load_config(None, env={}, overrides={"run.output_dir": str(tmp_path), "backend.devices": "thread"})
     recorder = Recorder(tmp_path / "run.mcap", quota_bytes=2_000)
     devices = open_devices(config)
     runner = Runner(devices, config, recorder)

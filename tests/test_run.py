@@ -190,7 +190,7 @@ def test_a_profile_outside_the_envelope_is_refused_before_anything_moves(tmp_pat
     (["run", "step", "--set", "nope=1"], "unknown parameter 'nope'"),
     (["run", "step", "--backend", "hardware", "--ema-serial", "/dev/no-such-port", "--load-serial", "/dev/no-such-2"],
      "cannot open serial port '/dev/no-such-port'"),
-    (["run", "step", "--ema-interface", "slcan", "--ema-channel", "/dev/x"], "the simulation backend runs its devices"),
+    (["run", "step", "--ema-interface", "slcan", "--ema-channel", "/dev/x"], "the simulation backend runs its devices on media of its own"),
     (["run", "step", "--force-envelope", "--backend", "hardware", "--ema-serial", "/dev/x"],
      "--force-envelope is for the simulation backend"),
 ])

@@ -1,13 +1,18 @@
 """``bench sim-device``: the virtual EMA and load simulator as a process of their own, on a chosen transport.
 
 Other programs (a second ``bench``, a CAN tool, a test) then reach them through a real python-can
-interface driver or a real serial port, exactly as they would reach the bench's devices.
+interface driver or a real serial port, exactly as they would reach the bench's devices. ``bench run``
+starts one itself on the simulation backend (bench/device_process.py: the hidden ``--managed`` and
+``--pty-fd`` options are its side of that).
 """
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
 import threading
+import time
 
 import click
 
@@ -17,6 +22,8 @@ from sim_backend.params import SimParams, parse_assignments
 from ..errors import BenchError
 from .options import transport_options
 
+SAFE_WAIT_S = 2.0  # the bench gone: how long its devices' watchdog may take to stop them (250 ms + ramp, and load)
+
 
 @click.command("sim-device")
 @transport_options("ema", "EMA")
@@ -24,17 +31,29 @@ from .options import transport_options
 @click.option("--realtime/--fast", default=True, show_default=True,
               help="Pace the simulation to the wall clock, or run it as fast as possible.")
 @click.option("--set", "assignments", multiple=True, metavar="NAME=VALUE", help="Override a simulated-hardware parameter.")
+@click.option("--inject", "inject_path", type=click.Path(dir_okay=False), default=None, metavar="PLAN.toml",
+              help="Carry out a fault plan on the virtual devices, run after run (docs/RELIABILITY.md).")
+@click.option("--managed", is_flag=True, hidden=True,
+              help="Started by bench run: 'ready' on stdout, stopped by stdin ('stop', or its end).")
+@click.option("--pty-fd", "pty_fds", multiple=True, hidden=True, metavar="NAME=MASTER:SLAVE",
+              help="A pseudo-terminal handed over by bench run (ema, load_sim).")
 def sim_device(ema_transport: TransportSpec | None, load_transport: TransportSpec | None, realtime: bool,
-               assignments: tuple[str, ...]) -> None:
+               assignments: tuple[str, ...], inject_path: str | None, managed: bool, pty_fds: tuple[str, ...]) -> None:
     """Run the virtual devices until Ctrl-C or SIGTERM.
 
     The EMA defaults to python-can's virtual interface (useful only inside one process: give a real
     interface, e.g. --ema-interface slcan --ema-channel /dev/pts/3). Without --load-* options the
     load simulator shares the EMA's CAN bus.
     """
+    from sim_backend import faults
     from sim_backend.virtual_bench import VirtualBench
 
     rig = SimParams().with_overrides(parse_assignments(assignments))
+    plan = faults.load(inject_path) if inject_path is not None else None
+    if managed:
+        _managed(_handed_over(pty_fds), rig, realtime, plan)
+        sys.stdout.flush()
+        os._exit(0)  # the devices are closed: nothing else to tidy, and the interpreter's own teardown is slow
     ema_spec = ema_transport or TransportSpec()
     if load_transport is None and ema_spec.kind == "serial":
         raise BenchError("the EMA is on a serial line, which carries one device; give the load simulator's with --load-serial or --load-interface")
@@ -48,10 +67,43 @@ def sim_device(ema_transport: TransportSpec | None, load_transport: TransportSpe
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with VirtualBench(ema_t, load_t, rig, realtime=realtime):
+    with VirtualBench(ema_t, load_t, rig, realtime=realtime, faults=plan):
         where = "the same bus" if shared else load_transport.describe()
         click.echo(f"sim-device: EMA on {ema_spec.describe()}, load simulator on {where}"
                    f" ({'real time' if realtime else 'as fast as possible'}); Ctrl-C to stop", err=True)
         while not stop.wait(0.2):
             pass
     click.echo("sim-device: stopped", err=True)
+
+
+def _handed_over(pty_fds: tuple[str, ...]) -> dict:
+    """The pseudo-terminals' device ends that bench run passed down, as transports by device name."""
+    from drivers.pty import PtyPort
+    from drivers.serial_transport import SerialTransport
+
+    out = {}
+    for item in pty_fds:
+        name, _, fds = item.partition("=")
+        master, _, slave = fds.partition(":")
+        if name not in ("ema", "load_sim") or not master.isdigit() or not slave.isdigit():
+            raise BenchError(f"--pty-fd expects ema|load_sim=MASTER:SLAVE, but got '{item}'")
+        out[name] = SerialTransport(PtyPort(int(master), int(slave), os.ttyname(int(slave))))
+    if "ema" not in out:
+        raise BenchError("--managed needs the EMA's pseudo-terminal (--pty-fd ema=MASTER:SLAVE)")
+    return out
+
+
+def _managed(transports: dict, rig: SimParams, realtime: bool, plan) -> None:
+    """The devices of one bench run: ``ready`` on stdout once they answer; then until stdin says ``stop``.
+    Its end without ``stop`` means the bench died: its heartbeat has stopped, so the devices' watchdog makes
+    them safe; this waits for that (at most SAFE_WAIT_S), then ends, so no device process outlives its run."""
+    from sim_backend.virtual_bench import VirtualBench
+
+    with VirtualBench(transports["ema"], transports.get("load_sim"), rig, realtime=realtime, faults=plan,
+                      bench_pid=os.getppid()) as bench:
+        sys.stdout.write("ready\n")
+        sys.stdout.flush()
+        if sys.stdin.readline().strip() != "stop":
+            deadline = time.monotonic() + SAFE_WAIT_S
+            while bench.moving() and time.monotonic() < deadline:
+                time.sleep(0.01)

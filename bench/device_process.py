@@ -1,0 +1,97 @@
+"""The simulation backend's devices in a process of their own: ``bench sim-device``, started and stopped by the run.
+
+On a real bench the devices are other computers; here they are another process, joined to the bench
+by pseudo-terminals, so that the simulation and the bench's reader, monitors and recorder do not
+share one interpreter's lock (docs/PERFORMANCE.md, "bench run"). The bench opens the pseudo-terminals
+and hands their device ends to the child; the child says ``ready`` on its stdout once its kernels
+are loaded and its devices answer. Its stdin is the bench's lifeline: ``stop`` ends it at once, and
+end of file without it (the bench was killed) lets the devices' heartbeat watchdog make them safe
+before the child exits. The child runs in a session of its own, so Ctrl-C or a signal to the
+bench's process group reaches only the bench, which then stops the devices over the wire.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+from drivers.pty import PtyPort
+
+from .errors import BenchError
+
+READY = "ready"
+STOP = "stop"
+READY_TIMEOUT_S = 120.0  # a cold numba cache compiles the kernels first (about 10 s on a quiet machine)
+EXIT_TIMEOUT_S = 5.0
+
+
+def rig_assignments(rig) -> list[str]:
+    """``--set NAME=VALUE`` for every simulated-hardware value that is not the default, exactly (repr)."""
+    default = type(rig)()
+    out = []
+    for f in dataclasses.fields(rig):
+        value = getattr(rig, f.name)
+        if value != getattr(default, f.name):
+            out += ["--set", f"{f.name}={value if isinstance(value, str) else repr(value)}"]
+    return out
+
+
+class DeviceProcess:
+    """``bench sim-device`` on the device ends of ``ptys`` (name -> pty: "ema", and "load_sim" unless the
+    load simulator shares the EMA's line); :meth:`wait_ready` before talking to it, :meth:`close` after."""
+
+    def __init__(self, ptys: dict[str, PtyPort], rig=None, *, realtime: bool = False, fault_plan: str | None = None):
+        args = [sys.executable, "-m", "bench", "sim-device", "--managed", "--realtime" if realtime else "--fast"]
+        fds = []
+        for name, pty in ptys.items():
+            args += ["--pty-fd", f"{name}={pty.master_fd}:{pty.slave_fd}"]
+            fds += [pty.master_fd, pty.slave_fd]
+        if rig is not None:
+            args += rig_assignments(rig)
+        if fault_plan is not None:
+            args += ["--inject", fault_plan]
+        root = str(Path(__file__).resolve().parent.parent)  # the child runs this very code, installed or not
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+        self.proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=fds, env=env,
+                                     text=True, start_new_session=True)
+        self._closed = False
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> None:
+        """Until the child says it is ready; a child that exits or stays silent is a BenchError, and is ended."""
+        line: list[str] = []
+        reader = threading.Thread(target=lambda: line.append(self.proc.stdout.readline()), daemon=True,
+                                  name="device process ready")
+        reader.start()
+        reader.join(timeout_s)
+        if line and line[0].strip() == READY:
+            return
+        self.close()
+        if not line:
+            raise BenchError(f"the virtual devices' process did not start within {timeout_s:g} s")
+        raise BenchError(f"the virtual devices' process ended before it was ready (exit {self.proc.returncode});"
+                         " run with --debug, or set backend.devices = \"thread\"")
+
+    def close(self) -> None:
+        """Stop the child and wait for it (killed if it does not end in time); twice is harmless."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.proc.stdin.write(STOP + "\n")
+            self.proc.stdin.close()
+        except (OSError, ValueError):  # it is gone already
+            pass
+        try:
+            self.proc.wait(EXIT_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.proc.stdout.close()
