@@ -76,8 +76,8 @@ class DeviceProcess:
         self.close()
         if not line:
             raise BenchError(f"the virtual devices' process did not start within {timeout_s:g} s")
-        raise BenchError(f"the virtual devices' process ended before it was ready (exit {self.proc.returncode});"
-                         " run with --debug, or set backend.devices = \"thread\"")
+        raise BenchError(f"the virtual devices' process ended before it was ready (exit {self.proc.returncode},"
+                         " its reason above); backend.devices = \"thread\" runs them in this process")
 
     def close(self) -> None:
         """Stop the child and wait for it (killed if it does not end in time); twice is harmless."""

@@ -203,6 +203,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
         if rerun_mode != "off":
             sinks.append(_rerun_sink(rerun_mode, rerun_target, prof, controller, params, config, unit))
         devices = open_devices(config, rig=rig if config.simulation else None, faults=plan)
+        recorder.metadata("devices", devices.describe())
         console = _console(as_json)
         if console is not None:
             from ..console import LiveProgress

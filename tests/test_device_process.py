@@ -1,0 +1,95 @@
+"""The simulation backend's devices in a process of their own (bench/device_process.py): started and
+stopped by the run, told the simulated hardware exactly, and never outliving the bench."""
+
+import os
+import signal
+import time
+
+import pytest
+
+from bench import mcaplog
+from bench.device_process import DeviceProcess, rig_assignments
+from bench.errors import BenchError
+from drivers.pty import open_pty
+from run_helpers import host_states, spawn_run, wait_for_file
+from sim_backend.params import SimParams, parse_assignments
+
+
+def children(pid: int) -> list[int]:
+    """Processes whose parent is ``pid`` and that run bench sim-device (from /proc: no extra package)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                cmdline = f.read()
+        except OSError:  # ended meanwhile
+            continue
+        if ppid == pid and b"sim-device" in cmdline:
+            out.append(int(entry))
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_the_rig_reaches_the_device_process_exactly():
+    rig = SimParams().with_overrides({"j_flap_kgm2": 0.1 / 3, "alpha_rad": 1e-3 * 2 ** 0.5,
+                                      "smc_derivatives": "difference"})
+    args = rig_assignments(rig)
+    assert args[0::2] == ["--set"] * 3
+    assert SimParams().with_overrides(parse_assignments(args[1::2])) == rig
+    assert rig_assignments(SimParams()) == []
+
+
+def test_a_run_records_where_its_devices_ran(tmp_path):
+    proc = spawn_run(tmp_path, "--duration", "0.5", "--fast")
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    (path,) = tmp_path.glob("*.mcap")
+    log = mcaplog.read(path)
+    assert log.metadata["devices"]["devices"].startswith("virtual, in process ")
+    assert log.metadata["devices"]["ema"].startswith("serial /dev/pts/")
+
+
+@pytest.mark.parametrize("target", ["bench", "group"])
+def test_kill_9_of_the_bench_leaves_no_device_process(tmp_path, target):
+    proc = spawn_run(tmp_path, "--duration", "30")
+    wait_for_file(tmp_path, proc=proc)
+    (device,) = children(proc.pid)
+    (os.kill if target == "bench" else os.killpg)(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=10)
+    deadline = time.monotonic() + 10  # its watchdog stops the devices (0.25 s), then the process ends
+    while alive(device) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not alive(device), "the device process outlived the bench"
+
+
+def test_a_run_ends_its_device_process(tmp_path):
+    proc = spawn_run(tmp_path, "--duration", "30")
+    path = wait_for_file(tmp_path, proc=proc)
+    (device,) = children(proc.pid)
+    os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the bench's group; the device process is not in it
+    proc.communicate(timeout=30)
+    assert proc.returncode == 3
+    assert host_states(mcaplog.read(path))[-2:] == ["stopping", "safe"]  # stopped over the wire, then ended
+    assert not alive(device)
+
+
+def test_a_device_process_that_cannot_start_is_one_error(tmp_path):
+    pty = open_pty()
+    try:
+        process = DeviceProcess({"ema": pty}, fault_plan=str(tmp_path / "no-such-plan.toml"))
+    finally:
+        pty.close()
+    with pytest.raises(BenchError, match="ended before it was ready"):
+        process.wait_ready(timeout_s=60)
+    assert process.proc.returncode == 2  # the child's own one line went to stderr
