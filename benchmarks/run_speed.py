@@ -1,22 +1,31 @@
-"""The whole of ``bench run`` on the simulation backend: speed, the recorder's CPU share, memory over a long run.
+"""The whole of ``bench run`` on the simulation backend: speed, start-up, the recorder's CPU share, memory.
 
-    python benchmarks/run_speed.py [--long-s 600]
+    python benchmarks/run_speed.py [--repeat 5] [--burners 0 2] [--detail] [--long-s 600]
 
 Prints, in one run:
-- a 10 s ``step`` through the whole stack (virtual EMA on a pty, virtual load simulator on the
-  in-process CAN bus, host clients, monitors, MCAP recorder) as fast as possible, side by side with
-  ``bench sim`` of the same profile (no wire) and with the host's clients alone (no recorder);
-- the recorder's writer thread's CPU time during a 10 s run paced to real time, as a share of one core;
-- resident memory sampled through a long run (default 600 s simulated), as fast as possible.
+- whole ``bench run step --fast --json`` processes of 2 s and 12 s simulated, the virtual devices in a
+  process of their own (``backend.devices = "process"``, the default) and on threads of the bench's
+  ("thread"), interleaved, median of ``--repeat``, idle and with N busy processes beside (``--burners``):
+  the marginal speed (10 s over the difference of the two), the start-up (the 2 s run's wall time less
+  2 s at that speed), and the ratio of the two modes;
+- with ``--detail``, through ``Runner`` in this process: a 10 s ``step`` as fast as possible, side by side
+  with ``bench sim`` of the same profile (no wire) and with the host's clients alone (no recorder); the
+  recorder's writer CPU time during a 10 s run paced to real time; resident memory through a long run
+  (``--long-s`` simulated) as fast as possible.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import statistics
+import subprocess
+import sys
 import tempfile
 import threading
 import time
+from pathlib import Path
 
 from bench.config import load_config
 from bench.devices import open_devices
@@ -30,6 +39,65 @@ from sim_backend.params import SimParams
 def rss_mb() -> float:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+ROOT = Path(__file__).resolve().parent.parent
+MODES = ("process", "thread")
+SHORT_S, LONG_S = 2.0, 12.0
+
+
+def whole_run(duration_s: float, mode: str) -> tuple[float, float] | str:
+    """Wall time of a whole ``bench run step`` process and its own ``wall_time_s`` (connect to safe); or how
+    it ended, if it did not complete."""
+    # speed, not the monitors: a loaded machine must not end a run by the 100 ms telemetry timeout
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "RERUN_ANALYTICS": "0", "EMA_BENCH_BACKEND_DEVICES": mode,
+           "EMA_BENCH_RUN_TELEMETRY_TIMEOUT_S": "2"}
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        out = subprocess.run([sys.executable, "-m", "bench", "run", "step", "--duration", str(duration_s), "--fast",
+                              "--json", "--output-dir", tmp], capture_output=True, text=True, env=env, cwd=tmp)
+        wall = time.perf_counter() - t
+    result = json.loads(out.stdout)
+    if result["end_cause"] != "complete":
+        return f"{mode} {duration_s:g} s: {result['end_cause']} ({result['detail']})"
+    return wall, result["wall_time_s"]
+
+
+def whole_runs(repeat: int, burners: int) -> None:
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(burners)]
+    walls = {(m, d): [] for m in MODES for d in (SHORT_S, LONG_S)}
+    ended = []
+    try:
+        load0 = os.getloadavg()[0]
+        for _ in range(repeat):  # interleaved, so that a change in the machine's load hits every case alike
+            for mode in MODES:
+                for d in (SHORT_S, LONG_S):
+                    got = whole_run(d, mode)
+                    (ended.append if isinstance(got, str) else walls[mode, d].append)(got)
+        load1 = os.getloadavg()[0]
+    finally:
+        for b in procs:
+            b.kill()
+            b.wait()
+    print(f"{burners} busy processes beside (load average {load0:.1f} -> {load1:.1f}); median of {repeat},"
+          f" whole processes (wall) and the runner's own time (Runner.run, connect to safe):")
+    print(f"  {'devices':8s} {'2 s run':>8s} {'12 s run':>9s} {'marginal':>9s} {'start-up':>9s}"
+          f" {'Runner.run 2 s':>15s} {'12 s':>6s} {'marginal':>9s}")
+    speed = {}
+    for mode in MODES:
+        if not (walls[mode, SHORT_S] and walls[mode, LONG_S]):
+            continue
+        short, long = (statistics.median(w for w, _ in walls[mode, d]) for d in (SHORT_S, LONG_S))
+        in_short, in_long = (statistics.median(r for _, r in walls[mode, d]) for d in (SHORT_S, LONG_S))
+        speed[mode] = (LONG_S - SHORT_S) / (long - short)
+        inner = (LONG_S - SHORT_S) / (in_long - in_short)
+        startup = short - SHORT_S / speed[mode]
+        print(f"  {mode:8s} {short:7.2f}s {long:8.2f}s {speed[mode]:8.1f}x {startup:8.2f}s"
+              f" {in_short:14.2f}s {in_long:5.2f}s {inner:8.1f}x", flush=True)
+    if len(speed) == 2:
+        print(f"  marginal speed (whole processes), process / thread: {speed['process'] / speed['thread']:.2f}")
+    for text in ended:
+        print(f"  not complete, left out: {text}")
 
 
 def full_run(duration_s: float, realtime: bool = False, record: bool = True, on_sample=None):
@@ -55,8 +123,19 @@ def full_run(duration_s: float, realtime: bool = False, record: bool = True, on_
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--long-s", type=float, default=600.0, help="simulated seconds of the memory run")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--burners", type=int, nargs="+", default=[0, 2], help="busy processes beside, per row")
+    ap.add_argument("--detail", action="store_true", help="also the in-process figures, recorder and memory")
+    ap.add_argument("--long-s", type=float, default=600.0, help="--detail: simulated seconds of the memory run")
     args = ap.parse_args()
+    whole_run(0.2, "process")  # kernels compiled and cached, files in the page cache
+    for burners in args.burners:
+        whole_runs(args.repeat, burners)
+    if args.detail:
+        detail(args.long_s)
+
+
+def detail(long_s: float) -> None:
     full_run(0.2)  # kernels loaded, caches warm
 
     prof = model.load("step").with_duration(10.0)
@@ -84,16 +163,16 @@ def main() -> None:
     latest = [0.0]
     thread = threading.Thread(target=sampler, daemon=True)
     thread.start()
-    wall_long, _, size = full_run(args.long_s, on_sample=lambda s: latest.__setitem__(0, s.t_s))
+    wall_long, _, size = full_run(long_s, on_sample=lambda s: latest.__setitem__(0, s.t_s))
     stop.set()
     thread.join()
-    during = [(t, r) for t, r in samples if t < args.long_s - 1.0]  # before the last second's samples
+    during = [(t, r) for t, r in samples if t < long_s - 1.0]  # before the last second's samples
     points = []
     for m in (0.1, 0.25, 0.5, 0.75, 0.99):
-        t, r = min(during, key=lambda p: abs(p[0] - m * args.long_s))
+        t, r = min(during, key=lambda p: abs(p[0] - m * long_s))
         points.append(f"{t:4.0f} s {r:6.1f} MiB")
-    settled = [r for t, r in during if t >= 0.1 * args.long_s]
-    print(f"memory over {args.long_s:g} s simulated ({wall_long:.0f} s wall, log {size / 2**20:.1f} MiB), resident:"
+    settled = [r for t, r in during if t >= 0.1 * long_s]
+    print(f"memory over {long_s:g} s simulated ({wall_long:.0f} s wall, log {size / 2**20:.1f} MiB), resident:"
           f" {'; '.join(points)}; from 10 % to the end of the samples min {min(settled):.1f}, max {max(settled):.1f} MiB;"
           f" peak after the run, while the metrics read the samples back: {max(r for _, r in samples):.1f} MiB")
 
