@@ -27,6 +27,7 @@ FIRMWARE_VERSION = (1, 0, 0)
 STATUS_PERIOD_S = 0.1
 WATCHDOG_POLL_S = 0.01  # armed: the housekeeping thread's check; running, the run loop checks every sample
 WATCHDOG_BACKSTOP_S = 0.1  # running, and the run loop silent this much past the timeout: trip from housekeeping
+CATCH_UP_S = 0.05  # a watchdog about to trip waits at most this for the frames already on its line to be read
 NO_DETAIL = 0xFFFF  # CMD_ACK.cmd_detail when the profile, not a parameter, is at fault
 
 
@@ -130,6 +131,22 @@ class VirtualDevice:
         """No host heartbeat for longer than the timeout at monotonic time ``at`` (a sample's time on the
         device's clock, in real time: the run loop checks each sample against it)."""
         return at - self.last_heartbeat > self.watchdog_timeout_s
+
+    def heartbeat_lost(self, at: float) -> bool:
+        """:meth:`watchdog_expired`, counting the frames already waiting on the device's line: a virtual
+        device's process can be kept off the processor on a loaded machine (and its reader thread can lose
+        the race for the interpreter to the thread asking), a DSP's receive interrupt cannot; a heartbeat that
+        arrived meanwhile was sent in time. Waits at most CATCH_UP_S for the reader to take them."""
+        if not self.watchdog_expired(at):
+            return False
+        port = getattr(self.link.transport, "port", None)
+        deadline = time.monotonic() + CATCH_UP_S
+        try:
+            while getattr(port, "in_waiting", 0) > 0 and time.monotonic() < deadline:
+                time.sleep(0.001)
+        except OSError:  # the port is gone (a planned serial_vanish): nothing more will be heard
+            pass
+        return self.watchdog_expired(at)
 
     # --- sending
     def _send(self, message: str, values) -> None:
@@ -264,8 +281,8 @@ class VirtualDevice:
         next_status = 0.0
         while not self._closed.wait(WATCHDOG_POLL_S):
             now = time.monotonic()
-            if (self.state == State.ARMED and self.watchdog_expired(now)) or (
-                    self.state == State.RUNNING and self.watchdog_expired(now - WATCHDOG_BACKSTOP_S)):
+            if (self.state == State.ARMED and self.heartbeat_lost(now)) or (
+                    self.state == State.RUNNING and self.heartbeat_lost(now - WATCHDOG_BACKSTOP_S)):
                 self.trip(Fault.WATCHDOG)
             if now >= next_status:
                 next_status = now + STATUS_PERIOD_S

@@ -42,24 +42,6 @@ DEVICE_DEFAULTS = {name: spec[0] for name, spec in DEVICE_PARAMS.items()}
 FAST_CHUNK_SAMPLES = 50  # as fast as possible: samples per compiled call (abort latency 50 ms of device time)
 RUN_AHEAD_BYTES = 2048  # about 35 samples of four frames: 35 ms of device time in flight on the line
 WATCHDOG_RAMP_S = 0.02  # heartbeat timeout while running: i_q*'s limit to zero over this, then power stage off
-CATCH_UP_S = 0.05  # a watchdog about to trip waits at most this for the frames already on its line to be read
-
-
-def _unheard(device: VirtualDevice, now: float) -> bool:
-    """The device's watchdog has expired at ``now``, counting the frames already waiting on its line: a virtual
-    device's process can be kept off the processor for a while on a loaded machine (and its reader thread can
-    lose the race for the interpreter to this one), a DSP's receive interrupt cannot; a heartbeat that arrived
-    meanwhile was sent in time. Waits at most CATCH_UP_S for the reader to take them."""
-    if not device.watchdog_expired(now):
-        return False
-    port = getattr(device.link.transport, "port", None)
-    deadline = time.monotonic() + CATCH_UP_S
-    try:
-        while getattr(port, "in_waiting", 0) > 0 and time.monotonic() < deadline:
-            time.sleep(0.001)
-    except OSError:  # the port is gone (a planned serial_vanish): nothing more will be heard
-        pass
-    return device.watchdog_expired(now)
 
 
 class VirtualEma(VirtualDevice):
@@ -176,10 +158,10 @@ class VirtualEma(VirtualDevice):
                     sim.set_load(1, np.array([rate * (self._t_s - since_s)] + [0.0] * (waveforms.MAX_PARAMS - 1)))
             # the device's clock: in real time sample k is due at t0 + k T, however late this thread runs
             now = t0 + counter * period_s if self.realtime else time.monotonic()
-            if _unheard(self, now):  # first: the load simulator's trip would abort the EMA on a shared bus
+            if self.heartbeat_lost(now):  # first: the load simulator's trip would abort the EMA on a shared bus
                 self._watchdog_stop(sim, counter, d_codec, t0, period_s)
                 return
-            if load is not None and _unheard(self.load_sim, now):
+            if load is not None and self.load_sim.heartbeat_lost(now):
                 self.load_sim.trip(Fault.WATCHDOG)
             if load is not None and self.load_sim.state != State.RUNNING:  # its torque off from this sample
                 sim.set_load(0, np.zeros(waveforms.MAX_PARAMS))
