@@ -7,7 +7,9 @@ Prints, in one run:
   process of their own (``backend.devices = "process"``, the default) and on threads of the bench's
   ("thread"), interleaved, median of ``--repeat``, idle and with N busy processes beside (``--burners``):
   the marginal speed (10 s over the difference of the two), the start-up (the 2 s run's wall time less
-  2 s at that speed), and the ratio of the two modes;
+  2 s at that speed), the same marginal from the runner's own ``wall_time_s`` (connect to safe: no
+  start-up in it), the CPU time of the process and its children (the devices' process, the log writer)
+  and its marginal per simulated second (what a run costs, whatever the load), and the ratio of the modes;
 - with ``--detail``, through ``Runner`` in this process: a 10 s ``step`` as fast as possible, side by side
   with ``bench sim`` of the same profile (no wire) and with the host's clients alone (no recorder); the
   recorder's writer CPU time during a 10 s run paced to real time; resident memory through a long run
@@ -19,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -46,21 +49,26 @@ MODES = ("process", "thread")
 SHORT_S, LONG_S = 2.0, 12.0
 
 
-def whole_run(duration_s: float, mode: str) -> tuple[float, float] | str:
-    """Wall time of a whole ``bench run step`` process and its own ``wall_time_s`` (connect to safe); or how
-    it ended, if it did not complete."""
+def children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def whole_run(duration_s: float, mode: str) -> tuple[float, float, float] | str:
+    """Wall time of a whole ``bench run step`` process, its own ``wall_time_s`` (connect to safe) and the CPU
+    time of it and its children (the devices' process, the log writer); or how it ended, if not complete."""
     # speed, not the monitors: a loaded machine must not end a run by the 100 ms telemetry timeout
     env = {**os.environ, "PYTHONPATH": str(ROOT), "RERUN_ANALYTICS": "0", "EMA_BENCH_BACKEND_DEVICES": mode,
            "EMA_BENCH_RUN_TELEMETRY_TIMEOUT_S": "2"}
     with tempfile.TemporaryDirectory() as tmp:
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), children_cpu_s()
         out = subprocess.run([sys.executable, "-m", "bench", "run", "step", "--duration", str(duration_s), "--fast",
                               "--json", "--output-dir", tmp], capture_output=True, text=True, env=env, cwd=tmp)
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, children_cpu_s() - cpu
     result = json.loads(out.stdout)
     if result["end_cause"] != "complete":
         return f"{mode} {duration_s:g} s: {result['end_cause']} ({result['detail']})"
-    return wall, result["wall_time_s"]
+    return wall, result["wall_time_s"], cpu
 
 
 def whole_runs(repeat: int, burners: int) -> None:
@@ -82,18 +90,21 @@ def whole_runs(repeat: int, burners: int) -> None:
     print(f"{burners} busy processes beside (load average {load0:.1f} -> {load1:.1f}); median of {repeat},"
           f" whole processes (wall) and the runner's own time (Runner.run, connect to safe):")
     print(f"  {'devices':8s} {'2 s run':>8s} {'12 s run':>9s} {'marginal':>9s} {'start-up':>9s}"
-          f" {'Runner.run 2 s':>15s} {'12 s':>6s} {'marginal':>9s}")
+          f" {'Runner.run 2 s':>15s} {'12 s':>6s} {'marginal':>9s} {'CPU 2 s':>8s} {'12 s':>6s} {'CPU/sim s':>10s}")
     speed = {}
     for mode in MODES:
         if not (walls[mode, SHORT_S] and walls[mode, LONG_S]):
             continue
-        short, long = (statistics.median(w for w, _ in walls[mode, d]) for d in (SHORT_S, LONG_S))
-        in_short, in_long = (statistics.median(r for _, r in walls[mode, d]) for d in (SHORT_S, LONG_S))
+        short, long = (statistics.median(w[0] for w in walls[mode, d]) for d in (SHORT_S, LONG_S))
+        in_short, in_long = (statistics.median(w[1] for w in walls[mode, d]) for d in (SHORT_S, LONG_S))
+        cpu_short, cpu_long = (statistics.median(w[2] for w in walls[mode, d]) for d in (SHORT_S, LONG_S))
         speed[mode] = (LONG_S - SHORT_S) / (long - short)
         inner = (LONG_S - SHORT_S) / (in_long - in_short)
         startup = short - SHORT_S / speed[mode]
+        per_s = (cpu_long - cpu_short) / (LONG_S - SHORT_S)
         print(f"  {mode:8s} {short:7.2f}s {long:8.2f}s {speed[mode]:8.1f}x {startup:8.2f}s"
-              f" {in_short:14.2f}s {in_long:5.2f}s {inner:8.1f}x", flush=True)
+              f" {in_short:14.2f}s {in_long:5.2f}s {inner:8.1f}x {cpu_short:7.2f}s {cpu_long:5.2f}s"
+              f" {per_s:9.3f}s", flush=True)
     if len(speed) == 2:
         print(f"  marginal speed (whole processes), process / thread: {speed['process'] / speed['thread']:.2f}")
     for text in ended:
