@@ -19,7 +19,7 @@ import sys
 import threading
 from pathlib import Path
 
-from drivers.pty import PtyPort
+from drivers.pty import PtyPort, open_pty
 
 from .errors import BenchError
 
@@ -40,25 +40,57 @@ def rig_assignments(rig) -> list[str]:
     return out
 
 
-class DeviceProcess:
-    """``bench sim-device`` on the device ends of ``ptys`` (name -> pty: "ema", and "load_sim" unless the
-    load simulator shares the EMA's line); :meth:`wait_ready` before talking to it, :meth:`close` after."""
+def start(config, rig=None) -> "DeviceProcess | None":
+    """The devices' process of a simulation run on ``config``, started as early as the run knows its simulated
+    hardware, so that it loads while the bench does (None when the devices run elsewhere)."""
+    if not (config.simulation and config["backend.devices"] == "process"):
+        return None
+    return DeviceProcess(device_lines(config), rig, realtime=config["backend.realtime"])
 
-    def __init__(self, ptys: dict[str, PtyPort], rig=None, *, realtime: bool = False, fault_plan: str | None = None):
-        args = [sys.executable, "-m", "bench", "sim-device", "--managed", "--realtime" if realtime else "--fast"]
+
+def device_lines(config) -> list[str]:
+    """One pseudo-terminal per device, or one for both when they share a CAN bus (which the line then stands for)."""
+    return ["ema"] if config.transport("ema").same_medium(config.transport("load_sim")) else ["ema", "load_sim"]
+
+
+class DeviceProcess:
+    """``bench sim-device`` on fresh pseudo-terminals, one per name in ``lines`` ("ema", and "load_sim" unless the
+    load simulator shares the EMA's line): the child holds their device ends, ``host_ends`` are the paths for
+    the bench's side. :meth:`wait_ready` before talking to it, :meth:`close` after."""
+
+    def __init__(self, lines: list[str], rig=None, *, realtime: bool = False, fault_plan: str | None = None):
+        self.realtime, self.fault_plan = realtime, fault_plan
+        self.rig_args = rig_assignments(rig) if rig is not None else []
+        ptys: dict[str, PtyPort] = {}
+        try:
+            for name in lines:
+                ptys[name] = open_pty()
+            self.host_ends = {name: pty.slave_path for name, pty in ptys.items()}
+            self.proc = self._spawn(ptys)
+        finally:
+            for pty in ptys.values():  # the child holds the device ends now; the bench keeps none
+                pty.close()
+        self._closed = False
+
+    def _spawn(self, ptys: dict[str, PtyPort]) -> subprocess.Popen:
+        args = [sys.executable, "-m", "bench", "sim-device", "--managed", "--realtime" if self.realtime else "--fast"]
         fds = []
         for name, pty in ptys.items():
             args += ["--pty-fd", f"{name}={pty.master_fd}:{pty.slave_fd}"]
             fds += [pty.master_fd, pty.slave_fd]
-        if rig is not None:
-            args += rig_assignments(rig)
-        if fault_plan is not None:
-            args += ["--inject", fault_plan]
+        args += self.rig_args
+        if self.fault_plan is not None:
+            args += ["--inject", self.fault_plan]
         root = str(Path(__file__).resolve().parent.parent)  # the child runs this very code, installed or not
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
-        self.proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=fds, env=env,
-                                     text=True, start_new_session=True)
-        self._closed = False
+        return subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=fds, env=env,
+                                text=True, start_new_session=True)
+
+    def serves(self, lines: list[str], realtime: bool, rig=None) -> bool:
+        """Started for a run of this shape (the lines, the pacing, the simulated hardware) and no fault plan."""
+        rig_args = rig_assignments(rig) if rig is not None else []
+        return (list(self.host_ends) == lines and self.realtime == realtime and self.rig_args == rig_args
+                and self.fault_plan is None)
 
     @property
     def pid(self) -> int:

@@ -59,9 +59,11 @@ class Devices:
 
 
 def open_devices(config: BenchConfig, rig: SimParams | None = None, timeout_s: float = 1.0,
-                 faults=None) -> Devices:
+                 faults=None, process: DeviceProcess | None = None) -> Devices:
     """Open the transports (and, for the simulation backend, start the virtual devices on them).
-    ``faults``: a fault plan (sim_backend/faults.py) the virtual devices carry out; simulation only."""
+    ``faults``: a fault plan (sim_backend/faults.py) the virtual devices carry out; simulation only.
+    ``process``: the devices' process, if the caller started it early (bench/device_process.py: start);
+    the devices then own it."""
     if faults is not None and not config.simulation:
         raise BenchError("--inject is for the simulation backend only: faults are not injected into real devices")
     specs = {"ema": config.transport("ema"), "load_sim": config.transport("load_sim")}
@@ -69,7 +71,9 @@ def open_devices(config: BenchConfig, rig: SimParams | None = None, timeout_s: f
     opened: list = []
     try:
         if config.simulation and _own_process(config, faults):
-            return _device_process(config, specs, shared, rig, timeout_s, opened, faults)
+            return _device_process(config, specs, shared, rig, timeout_s, opened, faults, process)
+        if process is not None:  # started early, not wanted after all
+            process.close()
         if config.simulation:
             return _simulation(config, specs, shared, rig, timeout_s, opened, faults)
         ema_link = Link(open_transport(specs["ema"]))
@@ -118,26 +122,23 @@ def _own_process(config: BenchConfig, faults) -> bool:
     return config["backend.devices"] == "process" and not (faults is not None and faults.needs_can)
 
 
-def _device_process(config, specs, shared, rig, timeout_s, opened, faults=None) -> Devices:
+def _device_process(config, specs, shared, rig, timeout_s, opened, faults=None, process=None) -> Devices:
     """``bench sim-device`` on one pseudo-terminal per device (one for both when they share a CAN bus, which
     the line then stands for: python-can's virtual bus does not cross processes), the same framing as the
-    EMA's default serial line."""
+    EMA's default serial line. ``process``: the one the run started early (device_process.start), if any."""
     names = ["ema"] if shared else ["ema", "load_sim"]
-    ptys = {name: open_pty() for name in names}
-    try:
-        process = DeviceProcess(ptys, rig, realtime=config["backend.realtime"],
-                                fault_plan=_plan_file(faults))
-    finally:
-        host_ends = {name: pty.slave_path for name, pty in ptys.items()}
-        for pty in ptys.values():  # the child holds the device ends now; the bench keeps none
-            pty.close()
+    started_early = process is not None
+    if process is None:
+        process = DeviceProcess(names, rig, realtime=config["backend.realtime"], fault_plan=_plan_file(faults))
     opened.append(_ProcessCloser(process))
+    if started_early and (faults is not None or not process.serves(names, config["backend.realtime"], rig)):
+        raise BenchError("the devices' process was started for another run (its lines, pacing, hardware or faults)")
     _load_waveform_kernels()
     process.wait_ready()
     host_side = {}
     for name in names:
         baudrate = specs[name].baudrate if specs[name].kind == "serial" else 921_600
-        host_side[name] = SerialTransport(host_ends[name], baudrate=baudrate)
+        host_side[name] = SerialTransport(process.host_ends[name], baudrate=baudrate)
         opened.append(host_side[name])
     links = {name: Link(t) for name, t in host_side.items()}
     load_link = links["ema"] if shared else links["load_sim"]

@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 
-from . import waveforms
 from .errors import ProfileError
 
 BUILTIN_DIR = Path(__file__).resolve().parent / "builtin"
@@ -105,10 +104,14 @@ class Profile:
     source: str = ""
 
     def reference_code(self) -> tuple[int, np.ndarray]:
+        from . import waveforms  # compiled: imported when a profile is used, not with the model (the CLI's options)
+
         kind = self.reference.kind
         return waveforms.REFERENCE_KINDS.index(kind), waveforms.pack(waveforms.REFERENCE_PARAMS[kind], self.reference.params)
 
     def load_code(self) -> tuple[int, np.ndarray]:
+        from . import waveforms
+
         kind = self.load.kind
         return waveforms.LOAD_KINDS.index(kind), waveforms.pack(waveforms.LOAD_PARAMS[kind], self.load.params)
 
@@ -296,6 +299,8 @@ def parse_limits(table: dict, where: str, prefix: str = "limits") -> dict[str, L
 
 
 def from_dict(data: dict, where: str = "<profile>") -> Profile:
+    from . import waveforms
+
     r = _Reader(data, where)
     name = r.get("name", str)
     check_name(name, f"{where}: key 'name'")

@@ -93,3 +93,18 @@ def test_a_device_process_that_cannot_start_is_one_error(tmp_path):
     with pytest.raises(BenchError, match="ended before it was ready"):
         process.wait_ready(timeout_s=60)
     assert process.proc.returncode == 2  # the child's own one line went to stderr
+
+
+def test_a_device_process_started_for_another_run_is_refused_and_ended(tmp_path):
+    from bench.config import load_config
+    from bench.device_process import start
+    from bench.devices import open_devices
+
+    fast = load_config(None, env={}, overrides={"run.output_dir": str(tmp_path)})
+    process = start(fast, SimParams())
+    assert process is not None and list(process.host_ends) == ["ema", "load_sim"]
+    paced = load_config(None, env={}, overrides={"run.output_dir": str(tmp_path), "backend.realtime": True})
+    with pytest.raises(BenchError, match="started for another run"):
+        open_devices(paced, rig=SimParams(), process=process)
+    assert process.proc.poll() is not None  # ended, not left behind
+    assert start(load_config(None, env={}, overrides={"backend.devices": "thread"})) is None

@@ -15,7 +15,6 @@ from pathlib import Path
 
 import click
 
-from drivers import catalogue
 from drivers.resources import TransportSpec
 from profiles import model
 from profiles.model import CONTROLLERS
@@ -23,10 +22,10 @@ from sim_backend.params import SimParams, parse_assignments
 
 from .. import priority
 from ..config import BenchConfig, load_config
+from ..device_process import start as start_devices
 from ..errors import BenchError
 from ..paramfile import overrides
 from ..signals import Interrupted, StopSignals
-from ..simrun import check_load_step
 from . import EXIT_ABORTED, EXIT_FAILED, EXIT_PASSED
 from .options import transport_options
 
@@ -160,10 +159,6 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
 
     config = resolve_config(config_path, backend, ema_transport, load_transport, **{
         "backend.realtime": realtime, "run.output_dir": output_dir, "run.operator": operator})
-    prof = model.load(profile)
-    if duration is not None:
-        prof = prof.with_duration(duration)
-    controller = controller or prof.controller
     params = SimParams().with_overrides(overrides(params_file, parse_assignments(assignments)))
     rig = params.with_overrides(parse_assignments(rig_assignments))
     unit = unit_identity(parse_assignments(unit_fields))
@@ -171,17 +166,32 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
         raise BenchError("--rig is for the simulation backend only: on the bench the hardware is what it is")
     if force_envelope and not config.simulation:
         raise BenchError("--force-envelope is for the simulation backend only; on the bench the envelope is the law")
-    if config.simulation:
-        check_load_step(prof, rig)
+    # the simulation's devices start loading now, on the other core, while this process imports and prepares the
+    # run (a fault plan may need them on threads here instead: then open_devices decides)
+    early = start_devices(config, rig) if inject_path is None else None
+    try:
+        prof = model.load(profile)
+        if duration is not None:
+            prof = prof.with_duration(duration)
+        controller = controller or prof.controller
+        if config.simulation:
+            from ..simrun import check_load_step
 
-    plan = _fault_plan(inject_path, config)
+            check_load_step(prof, rig)
+        plan = _fault_plan(inject_path, config)
 
-    from ..rerun_sink import parse_mode
+        from ..rerun_sink import parse_mode
 
-    rerun_mode, rerun_target = parse_mode(rerun_spec)
-    path = run_path(config, prof.name, controller)
+        rerun_mode, rerun_target = parse_mode(rerun_spec)
+        path = run_path(config, prof.name, controller)
+    except BaseException:
+        if early is not None:
+            early.close()
+        raise
     # paced to the wall clock: real-time scheduling for every thread of the run, from the log writer on
     scheduled = contextlib.ExitStack()
+    if early is not None:  # the devices own it once opened; until then it ends with the run (twice is harmless)
+        scheduled.callback(early.close)
     scheduling = scheduled.enter_context(priority.realtime(config["backend.realtime"] or not config.simulation))
     try:
         with signals.deferred():  # a fork and a handshake: not to be cut in two
@@ -202,7 +212,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
             recorder.attachment(Path(plan.source).name, "application/toml", plan.text.encode())
         if rerun_mode != "off":
             sinks.append(_rerun_sink(rerun_mode, rerun_target, prof, controller, params, config, unit))
-        devices = open_devices(config, rig=rig if config.simulation else None, faults=plan)
+        devices = open_devices(config, rig=rig if config.simulation else None, faults=plan, process=early)
         recorder.metadata("devices", devices.describe())
         console = _console(as_json)
         if console is not None:
@@ -309,6 +319,8 @@ def _describe_run(recorder, config: BenchConfig, prof, controller: str) -> None:
     recorder.attachment("bench.toml", "application/toml", config.as_toml().encode())
     if prof.source and Path(prof.source).is_file():
         recorder.attachment(Path(prof.source).name, "application/toml", Path(prof.source).read_bytes())
+    from drivers import catalogue
+
     recorder.attachment(catalogue.DBC_PATH.name, "text/x-dbc", catalogue.DBC_PATH.read_bytes())
 
 
