@@ -71,6 +71,7 @@ class DeviceProcess:
             for pty in ptys.values():  # the child holds the device ends now; the bench keeps none
                 pty.close()
         self._closed = False
+        self.cpu_s: float | None = None  # the child's CPU time (user + system), once it has ended
 
     def _spawn(self, ptys: dict[str, PtyPort]) -> subprocess.Popen:
         args = [sys.executable, "-m", "bench", "sim-device", "--managed", "--realtime" if self.realtime else "--fast"]
@@ -126,4 +127,10 @@ class DeviceProcess:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
+        try:
+            for line in self.proc.stdout:  # what it said last: its CPU time
+                if line.startswith("cpu_s "):
+                    self.cpu_s = float(line.split()[1])
+        except (OSError, ValueError):
+            pass
         self.proc.stdout.close()

@@ -42,7 +42,9 @@ ASAMMDF = {"import drivers.catalogue": "import drivers.catalogue", "bench --help
 def wall_s(code: str, tree: Path, cwd: str) -> float:
     env = {**os.environ, "PYTHONPATH": str(tree), "RERUN_ANALYTICS": "0", "EMA_BENCH_RUN_OUTPUT_DIR": cwd}
     t = time.perf_counter()
-    subprocess.run([sys.executable, "-c", code], check=True, stdout=subprocess.DEVNULL, env=env, cwd=cwd)
+    done = subprocess.run([sys.executable, "-c", code], stdout=subprocess.DEVNULL, env=env, cwd=cwd)
+    if done.returncode not in (0, 1):  # 1: the 10 ms run's limits fail, as they should
+        raise RuntimeError(f"exit {done.returncode}: {code}")
     return time.perf_counter() - t
 
 

@@ -10,6 +10,8 @@ Prints, in one run:
   2 s at that speed), the same marginal from the runner's own ``wall_time_s`` (connect to safe: no
   start-up in it), the CPU time of the process and its children (the devices' process, the log writer)
   and its marginal per simulated second (what a run costs, whatever the load), and the ratio of the modes;
+- through ``Runner`` in this process, the CPU time per simulated second of each process (the host, the
+  devices' own process, the log writer), whatever the machine's load: the busiest bounds the speed;
 - with ``--detail``, through ``Runner`` in this process: a 10 s ``step`` as fast as possible, side by side
   with ``bench sim`` of the same profile (no wire) and with the host's clients alone (no recorder); the
   recorder's writer CPU time during a 10 s run paced to real time; resident memory through a long run
@@ -111,6 +113,46 @@ def whole_runs(repeat: int, burners: int) -> None:
         print(f"  not complete, left out: {text}")
 
 
+def self_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def cpu_split(duration_s: float, mode: str) -> tuple[float, float, float]:
+    """CPU seconds of one run through ``Runner`` here, as fast as possible: this process (the host: clients,
+    monitors, recorder's sender; with "thread" the devices too), the devices' own process, the log writer."""
+    with tempfile.TemporaryDirectory() as tmp:
+        config = load_config(None, env={}, overrides={"run.output_dir": tmp, "backend.devices": mode,
+                                                      "run.telemetry_timeout_s": 2.0})
+        recorder = Recorder(os.path.join(tmp, "run.mcap"))
+        devices = open_devices(config)
+        try:
+            runner = Runner(devices, config, recorder)
+            t0 = self_cpu_s()
+            result = runner.run(model.load("step").with_duration(duration_s), SimParams())
+            host = self_cpu_s() - t0
+        finally:
+            devices.close()
+            recorder.close()
+    assert result.end_cause.value == "complete", result.detail
+    device = devices.process.cpu_s if devices.process is not None else 0.0
+    return host, device or 0.0, recorder.cpu_s
+
+
+def cpu_shares(repeat: int) -> None:
+    """Where a simulated second's CPU goes, per process: what bounds the run's speed once each has a core."""
+    print(f"CPU per simulated second, as fast as possible, by process (12 s run less 2 s run, median of {repeat};"
+          f" load average {os.getloadavg()[0]:.1f}):")
+    print(f"  {'devices':8s} {'host':>8s} {'devices':>8s} {'writer':>8s} {'busiest':>8s}")
+    for mode in MODES:
+        runs = {d: [cpu_split(d, mode) for _ in range(repeat)] for d in (SHORT_S, LONG_S)}
+        per_s = [(statistics.median(r[i] for r in runs[LONG_S]) - statistics.median(r[i] for r in runs[SHORT_S]))
+                 / (LONG_S - SHORT_S) for i in range(3)]
+        print(f"  {mode:8s} {per_s[0]:7.3f}s {per_s[1]:7.3f}s {per_s[2]:7.3f}s {max(per_s):7.3f}s"
+              f"  (1 / busiest = {1 / max(per_s):.0f}x: the speed this split allows with a core per process)",
+              flush=True)
+
+
 def full_run(duration_s: float, realtime: bool = False, record: bool = True, on_sample=None):
     with tempfile.TemporaryDirectory() as tmp:
         config = load_config(None, env={}, overrides={"backend.realtime": realtime, "run.output_dir": tmp})
@@ -140,6 +182,7 @@ def main() -> None:
     ap.add_argument("--long-s", type=float, default=600.0, help="--detail: simulated seconds of the memory run")
     args = ap.parse_args()
     whole_run(0.2, "process")  # kernels compiled and cached, files in the page cache
+    cpu_shares(args.repeat)
     for burners in args.burners:
         whole_runs(args.repeat, burners)
     if args.detail:

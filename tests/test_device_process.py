@@ -108,3 +108,15 @@ def test_a_device_process_started_for_another_run_is_refused_and_ended(tmp_path)
         open_devices(paced, rig=SimParams(), process=process)
     assert process.proc.poll() is not None  # ended, not left behind
     assert start(load_config(None, env={}, overrides={"backend.devices": "thread"})) is None
+
+
+def test_an_unknown_place_for_the_devices_is_bad_input(tmp_path):
+    from click.testing import CliRunner
+
+    from bench.cli import cli
+
+    res = CliRunner().invoke(cli, ["run", "step", "--output-dir", str(tmp_path)],
+                             env={"EMA_BENCH_BACKEND_DEVICES": "elsewhere", "RERUN_ANALYTICS": "0"})
+    assert res.exit_code == 2 and res.output.count("\n") == 1
+    assert "'backend.devices' expects one of process, thread, but got 'elsewhere'" in res.output
+    assert not list(tmp_path.iterdir())  # nothing started, nothing written

@@ -107,3 +107,8 @@ def _managed(transports: dict, rig: SimParams, realtime: bool, plan) -> None:
             deadline = time.monotonic() + SAFE_WAIT_S
             while bench.moving() and time.monotonic() < deadline:
                 time.sleep(0.01)
+    times = os.times()
+    try:  # what the devices cost, for the bench's benchmarks (bench/device_process.py: cpu_s)
+        sys.stdout.write(f"cpu_s {times.user + times.system:.6f}\n")
+    except OSError:  # the bench is gone
+        pass
