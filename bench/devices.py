@@ -114,7 +114,6 @@ def _simulation(config, specs, shared, rig, timeout_s, opened, faults=None) -> D
                    links, virtual, _ptys=ptys)
 
 
-
 def _own_process(config: BenchConfig, faults) -> bool:
     """The devices in a process of their own, unless configured on threads here or a fault plan disturbs the
     load simulator's CAN bus (error frames, bus-off: python-can's in-process bus is the simulated medium that

@@ -3,9 +3,11 @@
     python benchmarks/kill9.py [--trials 20] [--duration-s 10]
 
 Each trial runs ``bench run step`` in a process group of its own, with a fault plan that makes the
-virtual EMA (which lives in the bench's process) send SIGKILL at a random sample: to the whole group
-(the bench and its log writer) or to the bench alone (the writer then finishes the file). The sample
-counter at the kill is known exactly; the loss is that minus the samples in the log, in device time.
+virtual EMA (in the devices' own process, or on a thread of the bench's with ``backend.devices =
+"thread"``) send SIGKILL, by pid, at a random sample: to the bench's whole group (the bench and its log
+writer) or to the bench alone (the writer then finishes the file). The sample counter at the kill is
+known exactly; the loss is that minus the samples in the log, in device time (with the devices in their
+own process, the samples on the line at the kill are lost with the bench).
 Real time and as fast as possible; the bounds are 0.3 s and 0.5 s of device time (issue 10).
 """
 
