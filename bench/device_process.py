@@ -71,6 +71,7 @@ class DeviceProcess:
             for pty in ptys.values():  # the child holds the device ends now; the bench keeps none
                 pty.close()
         self._closed = False
+        self._ready = False
         self.cpu_s: float | None = None  # the child's CPU time (user + system), once it has ended
 
     def _spawn(self, ptys: dict[str, PtyPort]) -> subprocess.Popen:
@@ -105,6 +106,7 @@ class DeviceProcess:
         reader.start()
         reader.join(timeout_s)
         if line and line[0].strip() == READY:
+            self._ready = True
             return
         self.close()
         if not line:
@@ -117,6 +119,8 @@ class DeviceProcess:
         if self._closed:
             return
         self._closed = True
+        if not self._ready:  # still loading (the run refused, say, its profile): no device answered, none moved
+            self.proc.kill()
         try:
             self.proc.stdin.write(STOP + "\n")
             self.proc.stdin.close()
