@@ -54,6 +54,7 @@ class VirtualEma(VirtualDevice):
         self.realtime = realtime
         self.load_sim = load_sim
         self.samples_sent = 0
+        self.bench_pid: int | None = None  # the bench's process when it is not this one (bench sim-device)
         self.watchdog_trip: tuple[int, float | None] | None = None  # (sample, last heartbeat's device time)
         # Fault injection, for tests of the host's monitors: "mute" silences telemetry (a cut cable),
         # "drop_every" = N leaves frame C out of every Nth sample (a lossy bus).
@@ -151,10 +152,10 @@ class VirtualEma(VirtualDevice):
                     sim.set_load(1, np.array([rate * (self._t_s - since_s)] + [0.0] * (waveforms.MAX_PARAMS - 1)))
             # the device's clock: in real time sample k is due at t0 + k T, however late this thread runs
             now = t0 + counter * period_s if self.realtime else time.monotonic()
-            if self.watchdog_expired(now):  # first: the load simulator's trip would abort the EMA on a shared bus
+            if self.heartbeat_lost(now):  # first: the load simulator's trip would abort the EMA on a shared bus
                 self._watchdog_stop(sim, counter, d_codec, t0, period_s)
                 return
-            if load is not None and self.load_sim.watchdog_expired(now):
+            if load is not None and self.load_sim.heartbeat_lost(now):
                 self.load_sim.trip(Fault.WATCHDOG)
             if load is not None and self.load_sim.state != State.RUNNING:  # its torque off from this sample
                 sim.set_load(0, np.zeros(waveforms.MAX_PARAMS))
@@ -208,10 +209,11 @@ class VirtualEma(VirtualDevice):
             inj.runaway = (self._t_s, args["rate_nm_per_s"])
         elif kind == "serial_vanish":
             self.link.transport.port.close()
-        elif kind == "kill":  # the virtual devices live in the bench's process: this sample is never sent
+        elif kind == "kill":  # the bench never receives this sample; in its process this is the devices' end too
+            pid = self.bench_pid or os.getpid()
             if args["target"] == "group":
-                os.killpg(os.getpgrp(), signal.SIGKILL)
-            os.kill(os.getpid(), signal.SIGKILL)
+                os.killpg(os.getpgid(pid), signal.SIGKILL)
+            os.kill(pid, signal.SIGKILL)  # in a process of their own the devices run on, until their watchdog trips
         return None
 
     def _hold_back(self) -> None:

@@ -1,0 +1,140 @@
+"""The simulation backend's devices in a process of their own: ``bench sim-device``, started and stopped by the run.
+
+On a real bench the devices are other computers; here they are another process, joined to the bench
+by pseudo-terminals, so that the simulation and the bench's reader, monitors and recorder do not
+share one interpreter's lock (docs/PERFORMANCE.md, "bench run"). The bench opens the pseudo-terminals
+and hands their device ends to the child; the child says ``ready`` on its stdout once its kernels
+are loaded and its devices answer. Its stdin is the bench's lifeline: ``stop`` ends it at once, and
+end of file without it (the bench was killed) lets the devices' heartbeat watchdog make them safe
+before the child exits. The child runs in a session of its own, so Ctrl-C or a signal to the
+bench's process group reaches only the bench, which then stops the devices over the wire.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+from drivers.pty import PtyPort, open_pty
+
+from .errors import BenchError
+
+READY = "ready"
+STOP = "stop"
+READY_TIMEOUT_S = 120.0  # a cold numba cache compiles the kernels first (about 10 s on a quiet machine)
+EXIT_TIMEOUT_S = 5.0
+
+
+def rig_assignments(rig) -> list[str]:
+    """``--set NAME=VALUE`` for every simulated-hardware value that is not the default, exactly (repr)."""
+    default = type(rig)()
+    out = []
+    for f in dataclasses.fields(rig):
+        value = getattr(rig, f.name)
+        if value != getattr(default, f.name):
+            out += ["--set", f"{f.name}={value if isinstance(value, str) else repr(value)}"]
+    return out
+
+
+def start(config, rig=None) -> "DeviceProcess | None":
+    """The devices' process of a simulation run on ``config``, started as early as the run knows its simulated
+    hardware, so that it loads while the bench does (None when the devices run elsewhere)."""
+    if not (config.simulation and config["backend.devices"] == "process"):
+        return None
+    return DeviceProcess(device_lines(config), rig, realtime=config["backend.realtime"])
+
+
+def device_lines(config) -> list[str]:
+    """One pseudo-terminal per device, or one for both when they share a CAN bus (which the line then stands for)."""
+    return ["ema"] if config.transport("ema").same_medium(config.transport("load_sim")) else ["ema", "load_sim"]
+
+
+class DeviceProcess:
+    """``bench sim-device`` on fresh pseudo-terminals, one per name in ``lines`` ("ema", and "load_sim" unless the
+    load simulator shares the EMA's line): the child holds their device ends, ``host_ends`` are the paths for
+    the bench's side. :meth:`wait_ready` before talking to it, :meth:`close` after."""
+
+    def __init__(self, lines: list[str], rig=None, *, realtime: bool = False, fault_plan: str | None = None):
+        self.realtime, self.fault_plan = realtime, fault_plan
+        self.rig_args = rig_assignments(rig) if rig is not None else []
+        ptys: dict[str, PtyPort] = {}
+        try:
+            for name in lines:
+                ptys[name] = open_pty()
+            self.host_ends = {name: pty.slave_path for name, pty in ptys.items()}
+            self.proc = self._spawn(ptys)
+        finally:
+            for pty in ptys.values():  # the child holds the device ends now; the bench keeps none
+                pty.close()
+        self._closed = False
+        self._ready = False
+        self.cpu_s: float | None = None  # the child's CPU time (user + system), once it has ended
+
+    def _spawn(self, ptys: dict[str, PtyPort]) -> subprocess.Popen:
+        args = [sys.executable, "-m", "bench", "sim-device", "--managed", "--realtime" if self.realtime else "--fast"]
+        fds = []
+        for name, pty in ptys.items():
+            args += ["--pty-fd", f"{name}={pty.master_fd}:{pty.slave_fd}"]
+            fds += [pty.master_fd, pty.slave_fd]
+        args += self.rig_args
+        if self.fault_plan is not None:
+            args += ["--inject", self.fault_plan]
+        root = str(Path(__file__).resolve().parent.parent)  # the child runs this very code, installed or not
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+        return subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=fds, env=env,
+                                text=True, start_new_session=True)
+
+    def serves(self, lines: list[str], realtime: bool, rig=None) -> bool:
+        """Started for a run of this shape (the lines, the pacing, the simulated hardware) and no fault plan."""
+        rig_args = rig_assignments(rig) if rig is not None else []
+        return (list(self.host_ends) == lines and self.realtime == realtime and self.rig_args == rig_args
+                and self.fault_plan is None)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> None:
+        """Until the child says it is ready; a child that exits or stays silent is a BenchError, and is ended."""
+        line: list[str] = []
+        reader = threading.Thread(target=lambda: line.append(self.proc.stdout.readline()), daemon=True,
+                                  name="device process ready")
+        reader.start()
+        reader.join(timeout_s)
+        if line and line[0].strip() == READY:
+            self._ready = True
+            return
+        self.close()
+        if not line:
+            raise BenchError(f"the virtual devices' process did not start within {timeout_s:g} s")
+        raise BenchError(f"the virtual devices' process ended before it was ready (exit {self.proc.returncode},"
+                         " its reason above); backend.devices = \"thread\" runs them in this process")
+
+    def close(self) -> None:
+        """Stop the child and wait for it (killed if it does not end in time); twice is harmless."""
+        if self._closed:
+            return
+        self._closed = True
+        if not self._ready:  # still loading (the run refused, say, its profile): no device answered, none moved
+            self.proc.kill()
+        try:
+            self.proc.stdin.write(STOP + "\n")
+            self.proc.stdin.close()
+        except (OSError, ValueError):  # it is gone already
+            pass
+        try:
+            self.proc.wait(EXIT_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        try:
+            for line in self.proc.stdout:  # what it said last: its CPU time
+                if line.startswith("cpu_s "):
+                    self.cpu_s = float(line.split()[1])
+        except (OSError, ValueError):
+            pass
+        self.proc.stdout.close()
