@@ -13,7 +13,7 @@ import sys
 import click
 from click.utils import make_default_short_help
 
-from ..errors import USER_ERRORS, BenchError
+from ..errors import BenchError, user_errors
 
 EXIT_PASSED, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_ABORTED = 0, 1, 2, 3
 
@@ -109,7 +109,7 @@ class BenchGroup(click.Group):
     def invoke(self, ctx: click.Context):
         try:
             return super().invoke(ctx)
-        except USER_ERRORS as err:
+        except user_errors() as err:  # evaluated as an error is matched: the simulator's, once imported
             if ctx.obj is not None and ctx.obj.debug:
                 raise
             click.echo(f"error: {one_line(str(err))}", err=True)
