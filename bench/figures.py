@@ -1,7 +1,9 @@
 """The report's figures, each a matplotlib Figure drawn from a run's logged telemetry (and nothing else).
 
 Figures are made with ``matplotlib.figure.Figure`` directly, not through pyplot: nothing global
-holds them, and no display is needed.
+holds them, and no display is needed. A time series longer than :data:`MAX_LINE_POINTS` is drawn
+from its min/max envelope (:func:`envelope`): the same pixels, in memory bounded whatever the run's
+length (a Line2D keeps several copies of its data; a 600 s run has 600 000 samples a line).
 """
 
 from __future__ import annotations
@@ -11,6 +13,34 @@ from matplotlib.figure import Figure
 
 from .analysis import Backlash, FrequencyResponse
 from .rundata import RunData
+
+
+MAX_LINE_POINTS = 20_000  # 10 000 buckets: ten or more a pixel column of a 9-inch figure at 110 dpi
+
+
+def envelope(x: np.ndarray, y: np.ndarray, max_points: int = MAX_LINE_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """``(x, y)`` itself if it has at most ``max_points`` points; else, for each of ``max_points // 2``
+    consecutive buckets of samples, its lowest and its highest sample in their order in time. Every
+    extreme survives, so a line drawn through them covers the pixels the whole series would."""
+    n = y.size
+    if n <= max_points:
+        return x, y
+    per = -(-n // (max_points // 2))  # samples a bucket
+    rows = -(-n // per)
+    padded = np.empty(rows * per, dtype=y.dtype)
+    padded[:n] = y
+    padded[n:] = y[-1]  # the last sample repeated: no new extreme
+    buckets = padded.reshape(rows, per)
+    base = np.arange(rows) * per
+    lo, hi = base + buckets.argmin(axis=1), base + buckets.argmax(axis=1)
+    idx = np.empty(2 * rows, dtype=np.intp)
+    idx[0::2], idx[1::2] = np.minimum(lo, hi), np.maximum(lo, hi)
+    idx = np.minimum(idx, n - 1)
+    return x[idx], y[idx]
+
+
+def _series(ax, t: np.ndarray, y: np.ndarray, *args, **kwargs):
+    return ax.plot(*envelope(t, y), *args, **kwargs)
 
 
 def _fig(title: str, rows: int = 1):
@@ -36,9 +66,9 @@ def _finish(ax, ylabel: str) -> None:
 
 def tracking(runs: list[RunData]):
     fig, (ax,) = _fig("flap angle and its reference")
-    ax.plot(runs[0].ema["t_s"], runs[0].ema["theta_s_ref_rad"], "k--", lw=1, label="θs* (reference)")
+    _series(ax, runs[0].ema["t_s"], runs[0].ema["theta_s_ref_rad"], "k--", lw=1, label="θs* (reference)")
     for run in runs:
-        ax.plot(run.ema["t_s"], run.ema["theta_s_rad"], lw=1.2, label=f"θs {run.label}")
+        _series(ax, run.ema["t_s"], run.ema["theta_s_rad"], lw=1.2, label=f"θs {run.label}")
     _finish(ax, "rad")
     return fig
 
@@ -46,7 +76,7 @@ def tracking(runs: list[RunData]):
 def error(runs: list[RunData]):
     fig, (ax,) = _fig("tracking error θs* − θs")
     for run in runs:
-        ax.plot(run.ema["t_s"], run.ema["theta_s_ref_rad"] - run.ema["theta_s_rad"], lw=1, label=run.label)
+        _series(ax, run.ema["t_s"], run.ema["theta_s_ref_rad"] - run.ema["theta_s_rad"], lw=1, label=run.label)
     _finish(ax, "rad")
     return fig
 
@@ -55,9 +85,9 @@ def currents(runs: list[RunData]):
     fig, (ax_q, ax_d) = _fig("currents", rows=2)
     for run in runs:
         e = run.ema
-        ax_q.plot(e["t_s"], e["i_q_a"], lw=1, label=f"i_q {run.label}")
-        ax_q.plot(e["t_s"], e["i_q_ref_a"], lw=1, ls="--", label=f"i_q* {run.label}")
-        ax_d.plot(e["t_s"], e["i_d_a"], lw=1, label=f"i_d {run.label}")
+        _series(ax_q, e["t_s"], e["i_q_a"], lw=1, label=f"i_q {run.label}")
+        _series(ax_q, e["t_s"], e["i_q_ref_a"], lw=1, ls="--", label=f"i_q* {run.label}")
+        _series(ax_d, e["t_s"], e["i_d_a"], lw=1, label=f"i_d {run.label}")
     ax_q.set_ylabel("A")
     ax_d.set_ylabel("A")
     ax_d.set_xlabel("device time, s")

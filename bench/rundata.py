@@ -15,11 +15,13 @@ from profiles import model
 from profiles.model import Profile
 
 from . import mcaplog
+from .columns import TelemetryColumns
 from .errors import BenchError
 from .metrics import Metrics
 from .simrun import Verdict, judge, metrics_for_signals
 
-TOPICS = {"/ema/telemetry", "/load_sim/telemetry", "/events", "/metrics"}
+TOPICS = {"/events", "/metrics"}  # kept as messages (a few); the telemetry is gathered into columns
+TELEMETRY = ("/ema/telemetry", "/load_sim/telemetry")
 
 
 @dataclass
@@ -56,15 +58,19 @@ class RunData:
 
 
 def load_run(path: str | Path, keep_raw: bool = False) -> RunData:
+    """The run in ``path``. Its telemetry is streamed into columns (bench/columns.py): memory is the
+    columns' 8 bytes a field a sample, not a decoded message a sample. ``log`` keeps the events and
+    metrics (everything else too, and the raw messages, with ``keep_raw``), not the telemetry."""
     path = Path(path)
-    log = mcaplog.read(path, keep_raw=keep_raw, topics=None if keep_raw else TOPICS)
-    ema = log.telemetry("/ema/telemetry")
+    gather = {topic: TelemetryColumns() for topic in TELEMETRY}
+    log = mcaplog.read(path, keep_raw=keep_raw, topics=None if keep_raw else TOPICS, handlers=gather)
+    ema = gather["/ema/telemetry"].columns()
     if not ema or ema["t_s"].size < 2:
         raise BenchError(f"'{path}' holds no EMA telemetry; was the run refused before it started?")
     run = log.metadata.get("run", {})
     profile = profile_of(log, run.get("profile", ""), path)
     params = {k: float(v) for k, v in log.metadata.get("parameters", {}).items()}
-    return RunData(path, log, ema, log.telemetry("/load_sim/telemetry"), profile, run.get("controller", "?"), params)
+    return RunData(path, log, ema, gather["/load_sim/telemetry"].columns(), profile, run.get("controller", "?"), params)
 
 
 def profile_of(log: mcaplog.RunLog, name: str, path: Path) -> Profile:

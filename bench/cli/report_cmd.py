@@ -125,9 +125,12 @@ def export(path: str, fmt: str, output: str | None) -> None:
         _export_mf4(path, out)
         return
     if fmt == "csv":
-        log = mcaplog.read(path, topics={"/ema/telemetry", "/load_sim/telemetry"})
+        from ..columns import TelemetryColumns
+
+        gather = {topic: TelemetryColumns() for topic in ("/ema/telemetry", "/load_sim/telemetry")}
+        mcaplog.read(path, topics=set(), handlers=gather)  # streamed into columns: memory is the columns
         try:
-            n = _export_csv(log, out)
+            n = _export_csv(path, gather["/ema/telemetry"].columns(), gather["/load_sim/telemetry"].columns(), out)
         except OSError as err:
             raise _cannot_write(err, out, "-o") from err
         click.echo(f"{out}: {n} samples")
@@ -158,25 +161,33 @@ def _export_frames(log, out: Path, fmt: str) -> tuple[int, dict[str, int]]:
     return n, buses
 
 
-def _export_csv(log, out: Path) -> int:
-    ema = log.telemetry("/ema/telemetry")
-    load = log.telemetry("/load_sim/telemetry")
+CSV_ROWS = 8192  # rows formatted at a time: the columns are the only thing held whole
+
+
+def _export_csv(path: str, ema: dict, load: dict, out: Path) -> int:
+    """One row per EMA sample, with the load simulator's sample of the same counter (the last one
+    logged, if several) or empty cells."""
+    import numpy as np
+
     if not ema:
-        raise BenchError(f"'{log.path}' holds no EMA telemetry to export")
-    load_by_counter = {}
-    if load:
-        names = [n for n in load if n not in ("sample_counter", "t_s")]
-        for i, c in enumerate(load["sample_counter"]):
-            load_by_counter[int(c)] = [load[n][i] for n in names]
-    else:
-        names = []
+        raise BenchError(f"'{path}' holds no EMA telemetry to export")
+    names = [n for n in load if n not in ("sample_counter", "t_s")]
+    counters = ema["sample_counter"]
+    if load:  # both are in counter order: the load's sample of each EMA counter by a binary search
+        at = np.searchsorted(load["sample_counter"], counters, side="right") - 1
+        matched = (at >= 0) & (load["sample_counter"][np.maximum(at, 0)] == counters)
     with open(out, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(list(ema) + [f"load_{n}" for n in names])
-        for i in range(ema["t_s"].size):
-            extra = load_by_counter.get(int(ema["sample_counter"][i]), [""] * len(names))
-            w.writerow([ema[n][i] for n in ema] + extra)
-    return int(ema["t_s"].size)
+        for a in range(0, counters.size, CSV_ROWS):
+            b = min(a + CSV_ROWS, counters.size)
+            cells = [ema[n][a:b].tolist() for n in ema]
+            if names:
+                hit, rows = matched[a:b].tolist(), np.maximum(at[a:b], 0)
+                for n in names:
+                    cells.append([v if m else "" for v, m in zip(load[n][rows].tolist(), hit)])
+            w.writerows(zip(*cells))
+    return int(counters.size)
 
 
 def _export_mf4(path: str, out: Path) -> None:
