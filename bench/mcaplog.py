@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import gc
 import mmap
-import operator
 import os
 import struct
 import zlib
@@ -26,6 +25,7 @@ import zstandard
 from mcap.records import Attachment, Channel, Message, Schema
 from mcap_protobuf.decoder import DecoderFactory
 
+from .columns import TelemetryColumns
 from .errors import BenchError
 
 
@@ -52,22 +52,11 @@ class RunLog:
         return Counter({topic: len(msgs) for topic, msgs in self.messages.items()}) + self.skipped + self.streamed
 
     def telemetry(self, topic: str = "/ema/telemetry") -> dict[str, np.ndarray]:
-        """Channel-major arrays of a telemetry topic, in sample order."""
-        msgs = self.messages.get(topic, [])
-        if not msgs:
-            return {}
-        names = [f.name for f in msgs[0][1].DESCRIPTOR.fields]
-        ints = [n for n in names if n in ("sample_counter", "host_time_ns")]  # exact: host ns exceed 2**53
-        floats = [n for n in names if n not in ints]
-        get_f, get_i = operator.attrgetter(*floats), operator.attrgetter(*ints)
-        frows = np.array([get_f(m) for _, m in msgs], dtype=float)  # one C call per message for all fields
-        irows = np.array([get_i(m) for _, m in msgs], dtype=np.int64).reshape(len(msgs), len(ints))
-        order = np.argsort(irows[:, ints.index("sample_counter")], kind="stable")
-        if not np.all(order == np.arange(order.size)):
-            frows, irows = frows[order], irows[order]
-        data = {n: frows[:, i] for i, n in enumerate(floats)}
-        data.update({n: irows[:, i] for i, n in enumerate(ints)})
-        return {n: data[n] for n in names}
+        """Channel-major arrays of a telemetry topic, in sample order (bench/columns.py)."""
+        columns = TelemetryColumns()
+        for log_time, message in self.messages.get(topic, []):
+            columns(log_time, message)
+        return columns.columns()
 
     def frames(self):
         """Every raw frame: (bus, is_rx, arbitration_id, data, host_time_ns), in the order logged."""
@@ -95,6 +84,9 @@ MAGIC = b"\x89MCAP0\r\n"
 KNOWN_OPCODES = set(range(0x01, 0x10))
 RECORD_NAMES = {0x01: "header", 0x02: "footer", 0x03: "schema", 0x04: "channel", 0x05: "message", 0x06: "chunk",
                 0x09: "attachment", 0x0C: "metadata", 0x0F: "data end"}  # 0x80-0xFF are user records, skipped; anything else is damage
+
+
+_RELEASE_BYTES = 1 << 20  # the file's pages held at most, past the record being read
 
 
 class _Stop(Exception):
@@ -142,12 +134,26 @@ def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = Non
 
 
 def _walk(buf, state: "_ChunkState", log: RunLog) -> None:
+    view = memoryview(buf)
+    try:
+        _walk_records(buf, view, state, log)
+    finally:
+        view.release()  # the map cannot be closed while a view of it is held
+
+
+def _walk_records(buf, view: memoryview, state: "_ChunkState", log: RunLog) -> None:
     end = len(buf)
     finished = end >= 2 * len(MAGIC) and buf[end - len(MAGIC):] == MAGIC  # the writer wrote its closing magic
     off = len(MAGIC)
     header = _HEADER.unpack_from
+    crc = zlib.crc32(view[:off])  # of the data section so far, for DataEnd: one pass as the walk goes
+    released = 0
     while off < end:
         start = off
+        if start - released >= _RELEASE_BYTES:  # pages read are let go: memory is not the file's length
+            upto = start - start % mmap.PAGESIZE
+            buf.madvise(mmap.MADV_DONTNEED, released, upto - released)
+            released = upto
         if off + 9 > end:
             _cut(log, finished, f"the file ends inside a record header at byte {off}")
         op, length = header(buf, off)
@@ -157,6 +163,7 @@ def _walk(buf, state: "_ChunkState", log: RunLog) -> None:
         body, off = off + 9, off + 9 + length
         if off > end:
             _cut(log, finished, f"record 0x{op:02X} at byte {start} is cut short ({end - body} of {length} bytes)")
+        state.data_crc, crc = crc, zlib.crc32(view[start:off], crc)
         try:
             if _record(buf, op, body, off, start, state, log):
                 return
@@ -215,7 +222,7 @@ def _record(buf, op: int, body: int, end: int, start: int, state: "_ChunkState",
                                            media_type=media_type, data=bytes(buf[pos + 8:pos + 8 + n]))
     elif op == 0x0F:  # DataEnd: the CRC of everything before it; the summary that follows repeats what was read
         (crc,) = struct.unpack_from("<I", buf, body)
-        if crc and zlib.crc32(memoryview(buf)[:start]) != crc:
+        if crc and state.data_crc != crc:
             log.corruption.append(f"data section (bytes 0 to {start}): CRC mismatch")
     elif op == 0x02:  # Footer: summary start, summary offset start, CRC of the summary and the footer's fields
         summary_start, _, crc = struct.unpack_from("<QQI", buf, body)
@@ -250,6 +257,7 @@ class _ChunkState:
         self.wanted: dict[int, tuple] = {}  # channel id -> (topic, decode, deliver) for channels to decode
         self.skipped: dict[int, int] = {}  # channel id -> messages not decoded
         self.zstd = zstandard.ZstdDecompressor()
+        self.data_crc = 0  # CRC of the file before the current record
 
     def decompress(self, compression: str, data, uncompressed_size: int) -> bytes:
         if compression == "zstd":

@@ -98,6 +98,11 @@ def _bytes_per_sample(logs, tmp_path, *command) -> float:
     return (peaks[1] - peaks[0]) / (samples[1] - samples[0])
 
 
+def test_inspect_streams_in_memory_that_does_not_grow_with_the_log(logs, tmp_path):
+    # the file's pages are let go as they are read (the memory map alone was 117 bytes a sample)
+    assert _bytes_per_sample(logs, tmp_path, "inspect", "{log}", "--json") < 30
+
+
 def test_report_holds_the_telemetry_as_columns(logs, tmp_path):
     assert _bytes_per_sample(logs, tmp_path, "report", "{log}", "--out", "{out}", "--json") < 600
 
