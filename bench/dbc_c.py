@@ -23,6 +23,8 @@ from profiles import waveforms
 from profiles.model import CONTROLLERS
 from sim_backend.params import SimParams
 
+from .errors import BenchError
+
 DATABASE_NAME = "ema_bench"
 HEADER, SOURCE, PROTOCOL_HEADER = f"{DATABASE_NAME}.h", f"{DATABASE_NAME}.c", f"{DATABASE_NAME}_protocol.h"
 PREFIX = DATABASE_NAME.upper()
@@ -52,12 +54,20 @@ def sources(dbc_text: str | None = None) -> dict[str, str]:
 
 
 def write(out_dir: str | Path) -> list[Path]:
+    """Each file whole or not at all (bench/outfiles.py): a full disk leaves no truncated header behind."""
+    from .outfiles import write_text
+
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise BenchError(f"'{out}' is not a folder; give OUT_DIR a folder (it is made if missing)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise BenchError(f"cannot make the folder '{out}': {err.strerror or err}; give OUT_DIR a writable place") from err
     paths = []
     for name, text in sources().items():
         path = out / name
-        path.write_text(text)
+        write_text(path, text, "OUT_DIR")
         paths.append(path)
     return paths
 
@@ -66,8 +76,10 @@ def stale(out_dir: str | Path, expected: dict[str, str] | None = None) -> list[s
     """The generated files in ``out_dir`` that are missing or differ from what the DBC gives today."""
     expected = sources() if expected is None else expected
     out = Path(out_dir)
-    return [name for name, text in expected.items()
-            if not (out / name).is_file() or (out / name).read_text() != text]
+    if out.exists() and not out.is_dir():
+        raise BenchError(f"'{out}' is not a folder; give OUT_DIR the folder the files were written to")
+    return [name for name, text in expected.items()  # as bytes: a damaged file is out of date, not an error
+            if not (out / name).is_file() or (out / name).read_bytes() != text.encode()]
 
 
 def _define(name: str, value: int, hex_digits: int = 0) -> str:

@@ -6,20 +6,16 @@ wins. Names and values are checked where they are applied (SimParams.with_overri
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
+
+from profiles.model import read_toml
 
 from .errors import BenchError
 
 
 def read(path: str | Path) -> dict[str, object]:
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_bytes().decode("utf-8"))
-    except OSError as err:
-        raise BenchError(f"cannot read parameter file '{path}': {err.strerror or err}") from err
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        raise BenchError(f"parameter file '{path}' is not valid TOML: {err}") from err
+    data = read_toml(path, BenchError)  # the profiles' bounded reader: size, UTF-8, nesting, each one line
     table = data.get("set")
     if not isinstance(table, dict):
         raise BenchError(f"parameter file '{path}' has no [set] table; expected [set] with NAME = VALUE lines")

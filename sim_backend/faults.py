@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from drivers.catalogue import Fault as FaultCode
+from profiles.model import read_text
 
 from .errors import SimError
 
@@ -73,14 +74,13 @@ class FaultPlan:
 def load(path: str | Path) -> FaultPlan:
     """Read and check a plan; a SimError names the first problem in one line."""
     path = Path(path)
+    text = read_text(path, SimError)  # the profiles' bounded reader: a small UTF-8 file, or one line saying why not
     try:
-        raw = path.read_bytes()
-        text = raw.decode("utf-8")
         data = tomllib.loads(text)
-    except OSError as err:
-        raise SimError(f"cannot read fault plan '{path}': {err.strerror or err}") from err
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError) as err:
+    except tomllib.TOMLDecodeError as err:
         raise SimError(f"fault plan '{path}' is not valid TOML: {str(err).splitlines()[0]}") from err
+    except RecursionError as err:  # tomllib recurses once per nesting level
+        raise SimError(f"fault plan '{path}': tables or arrays nested too deeply to be a fault plan") from err
     return parse(data, str(path), text)
 
 

@@ -119,3 +119,82 @@ def test_a_step_of_amplitude_zero_is_a_hold(tmp_path):
 
 def test_a_simulation_that_would_log_under_two_samples_is_refused():
     one_line_exit_2(bench("sim", "step", "--duration", "0.01", "--sample-rate-hz", "100"), "at least 2")
+
+
+# --- the commands added last session: their files, options and output places (found by an adversary's pass)
+
+NESTED = b"x = " + b"[" * 5000 + b"]" * 5000 + b"\n"
+HUGE = b"# " + b"x" * (2 << 20) + b"\n"
+
+
+@pytest.mark.parametrize("content, words", [
+    (NESTED, ["nested too deeply"]),  # was a RecursionError traceback
+    (b"x = " + b"{a = " * 3000 + b"1" + b"}" * 3000 + b"\n", ["nested too deeply"]),
+    (HUGE, ["larger than 1024 KiB"]),
+    (b"\xff\xfe[set]\n", ["not UTF-8 text (byte 0xFF at offset 0)"]),
+])
+@pytest.mark.parametrize("option", ["--params", "--inject"])
+def test_bad_parameter_files_and_fault_plans_are_one_line_before_anything_is_opened(tmp_path, content, words, option):
+    path = tmp_path / "f.toml"
+    path.write_bytes(content)
+    out = tmp_path / "runs"
+    one_line_exit_2(bench("run", "step", option, str(path), "--duration", "0.2", "--output-dir", str(out)), *words)
+    assert not out.exists()
+    if option == "--params":
+        one_line_exit_2(bench("sim", "step", option, str(path)), *words)
+
+
+def test_a_plan_with_a_bad_rig_value_is_refused_before_its_first_step(tmp_path):
+    out = tmp_path / "plans"
+    one_line_exit_2(bench("plan", "quick", "--unit", "u1", "--rig", "gear_ratio=nan", "--output-dir", str(out)),
+                    "'gear_ratio' must be finite")  # was exit 1, each step refused in turn
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--tolerance", "nan"], ["--tolerance in [0, 100]", "nan"]),  # flagged nothing, silently
+    (["--tolerance", "-1"], ["--tolerance in [0, 100]"]),
+    (["--tolerance", "inf"], ["--tolerance in [0, 100]"]),
+    (["--plot", ""], ["--plot", "empty"]),  # was ignored
+    (["--since", ""], ["--since", "empty"]),
+])
+def test_history_options_that_would_judge_nothing_are_refused(tmp_path, args, words):
+    one_line_exit_2(bench("history", "--dir", str(tmp_path), *args), *words)
+
+
+def test_tune_refuses_an_unwritable_best_file_before_it_searches_and_a_bad_storage_url(tmp_path):
+    table = tmp_path / "trials.parquet"
+    one_line_exit_2(bench("tune", "studies/tune_pid.toml", "--out", str(table), "--workers", "0",
+                          "--best", str(tmp_path / "no-such-folder" / "best.toml")), "cannot write", "--best")
+    one_line_exit_2(bench("tune", "studies/tune_pid.toml", "--out", str(table), "--workers", "0",
+                          "--storage", "nope://"), "cannot open the Optuna storage 'nope://'")  # was a traceback
+    assert not list(tmp_path.iterdir()), "nothing was searched, so no table was written"
+
+
+def test_dbc_c_source_into_a_file_or_over_damaged_files_is_one_line(tmp_path):
+    one_line_exit_2(bench("dbc", "c-source", "/dev/full"), "'/dev/full' is not a folder")
+    one_line_exit_2(bench("dbc", "c-source", "/dev/full", "--check"), "is not a folder")
+    assert bench("dbc", "c-source", str(tmp_path)).exit_code == 0
+    (tmp_path / "ema_bench.h").write_bytes(b"\xff\xfe")  # was a UnicodeDecodeError
+    res = bench("dbc", "c-source", str(tmp_path), "--check")
+    assert res.exit_code == 1 and "out of date" in res.output and "ema_bench.h" in res.output, res.output
+
+
+def test_outputs_written_after_long_work_are_whole_or_absent(tmp_path, monkeypatch):
+    import os
+
+    from bench import outfiles
+    from bench.errors import BenchError
+
+    target = tmp_path / "best.toml"
+
+    def full(src, dst):  # the last step of the write fails, as the disk filling under it would
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", full)
+    with pytest.raises(BenchError, match="cannot write '.*best.toml': No space left on device; give a writable place with --best"):
+        outfiles.write_text(target, "x = 1\n" * 1000, "--best")
+    monkeypatch.undo()
+    assert list(tmp_path.iterdir()) == [], "no truncated file, no scratch file"
+    outfiles.write_text(target, "x = 1\n", "--best")
+    assert target.read_text() == "x = 1\n"

@@ -23,6 +23,15 @@ def _store(output_dir: str | None):
     return Store(path)
 
 
+def _check_options(since: str | None, plot_metric: str | None, tolerance: float | None) -> None:
+    """Options that would otherwise be ignored (an empty one) or judge nothing (a NaN tolerance)."""
+    for option, value in (("--since", since), ("--plot", plot_metric)):
+        if value is not None and not value.strip():
+            raise BenchError(f"expected a value for {option}, but got an empty one")
+    if tolerance is not None and not 0.0 <= tolerance <= 100.0:  # a plan's drift tolerances have the same range
+        raise BenchError(f"expected --tolerance in [0, 100] (a relative change: 0.1 is 10 %), but got {tolerance:g}")
+
+
 @click.group(invoke_without_command=True)
 @click.option("--dir", "output_dir", type=click.Path(file_okay=False), default=None, help=OUTPUT_DIR_HELP)
 @click.option("--unit", default=None, help="Only this unit's runs (its serial number).")
@@ -42,6 +51,7 @@ def history(ctx, output_dir, unit, profile, since, plot_metric, tolerance, as_js
     from ..history import drifts, parse_since
     from ..planfile import DEFAULT_DRIFT
 
+    _check_options(since, plot_metric, tolerance)
     with _store(output_dir) as store:
         runs = store.runs(unit=unit, profile=profile, since=parse_since(since) if since else None)
     tolerances = dict(DEFAULT_DRIFT)

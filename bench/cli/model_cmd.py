@@ -39,7 +39,13 @@ def validate(path: str, params_file: str | None, assignments: tuple[str, ...], o
 
     plant = _plant_overrides(params_file, assignments)
     v = run_validation(load_run(path), plant)
-    pngs, page = write_validation(v, Path(out_dir) if out_dir else Path(path).parent)
+    folder = Path(out_dir) if out_dir else Path(path).parent
+    try:
+        pngs, page = write_validation(v, folder)
+    except OSError as err:
+        from .report_cmd import _cannot_write
+
+        raise _cannot_write(err, folder, "--out") from err
     if as_json:
         click.echo(json.dumps({**v.as_json(), "html": str(page), "figures": [str(p) for p in pngs]}))
         return

@@ -45,6 +45,10 @@ def plan(plan_name, serial, part_number, batch, config_path, backend, realtime, 
                                                  "run.operator": operator})
     if rig_assignments and not config.simulation:
         raise BenchError("--rig is for the simulation backend only: on the bench the hardware is what it is")
+    if rig_assignments:  # checked here, before the first step, as bench run would check it at each
+        from sim_backend.params import SimParams, parse_assignments
+
+        SimParams().with_overrides(parse_assignments(rig_assignments))
     p = p.with_unit(serial=serial, part_number=part_number, batch=batch)
     from profiles.model import check_name
 

@@ -185,7 +185,12 @@ def report(table_path: str, out_dir: str | None, worst: int, as_json: bool) -> N
     folder = Path(out_dir) if out_dir else Path(table_path).parent
     stem = Path(table_path).stem
     rep = build(table.read(table_path), worst, folder / f"{stem}_points")
-    pngs, page = write(rep, folder, stem)
+    try:
+        pngs, page = write(rep, folder, stem)
+    except OSError as err:
+        from .report_cmd import _cannot_write
+
+        raise _cannot_write(err, folder, "--out") from err
     if as_json:
         click.echo(json.dumps({"table": table_path, "html": str(page), "figures": [str(p) for p in pngs],
                                **rep.as_json()}))

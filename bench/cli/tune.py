@@ -40,8 +40,12 @@ def tune(study_file: str, out: str | None, best_file: str | None, force: bool, r
     spec = parse(study)
     if storage:
         spec = dataclasses.replace(spec, storage=storage)
+    from ..outfiles import check_writable, write_text
+
     executor = executors.executor_for(scheduler, workers)
     path = default_out(study_file, out, "_trials")
+    best_path = Path(best_file) if best_file else Path(study_file).with_name(Path(study_file).stem + "_best.toml")
+    check_writable(best_path, "--best")  # before the search, not after it
     progress = Progress()
     try:
         with Stopped():
@@ -54,11 +58,10 @@ def tune(study_file: str, out: str | None, best_file: str | None, force: bool, r
     finally:
         progress.close()
     best = result.best
-    best_path = Path(best_file) if best_file else Path(study_file).with_name(Path(study_file).stem + "_best.toml")
     text = None
     if best is not None:
         text = best_toml(study, spec, best, len(result.trials))
-        best_path.write_text(text)
+        write_text(best_path, text, "--best")
     if as_json:
         click.echo(json.dumps(summary(study, result, best, best_path if best else None, path)))
     else:

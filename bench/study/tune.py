@@ -135,6 +135,19 @@ def _sampler(spec: TuneSpec, seed: int):
     return optuna.samplers.TPESampler(seed=seed, constant_liar=True)  # reads the trials' constraints
 
 
+def _open_search(optuna, study: Study, spec: TuneSpec):
+    """The Optuna study, new or (in a storage) loaded; a storage URL that cannot be opened is a StudyError."""
+    from sqlalchemy.exc import SQLAlchemyError  # optuna's own storage layer
+
+    try:
+        return optuna.create_study(direction="minimize", sampler=_sampler(spec, study.seed), storage=spec.storage,
+                                   study_name=study.name, load_if_exists=spec.storage is not None)
+    except (SQLAlchemyError, ValueError, OSError) as err:
+        reason = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise StudyError(f"cannot open the Optuna storage '{spec.storage}': {reason}; give a URL such as "
+                         f"sqlite:///tune.db in a writable folder") from err
+
+
 def run_tune(study: Study, spec: TuneSpec, out: Path, executor, force: bool = False, resume: bool = False,
              on_progress: Callable[[Tally], None] = lambda t: None) -> TuneResult:
     """Run ``spec.trials`` more trials; with ``resume`` (and a storage) the search and the table go on."""
@@ -147,13 +160,12 @@ def run_tune(study: Study, spec: TuneSpec, out: Path, executor, force: bool = Fa
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     extra = [("trial", pa.int64()), ("baseline", pa.string()), ("objective", pa.float64()), ("feasible", pa.bool_())]
     baseline_values = {k: v for b in spec.baselines for k, v in b.values.items()}
+    ostudy = _open_search(optuna, study, spec)  # before the table: a storage that cannot be had leaves nothing
     writer = TableWriter(out, schema_for(study, "tune", extra, baseline_values), resume=resume, force=force)
     ctrl = spec.controller
     profiles = list(study.profiles)
     first_profile = study.profiles[profiles[0]]
     nominal = {s.name: study.nominal(s.name, first_profile) for s in study.parameters}
-    ostudy = optuna.create_study(direction="minimize", sampler=_sampler(spec, study.seed), storage=spec.storage,
-                                 study_name=study.name, load_if_exists=spec.storage is not None)
     result = TuneResult({})
     tally = Tally(spec.trials * len(profiles) + len(spec.baselines) * len(profiles))
     job = job_for(study)
