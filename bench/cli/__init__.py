@@ -9,6 +9,7 @@ import click
 from ..errors import USER_ERRORS
 
 EXIT_PASSED, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_ABORTED = 0, 1, 2, 3
+EXIT_INTERRUPTED = 130  # Ctrl-C outside a run (128 + SIGINT, as a shell reports it); nothing was moved
 
 
 def one_line(text: str) -> str:
@@ -32,6 +33,9 @@ class BenchGroup(click.Group):
                 raise
             click.echo(f"error: {one_line(str(err))}", err=True)
             ctx.exit(EXIT_BAD_INPUT)
+        except KeyboardInterrupt:  # not a run (bench run's signals end it as an abort): a command or its import
+            click.echo("error: interrupted (Ctrl-C)", err=True)
+            ctx.exit(EXIT_INTERRUPTED)
         except click.UsageError as err:  # click's own four-line usage message, as one line
             where = err.ctx.command_path if err.ctx is not None else ctx.command_path
             message = " ".join(err.format_message().split())
