@@ -3,14 +3,20 @@
 hypothesis draws each input: a profile or bench.toml built from a valid one with values, keys and
 bytes changed (edge and absurd numbers, NUL and path characters, non-UTF-8 bytes, deep nesting,
 truncation), and a command line for ``bench sim``, ``profiles check``, ``config show``, the log
-commands on a file that is not a log, and (rarely, since each one runs) ``bench run``. Values are
+commands on a file that is not a log, and (rarely, since each one runs) ``bench run``. The commands
+added since are drawn too: parameter files (``--params``), fault plans (``--inject``), ``--unit`` and
+``--rig``, plan files (``bench plan``), study files (``bench sweep``, ``bench tune``), ``bench history``'s
+options, ``validate``, ``identify`` and ``export --format mf4`` of a real log with drawn options, and
+``dbc c-source``, each with output places that cannot be written (a missing folder, a file where a
+folder should be, /dev/full). Values are
 mostly drawn inside their declared ranges, ends included (where a computation breaks), and
 otherwise anywhere (where validation does). Each input
 goes through the CLI in this process, and the oracle holds it to the project's standard:
 
 - no traceback (an exception other than SystemExit escaping the command) and no hang;
-- exit 0 or 1 (judged), 2 (bad input: exactly one line on stderr, starting ``error:``), or 3 for
-  ``bench run`` only (it moved and was aborted);
+- exit 0 or 1 (judged), 2 (bad input: exactly one line on stderr, starting ``error:``; a long command,
+  sweep, tune or plan, may have printed its progress before it), or 3 for ``bench run``, ``plan``,
+  ``sweep`` and ``tune`` only (aborted or interrupted);
 - ``bench run`` never writes outside ``--output-dir``.
 
     python benchmarks/fuzz_inputs.py [--inputs 10000] [--seed 1]
@@ -28,6 +34,7 @@ import json
 import math
 import os
 import signal
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -200,6 +207,142 @@ def bench_toml_docs(draw) -> dict:
     return doc
 
 
+# --- the files of the commands added since: parameter files, fault plans, plans, studies
+
+def _param_values():
+    from sim_backend.params import SimParams
+
+    out = []
+    for f in dataclasses.fields(SimParams):
+        if "choices" in f.metadata:
+            out.append(st.tuples(st.just(f.name), st.sampled_from(f.metadata["choices"] + ("nope",))))
+        else:
+            b = f.metadata["bounds"]
+            out.append(st.tuples(st.just(f.name), _in_range(b.lo, b.hi).map(lambda v, i=b.integer: int(v) if i and
+                                                                             math.isfinite(v) else v)))
+    return st.one_of(*out, st.tuples(TEXT, VALUES))
+
+
+@st.composite
+def param_file_docs(draw) -> dict:
+    """A parameter file as bench identify writes it ([set] NAME = VALUE), sometimes not one."""
+    table = dict(draw(st.lists(_param_values(), max_size=4)))
+    doc = {"set": table}
+    if draw(st.integers(0, 7)) == 0:
+        doc = {draw(st.sampled_from(["sets", "parameters", ""])): table}
+    if draw(st.integers(0, 7)) == 0:
+        doc["set"] = draw(VALUES)
+    return doc
+
+
+def _fault_tables():
+    from sim_backend import faults
+
+    kinds = [k for k in faults.KINDS if k != "kill"]
+
+    def fields(kind):
+        out = {}
+        for name, (kind_of, default, lo, hi) in faults.KINDS[kind].items():
+            if kind_of is str:
+                choices = {"code": faults.CODES}.get(name, faults.DEVICES)
+                out[name] = st.one_of(st.sampled_from(choices), TEXT)
+            else:
+                out[name] = _in_range(lo, hi).map(lambda v, k=kind_of: int(v) if k is int and math.isfinite(v) else v)
+        return out
+
+    return st.one_of(*[st.fixed_dictionaries({"kind": st.just(k), "at_s": st.one_of(st.floats(0.0, 0.15), NUMBERS)},
+                                             optional=fields(k)) for k in kinds])
+
+
+@st.composite
+def fault_plan_docs(draw) -> dict:
+    entries = draw(st.lists(_fault_tables(), min_size=0, max_size=3))
+    doc: dict = {"fault": entries}
+    if draw(st.integers(0, 9)) == 0:
+        doc[draw(TEXT)] = draw(VALUES)
+    return doc
+
+
+def fault_plan_toml(doc: dict) -> str:
+    """[[fault]] tables, one after the other (to_toml writes one table per key)."""
+    lines = [f"{_key(k)} = {toml_scalar(v)}" for k, v in doc.items() if k != "fault"]
+    for entry in doc.get("fault", []):
+        lines.append("[[fault]]")
+        lines += [f"{_key(k)} = {toml_scalar(v)}" for k, v in entry.items()]
+    return "\n".join(lines) + "\n"
+
+
+@st.composite
+def plan_docs(draw) -> dict:
+    """A plan of one or two short steps on built-in profiles (each step is a real bench run)."""
+    steps = []
+    for i in range(draw(st.integers(0, 2))):
+        step = {"name": draw(st.one_of(st.sampled_from([f"s{i}", "step", "x/../y", ""]), TEXT)),
+                "profile": draw(st.sampled_from(["step", "multistep", "nope", "../step"])),
+                "duration_s": draw(st.one_of(st.floats(0.1, 0.3), NUMBERS))}
+        if draw(st.booleans()):
+            step["on_fail"] = draw(st.sampled_from(["continue", "stop", "nope"]))
+        steps.append(step)
+    doc = {"name": draw(st.one_of(st.just("fuzz"), TEXT)), "step": steps}
+    if draw(st.booleans()):
+        doc["unit"] = {"part_number": draw(st.one_of(st.just("EMA-30"), TEXT))}
+    if draw(st.booleans()):
+        doc["drift"] = {draw(st.sampled_from(["bandwidth_hz", "limit_cycle_rad", "nope"])): draw(NUMBERS)}
+    return doc
+
+
+def plan_toml(doc: dict) -> str:
+    lines = [f"{_key(k)} = {toml_scalar(v)}" for k, v in doc.items() if not isinstance(v, (dict, list))]
+    for k, v in doc.items():
+        if isinstance(v, dict):
+            lines.append(f"[{_key(k)}]")
+            lines += [f"{_key(kk)} = {toml_scalar(vv)}" for kk, vv in v.items()]
+    for step in doc.get("step", []):
+        lines.append("[[step]]")
+        lines += [f"{_key(k)} = {toml_scalar(v)}" for k, v in step.items()]
+    return "\n".join(lines) + "\n"
+
+
+@st.composite
+def study_docs(draw, tune: bool) -> dict:
+    """A small study (a few points or trials of a short profile), values and keys sometimes broken."""
+    name = draw(st.sampled_from(["pid_pos_kp_per_s", "alpha_rad", "k_t_nm_per_rad", "nope"]))
+    spread = draw(st.one_of(
+        st.fixed_dictionaries({"distribution": st.just("relative"), "pct": st.one_of(st.floats(1, 30), NUMBERS)}),
+        st.fixed_dictionaries({"min": NUMBERS, "max": NUMBERS}),
+        st.fixed_dictionaries({"values": st.lists(NUMBERS, max_size=3)})))
+    doc = {"name": draw(st.one_of(st.just("fuzz"), TEXT)), "seed": draw(st.one_of(st.integers(0, 99), NUMBERS)),
+           "profiles": draw(st.one_of(st.just(["step"]), st.lists(st.sampled_from(["step", "nope", "../x"]), max_size=2))),
+           "controllers": draw(st.sampled_from([["pid"], ["cnftsmc"], ["pid", "cnftsmc"], ["lqr"], []])),
+           "duration_s": draw(st.one_of(st.floats(0.05, 0.2), NUMBERS)),
+           "parameters": {name: spread}}
+    if tune:
+        doc["tune"] = {"trials": draw(st.one_of(st.integers(1, 2), NUMBERS)),
+                       "objective": [{"metric": draw(st.sampled_from(["rms_error_rad", "overshoot_pct", "nope"]))}]}
+    else:
+        doc["sampling"] = {"method": draw(st.sampled_from(["grid", "random", "lhs", "montecarlo", "nope"])),
+                           "points": draw(st.one_of(st.integers(1, 3), NUMBERS))}
+    for key in draw(st.lists(st.sampled_from(list(doc)), max_size=1)):
+        doc[key] = draw(VALUES)
+    return doc
+
+
+def _cheap_study(doc: dict) -> dict:
+    """At most a few points of a short run: the campaign probes the input's checks, not the pool."""
+    doc = dict(doc)
+    if isinstance(doc.get("duration_s"), (int, float)) and not isinstance(doc["duration_s"], bool):
+        doc["duration_s"] = _cheap(doc["duration_s"], 0.3)
+    for table, key, most in (("sampling", "points", 4), ("tune", "trials", 2)):
+        t = doc.get(table)
+        if isinstance(t, dict) and isinstance(t.get(key), int) and not isinstance(t.get(key), bool) and most < t[key] <= 10**7:
+            doc[table] = {**t, key: most}
+    return doc
+
+
+# places an output cannot go: no folder, a file where a folder should be, a full device
+UNWRITABLE = ["{dir}/no-such-folder/sub", "/dev/full", "/dev/full/sub", "{dir}/work-file"]
+
+
 # --- command lines
 
 def _set_items():
@@ -264,10 +407,21 @@ BUILTINS = ["step", "sinusoid", "multistep", "triangle", "chirp"]
 @st.composite
 def cases(draw, run_share: int = 100) -> Case:
     """``run_share``: one input in this many is a ``bench run`` (each one really runs)."""
-    # hypothesis leans towards small integers: the run is the largest, so that it stays rare
-    what = "run" if draw(st.integers(0, run_share - 1)) == run_share - 1 else \
-        draw(st.sampled_from(["sim"] * 4 + ["check"] * 3 + ["config", "logs"]))
+    # hypothesis leans towards small integers: the run is the largest, so that it stays rare (and the
+    # fault plans, each of which may run, and the plans, each step of which runs, rarer than the rest)
+    roll = draw(st.integers(0, 4 * run_share - 1))
+    if roll >= 4 * run_share - 4:
+        what = "run"
+    elif roll >= 4 * run_share - 14:
+        what = "inject"
+    elif roll == 4 * run_share - 15:
+        what = "plan"
+    else:
+        what = draw(st.sampled_from(["sim"] * 4 + ["check"] * 3 + ["config", "logs", "params", "params", "history",
+                                                                   "dbc", "model", "study"]))
     files: dict[str, bytes] = {}
+    if what in ("params", "inject", "plan", "history", "dbc", "model", "study"):
+        return draw(new_command_cases(what))
     limit_s = 2.0 if what == "run" else 1000.0  # a run takes real seconds; bench sim 100x less
     if what in ("sim", "check", "run"):
         if draw(st.integers(0, 3)) == 0:
@@ -306,6 +460,81 @@ def cases(draw, run_share: int = 100) -> Case:
     return Case("logs", command, files)
 
 
+def _place(draw, name: str) -> str:
+    """Where an output goes: mostly the scratch folder, sometimes a place it cannot be written."""
+    if draw(st.integers(0, 2)) == 0:
+        return draw(st.sampled_from(UNWRITABLE)) + "/" + name
+    return "{dir}/out/" + name
+
+
+@st.composite
+def new_command_cases(draw, what: str) -> Case:
+    files: dict[str, bytes] = {"work-file": b"a file where a folder is expected\n"}
+    if what == "params":
+        files["params.toml"] = draw(mangled(to_toml(draw(param_file_docs()))))
+        command = draw(st.sampled_from(["sim", "validate"]))
+        if command == "sim":
+            args = ["sim", draw(st.sampled_from(["step", "multistep"])), "--params", "{dir}/params.toml",
+                    "--duration", "0.2"]
+        else:
+            args = ["validate", "{log}", "--params", "{dir}/params.toml", "--out", "{dir}/out"]
+        return Case("params", args + draw(st.sampled_from([[], ["--json"]])), files)
+    if what == "inject":
+        files["plan.toml"] = draw(mangled(fault_plan_toml(draw(fault_plan_docs()))))
+        args = ["run", "step", "--inject", "{dir}/plan.toml", "--duration", "0.2", "--output-dir", "{dir}/runs", "--json"]
+        if draw(st.booleans()):
+            args += ["--unit", draw(st.one_of(st.sampled_from(["serial=U1", "batch=B-7", "part_number=EMA-30"]),
+                                               TEXT.map(lambda t: f"serial={t}"), TEXT))]
+        for item in draw(st.lists(_set_items(), max_size=1)):
+            args += ["--rig", item]
+        return Case("inject", args, files)
+    if what == "plan":
+        files["plan.toml"] = draw(mangled(plan_toml(draw(plan_docs()))))
+        args = ["plan", draw(st.sampled_from(["{dir}/plan.toml"] * 4 + ["nope"])), "--unit",
+                draw(st.one_of(st.just("U1"), TEXT)), "--fast", "--output-dir", "{dir}/runs", "--json"]
+        for item in draw(st.lists(_set_items(), max_size=1)):
+            args += ["--rig", item]
+        return Case("plan", args, files)
+    if what == "history":
+        args = draw(st.sampled_from([["history", "--dir", "{dir}"], ["history", "index", "{dir}"],
+                                     ["history", "index", "{dir}", "--dir", draw(st.sampled_from(UNWRITABLE))]]))
+        if args[1] != "index":
+            for option in draw(st.lists(st.sampled_from(["--unit", "--profile", "--since", "--plot", "--tolerance"]),
+                                        max_size=3, unique=True)):
+                args += [option, draw(st.one_of(NUMBER_TEXT, TEXT, st.sampled_from(["2026-12-01", "settling_time_s"])))]
+            args += draw(st.sampled_from([[], ["--json"]]))
+        return Case("history", args, files)
+    if what == "dbc":
+        out = draw(st.sampled_from(["{dir}/out", "{dir}"] + UNWRITABLE))
+        if draw(st.booleans()):
+            files["out/ema_bench.h"] = draw(st.binary(max_size=64))
+        return Case("dbc", ["dbc", "c-source", out, *draw(st.sampled_from([[], ["--check"]]))], files)
+    if what == "model":
+        command = draw(st.sampled_from(["validate", "identify", "export"]))
+        if command == "validate":
+            args = ["validate", "{log}", "--out", _place(draw, "v")]
+            for item in draw(st.lists(_set_items(), max_size=2)):
+                args += ["--set", item]
+        elif command == "identify":
+            names = draw(st.lists(st.sampled_from(["alpha_rad", "b_motor_nms_per_rad", "nope", "", "gear_ratio"]),
+                                  min_size=1, max_size=2))
+            args = ["identify", "{log}", "--fit", ",".join(names), "--out", _place(draw, "i.toml")]
+        else:
+            args = ["export", "{log}", "--format", "mf4", "-o", _place(draw, "o.mf4")]
+        return Case("model", args + draw(st.sampled_from([[], ["--json"]]))[: 0 if command == "export" else 1], files)
+    tune = draw(st.booleans())
+    files["s.toml"] = draw(mangled(to_toml(_cheap_study(draw(study_docs(tune))))))
+    if tune:
+        args = ["tune", "{dir}/s.toml", "--workers", "0", "--out", _place(draw, "t.parquet"), "--force"]
+        if draw(st.booleans()):
+            args += ["--best", _place(draw, "b.toml")]
+    else:
+        args = draw(st.sampled_from([["sweep", "run", "{dir}/s.toml", "--workers", "0", "--force",
+                                      "--out", _place(draw, "t.parquet")],
+                                     ["sweep", "report", "{dir}/work-file", "--out", "{dir}/out"]]))
+    return Case("study", args, files)
+
+
 # --- the oracle
 
 @dataclasses.dataclass
@@ -317,12 +546,41 @@ class Outcome:
     case: str = ""
 
 
+LONG_COMMANDS = ("run", "inject", "plan", "study")  # these may be aborted or interrupted: exit 3
+
+
 class Hang(BaseException):
     """Raised by the alarm; a BaseException, so that no ``except Exception`` in the bench can swallow it."""
 
 
 def _alarm(signum, frame):
     raise Hang()
+
+
+_LOG: list[str] = []  # one real run's log for validate, identify and export, made on first use
+
+
+def real_log() -> str:
+    if not _LOG:
+        from click.testing import CliRunner
+
+        from bench.cli import cli
+
+        folder = tempfile.mkdtemp(prefix="fuzz-log-")
+        res = CliRunner().invoke(cli, ["run", "step", "--duration", "1", "--fast", "--output-dir", folder, "--json"],
+                                 env={"RERUN_ANALYTICS": "0"})
+        _LOG.append(json.loads(res.stdout)["mcap"])
+    return _LOG[0]
+
+
+def _kills(plan: Path) -> bool:
+    """Whether a fault plan would SIGKILL the process (the ``kill`` kind): never run here, it would end the campaign."""
+    from sim_backend import faults
+
+    try:
+        return any(f.kind == "kill" for f in faults.load(plan).faults)
+    except Exception:  # noqa: BLE001 - a plan that does not load is refused by the bench, which is what is probed
+        return False
 
 
 def check(case: Case) -> Outcome:
@@ -335,8 +593,12 @@ def check(case: Case) -> Outcome:
         work = root / "work"
         work.mkdir()
         for name, data in case.files.items():
+            (work / name).parent.mkdir(parents=True, exist_ok=True)
             (work / name).write_bytes(data)
-        args = [a.replace("{dir}", str(work)) for a in case.args]
+        if case.command == "inject" and _kills(work / "plan.toml"):
+            return Outcome(case.command, None, 0.0, None)
+        log = real_log() if any("{log}" in a for a in case.args) else ""
+        args = [a.replace("{dir}", str(work)).replace("{log}", log) for a in case.args]
         previous = signal.signal(signal.SIGALRM, _alarm)
         signal.alarm(MAX_SECONDS_PER_INPUT)
         start = time.perf_counter()
@@ -359,14 +621,18 @@ def _judge(case: Case, res, work: Path) -> str | None:
         return f"traceback: {type(res.exception).__name__}: {res.exception}"
     if "Traceback (most recent call last)" in res.output:
         return "a traceback was printed"
-    allowed = (0, 1, 2, 3) if case.command == "run" else (0, 1, 2)
+    allowed = (0, 1, 2, 3) if case.command in LONG_COMMANDS else (0, 1, 2)
     if res.exit_code not in allowed:
         return f"exit code {res.exit_code}: {res.output[-300:]!r}"
     if res.exit_code == 2:
         lines = res.stderr.strip().splitlines()
-        if len(lines) != 1 or not lines[0].startswith("error: "):
+        if case.command in ("plan", "study"):  # progress may come first; the error is the one last line
+            errors = [line for line in lines if line.startswith("error: ")]
+            if len(errors) != 1 or lines[-1] != errors[0]:
+                return f"bad input not one error line at the end of stderr: {res.stderr[-300:]!r}"
+        elif len(lines) != 1 or not lines[0].startswith("error: "):
             return f"bad input not one line on stderr: {res.stderr[-300:]!r}"
-    if case.command == "run" and res.exit_code in (0, 1, 3):
+    if case.command in ("run", "inject") and res.exit_code in (0, 1, 3):
         log = Path(json.loads(res.stdout)["mcap"])
         if log.parent != work / "runs":
             return f"the log went to {log}, not into --output-dir"
@@ -385,8 +651,15 @@ def campaign(n_inputs: int, seed_value: int, run_share: int = 100) -> list[Outco
         outcome = check(case)
         outcome.case = case.describe()
         outcomes.append(outcome)
+        if outcome.finding:  # at once: a long campaign's findings are worth having before its end
+            print(f"finding [{outcome.command}] {outcome.finding}  <- {outcome.case[:400]}", file=sys.stderr, flush=True)
+        if len(outcomes) % 250 == 0:
+            print(f"{len(outcomes)} inputs, {sum(1 for o in outcomes if o.finding)} findings", file=sys.stderr, flush=True)
 
-    seed(seed_value)(one)()  # a campaign is reproducible from its seed
+    try:
+        seed(seed_value)(one)()  # a campaign is reproducible from its seed
+    except KeyboardInterrupt:  # Ctrl-C (or SIGINT from a time limit): the inputs tried so far are the result
+        print(f"stopped after {len(outcomes)} inputs", file=sys.stderr)
     return outcomes
 
 

@@ -37,3 +37,23 @@ def test_the_oracle_catches_a_traceback_and_a_multi_line_error(monkeypatch):
     monkeypatch.setattr(sim_cmd, "run_profile", two_lines)
     outcome = fuzz.check(fuzz.Case("sim", ["sim", "step"], {}))
     assert outcome.finding is None  # the CLI escapes the newline: still one line
+
+
+def test_the_oracle_sees_the_new_commands_tracebacks_and_their_progress_lines(monkeypatch, tmp_path):
+    from bench import paramfile
+
+    def deep(path):
+        raise RecursionError("maximum recursion depth exceeded")  # what a 5000-deep --params file gave
+
+    monkeypatch.setattr(paramfile, "read", deep)
+    case = fuzz.Case("params", ["sim", "step", "--params", "{dir}/params.toml", "--duration", "0.2"],
+                     {"params.toml": b"[set]\n"})
+    assert fuzz.check(case).finding.startswith("traceback: RecursionError")
+
+    class Result:  # a long command's progress, then its one error line: bad input, met
+        exception, exit_code, output = None, 2, ""
+        stderr = "4/84 done · 1 failed limits · 0 errors\nerror: cannot write 'b.toml': No space left on device\n"
+
+    assert fuzz._judge(fuzz.Case("study", [], {}), Result(), tmp_path) is None
+    Result.stderr = "error: first\nerror: second\n"
+    assert "not one error line" in fuzz._judge(fuzz.Case("study", [], {}), Result(), tmp_path)
