@@ -143,7 +143,8 @@ def write_validation(v: Validation, out_dir) -> tuple[list, object]:
     metric_rows = [[name, _fmt(meas[name]), _fmt(sim[name]),
                     _fmt(None if meas[name] is None or sim[name] is None else sim[name] - meas[name])]
                    for name in meas if meas[name] is not None or sim[name] is not None]
-    plant = ", ".join(f"{k} = {val:g}" for k, val in v.plant.items()) or "the DSP's own values (as read back)"
+    plant = ", ".join(f"{k} = {val}" if isinstance(val, str) else f"{k} = {val:g}"  # an option's value is a name
+                      for k, val in v.plant.items()) or "the DSP's own values (as read back)"
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>validate {html.escape(v.run.label)}</title>"
              f"<style>{STYLE}</style></head><body>",
              f"<h1>Model against run: {html.escape(v.run.label)}</h1>",

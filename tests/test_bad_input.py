@@ -198,3 +198,13 @@ def test_outputs_written_after_long_work_are_whole_or_absent(tmp_path, monkeypat
     assert list(tmp_path.iterdir()) == [], "no truncated file, no scratch file"
     outfiles.write_text(target, "x = 1\n", "--best")
     assert target.read_text() == "x = 1\n"
+
+
+def test_validate_with_an_option_among_its_plant_values_writes_its_page(tmp_path):
+    res = bench("run", "step", "--duration", "0.5", "--fast", "--output-dir", str(tmp_path / "runs"), "--json")
+    assert res.exit_code in (0, 1, 3), res.output
+    log = json.loads(res.stdout)["mcap"]
+    res = bench("validate", log, "--set", "smc_virtual_control=paper", "--out", str(tmp_path / "v"), "--json")
+    assert res.exception is None or isinstance(res.exception, SystemExit), res.exception  # was a ValueError ('g' of a str)
+    assert res.exit_code == 0, res.output
+    assert "smc_virtual_control = paper" in open(json.loads(res.stdout)["html"]).read()
