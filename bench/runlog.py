@@ -3,13 +3,14 @@ the tools need (telemetry as arrays, raw frames, events), with what was damaged 
 
 from __future__ import annotations
 
-import operator
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from mcap.records import Attachment, Channel, Message, Schema
+
+from .columns import TelemetryColumns
 
 
 @dataclass
@@ -37,24 +38,13 @@ class RunLog:
         return Counter({topic: len(msgs) for topic, msgs in self.messages.items()}) + self.skipped + self.streamed + gathered
 
     def telemetry(self, topic: str = "/ema/telemetry") -> dict[str, np.ndarray]:
-        """Channel-major arrays of a telemetry topic, in sample order."""
+        """Channel-major arrays of a telemetry topic, in sample order (from the compiled walk where it ran)."""
         if topic in self.columns:
             return self.columns[topic]
-        msgs = self.messages.get(topic, [])
-        if not msgs:
-            return {}
-        names = [f.name for f in msgs[0][1].DESCRIPTOR.fields]
-        ints = [n for n in names if n in ("sample_counter", "host_time_ns")]  # exact: host ns exceed 2**53
-        floats = [n for n in names if n not in ints]
-        get_f, get_i = operator.attrgetter(*floats), operator.attrgetter(*ints)
-        frows = np.array([get_f(m) for _, m in msgs], dtype=float)  # one C call per message for all fields
-        irows = np.array([get_i(m) for _, m in msgs], dtype=np.int64).reshape(len(msgs), len(ints))
-        order = np.argsort(irows[:, ints.index("sample_counter")], kind="stable")
-        if not np.all(order == np.arange(order.size)):
-            frows, irows = frows[order], irows[order]
-        data = {n: frows[:, i] for i, n in enumerate(floats)}
-        data.update({n: irows[:, i] for i, n in enumerate(ints)})
-        return {n: data[n] for n in names}
+        columns = TelemetryColumns()  # bench/columns.py: 8 bytes a field a sample, not a message each
+        for log_time, message in self.messages.get(topic, []):
+            columns(log_time, message)
+        return columns.columns()
 
     def frames(self):
         """Every raw frame: (bus, is_rx, arbitration_id, data, host_time_ns), in the order logged."""
