@@ -125,6 +125,31 @@ def test_the_host_imports_no_sim_backend_module(rig, config):
     assert held == [], f"bench run imports {held} on the hardware backend"
 
 
+def test_what_a_bench_run_is_made_of_imports_no_simulator():
+    """The run's own modules, whatever the CLI loads beside them: the DSP's parameters are the drivers'."""
+    modules = ("bench.runner", "bench.upload", "bench.devices", "bench.judge", "bench.errors", "bench.console",
+               "bench.recorder", "drivers.dsp_params", "drivers.device_params")
+    code = f"import sys, {', '.join(modules)}; print(sorted(m for m in sys.modules if m.startswith('sim_backend')))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=subprocess_env(), timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
+def test_a_bench_run_s_parameters_are_the_dsp_s_unless_a_name_is_the_simulator_s():
+    from drivers.dsp_params import DspParams
+    from drivers.errors import ParameterError
+
+    from bench.cli.run import run_parameters
+
+    on_bench = run_parameters({"k_t_nm_per_rad": "150"}, simulation=False)
+    assert type(on_bench) is DspParams and on_bench.k_t_nm_per_rad == 150.0
+    fitted = run_parameters({"k_t_nm_per_rad": "150", "friction_coulomb_nm": "0.2"}, simulation=False)
+    assert fitted.dsp_values() == on_bench.dsp_values()  # the simulated hardware's value is checked, not uploaded
+    assert type(run_parameters({}, simulation=True)).__name__ == "SimParams"
+    with pytest.raises(ParameterError, match="unknown parameter 'k_t'; valid names: .*substeps"):
+        run_parameters({"k_t": "150"}, simulation=False)
+
+
 @pytest.mark.parametrize("wiring", WIRINGS)
 def test_a_device_that_does_not_answer_is_one_line_and_exit_2(wiring, tmp_path):
     bench = open_bench(wiring, unanswered=True)  # the cables are there, nothing behind them

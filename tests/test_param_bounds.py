@@ -112,3 +112,18 @@ def test_a_stiff_plant_that_is_accepted_stays_finite():
     params = SimParams().with_overrides({"k_t_nm_per_rad": 1e6})  # |λ|·h = 1.5: inside the region
     result = run_profile(model.load("step").with_duration(0.2), params).result
     assert all(np.isfinite(v).all() for v in result.data.values())
+
+
+def test_the_dsp_s_parameters_lead_the_simulation_s_and_only_they_go_on_the_wire():
+    from drivers.dsp_params import DspParams
+
+    dsp = [f.name for f in dataclasses.fields(DspParams)]
+    assert [f.name for f in FIELDS][:len(dsp)] == dsp and SimParams.dsp_names() == tuple(dsp)
+    assert SimParams().dsp_values() == DspParams().dsp_values()
+    assert {f.name for f in FIELDS} - set(dsp) >= {"substeps", "current_noise_a", "enc_motor_counts"}
+    with pytest.raises(ParameterError, match="'substeps' is not a DSP parameter"):
+        SimParams().with_dsp_values({"substeps": 10.0})
+    with pytest.raises(ParameterError, match="unknown parameter 'substeps'"):
+        DspParams().with_overrides({"substeps": "10"})  # the bench's DSP has no integration step
+    view = SimParams().with_overrides({"substeps": "10", "k_t_nm_per_rad": "150.1"}).dsp_view()
+    assert view.substeps == 10 and view.k_t_nm_per_rad == float(np.float32(150.1))
