@@ -30,7 +30,7 @@ def param(default, unit: str, doc: str, group: str, choices: tuple[str, ...] | N
     return field(default=default, metadata=meta)
 
 
-_p = param
+_p = param  # short: the field table below is long
 
 # Option values of the string parameters, in the order of their integer code.
 # New options are appended: the code is what the wire carries (docs/protocol.md).
