@@ -47,7 +47,7 @@ PARAM_RANGES: dict[str, tuple[float, float, str]] = {
     "damping_nms_per_rad": (0.0, 1e5, "N·m·s/rad"),
 }
 LIMIT_MAGNITUDE = 1e30  # a pass/fail bound beyond this is a typo, not a requirement
-CONTROLLERS = ("cnftsmc", "pid")  # the position controllers the DSP (and sim_backend) implement; order is the code
+CONTROLLERS = ("cnftsmc", "pid", "binv")  # the position controllers the DSP (and sim_backend) implement; order is the code
 
 # Metric names a profile may put limits on (bench/metrics.py computes them).
 METRIC_NAMES = (

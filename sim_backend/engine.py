@@ -16,7 +16,7 @@ from numba import njit
 from profiles import waveforms
 from profiles.model import CONTROLLERS
 
-from . import cnftsmc, dsp, pid, plant
+from . import binv, cnftsmc, dsp, pid, plant
 from .params import SimParams
 
 # Logged channels: one row per logged current-loop period, at the device's time t_s.
@@ -34,8 +34,8 @@ LOG_CHANNELS = (
     "u_d_v",
     "gear_torque_nm",  # plant truth: T_L at the motor side
     "load_torque_nm",  # T_s applied by the load simulator
-    "ctrl_a",  # CNFTSMC: s1; PID: motor-speed demand, rad/s
-    "ctrl_b",  # CNFTSMC: s2; PID: speed-PI integrator, A
+    "ctrl_a",  # CNFTSMC: s1; PID: motor-speed demand, rad/s; BINV: load-torque estimate, N·m at the flap
+    "ctrl_b",  # CNFTSMC: s2; PID: speed-PI integrator, A; BINV: flank offset demand, motor rad
     "voltage_saturated",
     "current_saturated",
     "theta_s_true_rad",
@@ -93,8 +93,12 @@ def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, load
                 iq = cnftsmc.update(
                     m, c, d[dsp.THETA_M], d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], d[dsp.I_Q], ref, t_p
                 )
-            else:
+            elif ctrl_kind == 1:
                 iq = pid.update(m, c, d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], ref, t_p)
+            else:  # issue 11: BINV
+                iq = binv.update(
+                    m, c, d[dsp.THETA_M], d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], d[dsp.I_Q], ref, t_p
+                )
             dsp.set_current_reference(m, d, iq)
         dsp.current_loop(m, d, t_i)
         if load_kind == LOAD_TABLE:
@@ -119,9 +123,12 @@ def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, load
             if ctrl_kind == 0:
                 r[13] = c[cnftsmc.S1]
                 r[14] = c[cnftsmc.S2]
-            else:
+            elif ctrl_kind == 1:
                 r[13] = c[pid.OMEGA_REF]
                 r[14] = c[pid.SPEED_INT]
+            else:  # issue 11: BINV
+                r[13] = c[binv.LOAD_HAT]
+                r[14] = c[binv.GAP_X]
             r[15] = d[dsp.VOLT_SAT]
             r[16] = d[dsp.CUR_SAT]
             r[17] = x[plant.THETA_S]
@@ -203,7 +210,7 @@ class Simulation:
         self.load_params = scenario.load_params
         self._x = plant.new_state()
         self._d = dsp.new_state()
-        self._c = cnftsmc.new_state() if controller == "cnftsmc" else pid.new_state()
+        self._c = {"cnftsmc": cnftsmc, "pid": pid, "binv": binv}[controller].new_state()
         self._rng = dsp.new_rng(params.noise_seed)
         self._ctrl_kind = CONTROLLERS.index(controller)
         self.period_index = 0

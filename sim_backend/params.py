@@ -232,6 +232,45 @@ class SimParams:
         bounds=_r(0, 1e5),
     )
 
+    # --- BINV (issue 11): motor position through a backlash inverse anchored to the reference torque (binv.py)
+    binv_traj_bandwidth_rad_s: float = _p(
+        22.0, "rad/s", "triple pole of the reference generator's error filter: how fast a step is taken (a smooth"
+        " reference passes without lag, its derivatives fed forward)", "binv", bounds=_r(0.1, 2000),
+    )
+    binv_traj_speed_limit_rad_s: float = _p(
+        6.0, "rad/s", "flap speed limit of the reference generator (the back-EMF reaches V_dc/sqrt(3) at 7.3 rad/s"
+        " of flap)", "binv", bounds=_r(1e-3, 1e4),
+    )
+    binv_traj_accel_limit_rad_s2: float = _p(
+        400.0, "rad/s²", "flap acceleration limit of the reference generator (the drive reaches 640 rad/s² at i_max)",
+        "binv", bounds=_r(1e-3, 1e6),
+    )
+    binv_observer_bandwidth_rad_s: float = _p(
+        60.0, "rad/s", "bandwidth of the momentum observer of the load torque (motor and flap together)", "binv",
+        bounds=_r(0, 1e4),
+    )
+    binv_load_deadband_nm: float = _p(
+        1.0, "N·m", "load-torque estimates (at the flap) within ± this are not fed forward, beyond it only the excess:"
+        " the observer's noise at rest", "binv", bounds=_r(0, 1e4),
+    )
+    binv_side_threshold_nm: float = _p(
+        0.02, "N·m", "hysteresis of the backlash inverse: the gear-torque demand (motor side) that must be passed the"
+        " other way before the motor changes flank", "binv", bounds=_r(0, 100),
+    )
+    binv_side_lead_s: float = _p(
+        0.002, "s", "how far ahead the gear-torque demand is predicted when choosing the flank", "binv",
+        bounds=_r(0, 1),
+    )
+    binv_gap_bandwidth_rad_s: float = _p(
+        800.0, "rad/s", "triple pole of the tracking differentiator on the flank offset (how fast the gap is"
+        " crossed); at most 0.5·position_loop_hz", "binv", bounds=_r(1, 5e4),
+    )
+    binv_motor_bandwidth_rad_s: float = _p(
+        150.0, "rad/s", "motor position loop: natural frequency with the gear in contact", "binv",
+        bounds=_r(0, 1e5),
+    )
+    binv_motor_damping: float = _p(0.5, "-", "motor position loop: damping ratio", "binv", bounds=_r(0, 100))
+
     # ---- derived quantities, in SI, used by several layers
     @property
     def torque_constant_nm_per_a(self) -> float:
@@ -326,6 +365,12 @@ class SimParams:
             raise ParameterError(
                 f"smc_td_bandwidth_rad_s must be at most 0.5·position_loop_hz = {0.5 * self.position_loop_hz:g} rad/s,"
                 f" but got {self.smc_td_bandwidth_rad_s!r}"
+            )
+        gap_step = self.binv_gap_bandwidth_rad_s / self.position_loop_hz
+        if gap_step > 0.5:
+            raise ParameterError(
+                f"binv_gap_bandwidth_rad_s must be at most 0.5·position_loop_hz = {0.5 * self.position_loop_hz:g} rad/s,"
+                f" but got {self.binv_gap_bandwidth_rad_s!r}"
             )
         self._check_integration_step()
 

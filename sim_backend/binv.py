@@ -1,0 +1,151 @@
+"""BINV: a motor-position controller whose reference is the flap trajectory through a backlash inverse.
+
+Not the paper's controller: the structure issue 11's study found where the CNFTSMC's could not get
+(docs/PAPER.md, "The study that matters"). Four parts, each a known remedy for backlash:
+
+1. A reference generator: the flap reference through a third-order error filter (triple pole at
+   ``binv_traj_bandwidth_rad_s``) fed forward with the reference's own rate, acceleration and jerk,
+   so that a smooth reference passes without lag and a step becomes a monotone trajectory (no
+   overshoot by construction), with its speed and acceleration inside the drive's limits.
+2. The desired gear torque from that trajectory, T* = (J_s·a + B_s·v + T_s^)/eta, where T_s^ is the
+   load torque from an observer on the whole drive (motor and flap together, so the gear's own
+   torque, which the backlash makes unmeasurable inside the gap, never enters it).
+3. A backlash inverse with hysteresis anchored to T*: the flank the motor should press is the sign
+   of T* predicted ``binv_side_lead_s`` ahead, changed only when it passes ``binv_side_threshold_nm``
+   the other way; the flank offset side·alpha + T*/k_T reaches the motor through a third-order
+   tracking differentiator, so the gap is crossed in a few ms with a bounded motor acceleration,
+   around the instant the flap needs no torque.
+4. A motor-position PD around theta* = eta·x + offset with acceleration and torque feed-forward.
+
+At rest the flap is held against the flank of its last torque: nothing integrates the flap error,
+so nothing drives the motor back and forth across the gap (the PID's and the CNFTSMC's limit cycle).
+Runs at the position-loop rate; returns i_q* in A (before the drive's current limit).
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+(
+    GEN_X,  # reference generator: flap angle, rate, acceleration (rad, rad/s, rad/s²)
+    GEN_V,
+    GEN_A,
+    SIDE,  # the flank the motor presses: +1 (motor ahead) or -1
+    GAP_X,  # tracking differentiator on the flank offset side·alpha + T*/k_T (motor rad, rad/s, rad/s²)
+    GAP_V,
+    GAP_A,
+    OBS_Y,  # load observer: the momentum angle y (kg·m²·rad), its rate, the disturbance d = -T_s/eta (N·m)
+    OBS_YD,
+    OBS_D,
+    LOAD_HAT,  # the load-torque estimate T_s^ = -eta·d at the flap, N·m
+    TORQUE_DEMAND,  # T*, N·m at the motor side
+    STARTED,
+) = range(13)
+N_STATE = 13
+
+
+def new_state() -> np.ndarray:
+    return np.zeros(N_STATE)
+
+
+@njit(cache=True)
+def clamp(x, limit):
+    return min(max(x, -limit), limit)
+
+
+@njit(cache=True)
+def generator_step(p, c, ref, period_s):
+    """Advance the reference generator one sample: e''' + 3w·e'' + 3w²·e' + w³·e = 0 for e = ref - x.
+
+    The acceleration is updated first, then the rate and the angle (semi-implicit Euler); the rate and
+    acceleration limits hold the trajectory inside what the drive can do (a step of any size).
+    """
+    w = p.binv_traj_bandwidth_rad_s
+    jerk = (ref[3] + 3.0 * w * (ref[2] - c[GEN_A]) + 3.0 * w * w * (ref[1] - c[GEN_V])
+            + w * w * w * (ref[0] - c[GEN_X]))
+    a_lim = p.binv_traj_accel_limit_rad_s2
+    v_lim = p.binv_traj_speed_limit_rad_s
+    a = clamp(c[GEN_A] + period_s * jerk, a_lim)
+    v = c[GEN_V] + period_s * a
+    if v > v_lim or v < -v_lim:
+        v = clamp(v, v_lim)
+        a = (v - c[GEN_V]) / period_s  # the acceleration that reaches the limit, not one that winds up past it
+    c[GEN_A] = a
+    c[GEN_V] = v
+    c[GEN_X] += period_s * v
+    return jerk
+
+
+@njit(cache=True)
+def load_observer_step(p, c, theta_m, theta_s, omega, omega_s, i_q, period_s):
+    """Load observer on the drive's "momentum angle" y = J·theta + (J_s/eta)·theta_s (motor and flap together).
+
+    y'' = K_t·i_q - B·omega - B_s·omega_s/eta + d with d = -T_s/eta: the gear torque is internal to y,
+    so the backlash never enters. A triple pole at L on (y, y', d) from the measured angles, not from
+    differenced speeds: the flap encoder's count is 0.24 rad/s of differenced speed at 5 kHz, which
+    in J_s/eta·omega_s would be 0.2 N·m of noise at L = 60 rad/s.
+    """
+    eta = p.gear_ratio
+    y = p.j_motor_kgm2 * theta_m + p.j_flap_kgm2 / eta * theta_s
+    u = 1.5 * p.pole_pairs * p.flux_wb * i_q - p.b_motor_nms_per_rad * omega - p.b_flap_nms_per_rad * omega_s / eta
+    if c[STARTED] == 0.0:
+        c[OBS_Y] = y
+    w = p.binv_observer_bandwidth_rad_s
+    e = y - c[OBS_Y]
+    c[OBS_D] += period_s * w * w * w * e
+    c[OBS_YD] += period_s * (u + c[OBS_D] + 3.0 * w * w * e)
+    c[OBS_Y] += period_s * (c[OBS_YD] + 3.0 * w * e)
+    c[LOAD_HAT] = -eta * c[OBS_D]
+
+
+@njit(cache=True)
+def choose_side(p, c, torque, torque_rate):
+    """The hysteresis of the backlash inverse: change flank only when T* predicted ahead passes the threshold."""
+    predicted = torque + p.binv_side_lead_s * torque_rate
+    th = p.binv_side_threshold_nm
+    if c[SIDE] >= 0.0 and predicted < -th:
+        c[SIDE] = -1.0
+    elif c[SIDE] <= 0.0 and predicted > th:
+        c[SIDE] = 1.0
+
+
+@njit(cache=True)
+def gap_step(p, c, target, period_s):
+    """Third-order tracking differentiator (triple pole at binv_gap_bandwidth_rad_s) on the flank offset."""
+    w = p.binv_gap_bandwidth_rad_s
+    c[GAP_A] += period_s * (w * w * w * (target - c[GAP_X]) - 3.0 * w * w * c[GAP_V] - 3.0 * w * c[GAP_A])
+    c[GAP_V] += period_s * c[GAP_A]
+    c[GAP_X] += period_s * c[GAP_V]
+
+
+@njit(cache=True)
+def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
+    """One position-loop step; returns i_q* in A. Angles and speeds as the DSP measured them."""
+    eta = p.gear_ratio
+    k_torque = 1.5 * p.pole_pairs * p.flux_wb
+    if c[STARTED] == 0.0:
+        c[GEN_X] = theta_s  # the trajectory starts where the flap is, at rest
+        c[SIDE] = 1.0
+        c[GAP_X] = theta_m - eta * theta_s
+    load_observer_step(p, c, theta_m, theta_s, omega, omega_s, i_q, period_s)
+    c[STARTED] = 1.0
+    jerk = generator_step(p, c, ref, period_s)
+    x, v, a = c[GEN_X], c[GEN_V], c[GEN_A]
+    # the gear torque this trajectory needs (eq. (2) solved for eta·T_L), and its rate without the observer's
+    # the observer's noise below binv_load_deadband_nm is not fed forward: at rest with no load it would push a
+    # flap that nothing holds back (the gap lets it float), and a bounce off a flank is elastic
+    load = c[LOAD_HAT] - clamp(c[LOAD_HAT], p.binv_load_deadband_nm)
+    torque = (p.j_flap_kgm2 * a + p.b_flap_nms_per_rad * v + load) / eta
+    torque_rate = (p.j_flap_kgm2 * jerk + p.b_flap_nms_per_rad * a) / eta
+    c[TORQUE_DEMAND] = torque
+    choose_side(p, c, torque, torque_rate)
+    gap_step(p, c, c[SIDE] * p.alpha_rad + torque / p.k_t_nm_per_rad, period_s)
+    theta_ref = eta * x + c[GAP_X]
+    omega_ref = eta * v + c[GAP_V]
+    accel_ref = eta * a + c[GAP_A]
+    wm = p.binv_motor_bandwidth_rad_s
+    j_contact = p.j_motor_kgm2 + p.j_flap_kgm2 / (eta * eta)  # the feedback is sized for the gear in contact
+    feedback = j_contact * (wm * wm * (theta_ref - theta_m) + 2.0 * p.binv_motor_damping * wm * (omega_ref - omega))
+    motor_torque = p.j_motor_kgm2 * accel_ref + p.b_motor_nms_per_rad * omega_ref + torque + feedback
+    return motor_torque / k_torque
