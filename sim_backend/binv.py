@@ -38,11 +38,12 @@ from numba import njit
     OBS_Y,  # load observer: the momentum angle y (kg·m²·rad), its rate, the disturbance d = -T_s/eta (N·m)
     OBS_YD,
     OBS_D,
+    OBS_DD,  # its rate (binv_observer_ramp), N·m/s
     LOAD_HAT,  # the load-torque estimate T_s^ = -eta·d at the flap, N·m
     TORQUE_DEMAND,  # T*, N·m at the motor side
     STARTED,
-) = range(13)
-N_STATE = 13
+) = range(14)
+N_STATE = 14
 
 
 def new_state() -> np.ndarray:
@@ -93,9 +94,18 @@ def load_observer_step(p, c, theta_m, theta_s, omega, omega_s, i_q, period_s):
         c[OBS_Y] = y
     w = p.binv_observer_bandwidth_rad_s
     e = y - c[OBS_Y]
-    c[OBS_D] += period_s * w * w * w * e
-    c[OBS_YD] += period_s * (u + c[OBS_D] + 3.0 * w * w * e)
-    c[OBS_Y] += period_s * (c[OBS_YD] + 3.0 * w * e)
+    if p.binv_observer_ramp != 0.0:
+        # d modelled as a ramp (d'' = 0): a quadruple pole at L; a spring load's torque, which follows the flap,
+        # is then estimated with an error of order (omega/L)² rather than omega/L
+        w2 = w * w
+        c[OBS_DD] += period_s * w2 * w2 * e
+        c[OBS_D] += period_s * (c[OBS_DD] + 4.0 * w2 * w * e)
+        c[OBS_YD] += period_s * (u + c[OBS_D] + 6.0 * w2 * e)
+        c[OBS_Y] += period_s * (c[OBS_YD] + 4.0 * w * e)
+    else:
+        c[OBS_D] += period_s * w * w * w * e
+        c[OBS_YD] += period_s * (u + c[OBS_D] + 3.0 * w * w * e)
+        c[OBS_Y] += period_s * (c[OBS_YD] + 3.0 * w * e)
     c[LOAD_HAT] = -eta * c[OBS_D]
 
 

@@ -249,8 +249,12 @@ class SimParams:
         60.0, "rad/s", "bandwidth of the momentum observer of the load torque (motor and flap together)", "binv",
         bounds=_r(0, 1e4),
     )
+    binv_observer_ramp: float = _p(
+        1.0, "-", "1: the load observer models the load torque as a ramp (a quadruple pole), which follows a spring"
+        " load with less lag; 0: as a constant (a triple pole)", "binv", bounds=_r(0, 1, integer=True),
+    )
     binv_load_deadband_nm: float = _p(
-        1.0, "N·m", "load-torque estimates (at the flap) within ± this are not fed forward, beyond it only the excess:"
+        0.5, "N·m", "load-torque estimates (at the flap) within ± this are not fed forward, beyond it only the excess:"
         " the observer's noise at rest", "binv", bounds=_r(0, 1e4),
     )
     binv_side_threshold_nm: float = _p(
@@ -266,7 +270,7 @@ class SimParams:
         " crossed); at most 0.5·position_loop_hz", "binv", bounds=_r(1, 5e4),
     )
     binv_motor_bandwidth_rad_s: float = _p(
-        150.0, "rad/s", "motor position loop: natural frequency with the gear in contact", "binv",
+        100.0, "rad/s", "motor position loop: natural frequency with the gear in contact", "binv",
         bounds=_r(0, 1e5),
     )
     binv_motor_damping: float = _p(0.5, "-", "motor position loop: damping ratio", "binv", bounds=_r(0, 100))

@@ -1,0 +1,168 @@
+"""Issue 11's study: does a controller deliver every claim of the paper on the simulated plant?
+
+    python scripts/study11.py nominal              # the claims at nominal, each controller against both PIDs
+    python scripts/study11.py phases [--draws N]   # the same over encoder zero phases drawn in [0, 1)
+    python scripts/study11.py mc TABLE.parquet     # pass rate per claim of a `bench sweep` Monte Carlo table
+
+The eight cases are the profiles ``studies/profiles/claim_*.toml``: 1 rad and 0.1 rad steps, 0.3 rad and
+0.1 rad sinusoids at 2 Hz, each with no load and against a 50 N·m/rad hinge spring, 2 s at 10 kHz. A claim
+holds for a case when (comparisons with the PID on the same plant, the flap encoder's count as the
+resolution of an angle):
+
+- overshoot: below the PID's, or both within one count of the reference (a count is 0.0048 % of 1 rad);
+- limit cycle: residual (half the peak-to-peak of the flap in the last 0.5 s) below 0.1 mrad and at most
+  one gap crossing in the last 0.5 s;
+- chattering: total variation of i_q* and the RMS of i_q above 500 Hz no worse than the PID's;
+- tracking: RMS error and |phase lag| below both the PID's (velocity feed-forward) and the plain cascade's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.metrics import gap_crossings  # noqa: E402
+from bench.simrun import run_profile  # noqa: E402
+from profiles import model  # noqa: E402
+from sim_backend.params import SimParams  # noqa: E402
+
+RATE = 10000.0
+TAIL_S = 0.5
+CASES = [f"claim_{shape}_{load}" for load in ("none", "spring")
+         for shape in ("step_1p0", "step_0p1", "sine_0p3", "sine_0p1")]
+CLAIMS = ("overshoot", "limit_cycle", "chattering", "tracking")
+FLAP_COUNT_RAD = 2.0 * math.pi / SimParams().enc_flap_counts
+RESIDUAL_MAX_RAD = 1e-4
+PID = ("pid", {})
+PID_NO_FF = ("pid", {"pid_vel_ff": 0.0})
+CANDIDATES = {
+    "BINV (defaults)": ("binv", {}),
+    "CNFTSMC, design scheme (paper's gains)": ("cnftsmc", {}),
+    "CNFTSMC, design, blend": ("cnftsmc", {"smc_sigma1_accel": "blend"}),
+}
+
+
+def profile(case: str):
+    return model.load(str(ROOT / "studies" / "profiles" / f"{case}.toml"))
+
+
+def tail_crossings(result) -> int:
+    """Gap crossings in the last TAIL_S, from the two encoders (as the metric gap_crossings_per_s counts them)."""
+    t = result["t_s"]
+    tail = t >= t[-1] - TAIL_S
+    gap = result["theta_rad"][tail] - result.params.gear_ratio * result["theta_s_rad"][tail]
+    return gap_crossings(gap, result.params.alpha_rad)
+
+
+def measure(case: str, controller: str, overrides: dict) -> dict:
+    out = run_profile(profile(case), SimParams().with_overrides(overrides), controller, RATE)
+    row = out.metrics.as_dict()
+    row["tail_gap_crossings"] = tail_crossings(out.result)
+    return row
+
+
+def _no_worse(x, ref, slack=0.0):
+    return x is not None and ref is not None and x <= ref + slack
+
+
+def case_claims(case: str, m: dict, pid: dict, pid_no_ff: dict) -> dict[str, bool | None]:
+    """Each claim for one case: True, False, or None where it does not apply to the case."""
+    out: dict[str, bool | None] = dict.fromkeys(CLAIMS)
+    if "step" in case:
+        amp = profile(case).reference.params["amplitude_rad"]
+        count_pct = 100.0 * FLAP_COUNT_RAD / amp
+        ov, ov_pid = m["overshoot_pct"], pid["overshoot_pct"]
+        out["overshoot"] = ov is not None and (ov < ov_pid or max(ov, ov_pid) <= count_pct)
+        out["limit_cycle"] = m["limit_cycle_rad"] < RESIDUAL_MAX_RAD and m["tail_gap_crossings"] <= 1
+    else:
+        out["tracking"] = all(m["rms_error_rad"] < b["rms_error_rad"]
+                              and abs(m["phase_lag_deg"]) < abs(b["phase_lag_deg"]) for b in (pid, pid_no_ff))
+    out["chattering"] = (_no_worse(m["chattering_a_per_s"], pid["chattering_a_per_s"])
+                         and _no_worse(m["hf_current_rms_a"], pid["hf_current_rms_a"]))
+    return out
+
+
+def summarise(per_case: dict[str, dict]) -> dict[str, bool]:
+    """A claim holds when it holds on every case where it applies."""
+    return {c: all(v[c] for v in per_case.values() if v[c] is not None) for c in CLAIMS}
+
+
+def evaluate(controller: str, overrides: dict, shared: dict | None = None) -> tuple[dict, dict]:
+    """(per-case metrics, per-case claims) of one controller; ``shared`` overrides apply to the PIDs too."""
+    shared = shared or {}
+    rows, claims = {}, {}
+    for case in CASES:
+        m = measure(case, controller, {**shared, **overrides})
+        pid = measure(case, PID[0], {**shared, **PID[1]})
+        no_ff = measure(case, PID_NO_FF[0], {**shared, **PID_NO_FF[1]})
+        rows[case] = {"m": m, "pid": pid, "pid_no_ff": no_ff}
+        claims[case] = case_claims(case, m, pid, no_ff)
+    return rows, claims
+
+
+def fmt(v):
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "**no**"
+    return f"{v:.4g}"
+
+
+COLS = ("overshoot_pct", "limit_cycle_rad", "tail_gap_crossings", "chattering_a_per_s", "hf_current_rms_a",
+        "rms_error_rad", "phase_lag_deg")
+
+
+def nominal() -> str:
+    lines = []
+    baseline_rows = None
+    for label, (ctrl, over) in CANDIDATES.items():
+        rows, claims = evaluate(ctrl, over)
+        baseline_rows = baseline_rows or rows
+        lines.append(f"{label}: " + ", ".join(f"{c} {fmt(v)}" for c, v in summarise(claims).items()))
+        lines.append("")
+        lines.append("| case | run | " + " | ".join(COLS) + " | claims held |")
+        lines.append("|---" * (len(COLS) + 3) + "|")
+        for case in CASES:
+            held = ", ".join(c for c, v in claims[case].items() if v) or "–"
+            failed = ", ".join(c for c, v in claims[case].items() if v is False)
+            for who, key in ((label, "m"), ("PID", "pid"), ("PID, plain", "pid_no_ff")):
+                if key != "m" and label != next(iter(CANDIDATES)):
+                    continue  # the baselines once, under the first candidate
+                m = rows[case][key]
+                tail = f"{held}{'; fails ' + failed if failed else ''}" if key == "m" else ""
+                lines.append(f"| {case} | {who} | " + " | ".join(fmt(m[c]) for c in COLS) + f" | {tail} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def phases(draws: int, seed: int = 11) -> str:
+    """Every claim over encoder zero phases drawn uniform in [0, 1) (the same draws for every controller)."""
+    rng = np.random.default_rng(seed)
+    draw = [{"enc_flap_phase_counts": float(a), "enc_motor_phase_counts": float(b)} for a, b in rng.random((draws, 2))]
+    lines = ["| controller | " + " | ".join(CLAIMS) + " |", "|---" * (len(CLAIMS) + 1) + "|"]
+    for label, (ctrl, over) in CANDIDATES.items():
+        held = dict.fromkeys(CLAIMS, 0)
+        for shared in draw:
+            for c, v in summarise(evaluate(ctrl, over, shared)[1]).items():
+                held[c] += v
+        lines.append(f"| {label} | " + " | ".join(f"{held[c]}/{draws}" for c in CLAIMS) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("what", choices=["nominal", "phases"])
+    ap.add_argument("--draws", type=int, default=8)
+    args = ap.parse_args()
+    print(nominal() if args.what == "nominal" else phases(args.draws))
+
+
+if __name__ == "__main__":
+    main()
