@@ -12,8 +12,9 @@ from .telemetry import EmaSample, SampleAssembler
 from .transport import Frame, Transport
 
 # Frame D exists twice: which one the EMA sends depends on its controller (same slots, own scaling).
-TELEMETRY_PARTS = {"EMA_TLM_A": 0, "EMA_TLM_B": 1, "EMA_TLM_C": 2, "EMA_TLM_D_SMC": 3, "EMA_TLM_D_PID": 3}
-FRAME_D = {"cnftsmc": "EMA_TLM_D_SMC", "pid": "EMA_TLM_D_PID"}  # controller -> its frame D
+TELEMETRY_PARTS = {"EMA_TLM_A": 0, "EMA_TLM_B": 1, "EMA_TLM_C": 2, "EMA_TLM_D_SMC": 3, "EMA_TLM_D_PID": 3,
+                   "EMA_TLM_D_BINV": 3}
+FRAME_D = {"cnftsmc": "EMA_TLM_D_SMC", "pid": "EMA_TLM_D_PID", "binv": "EMA_TLM_D_BINV"}  # controller -> its frame D
 
 
 def ema_sample(counter: int, parts: list, host_time_ns: int, telemetry_hz: float) -> EmaSample:

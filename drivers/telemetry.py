@@ -26,8 +26,8 @@ class EmaSample(NamedTuple):
     current_saturated: int
     u_q_v: float
     u_d_v: float
-    ctrl_a: float  # CNFTSMC: s1; PID: motor-speed demand, rad/s
-    ctrl_b: float  # CNFTSMC: s2; PID: speed-PI integrator, A
+    ctrl_a: float  # CNFTSMC: s1; PID: motor-speed demand, rad/s; BINV: load-torque estimate, N·m at the flap
+    ctrl_b: float  # CNFTSMC: s2; PID: speed-PI integrator, A; BINV: flank offset demand, motor rad
     host_time_ns: int  # when frame A arrived
 
 

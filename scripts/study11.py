@@ -156,12 +156,89 @@ def phases(draws: int, seed: int = 11) -> str:
     return "\n".join(lines)
 
 
+def _table_rows(frame) -> dict:
+    """Rows of a sweep or tune table as metric dicts, with the tail's gap crossings bounded by the whole run's.
+
+    The table holds gap_crossings_per_s over the whole run, not the last 0.5 s: a run with at most one
+    crossing in all has at most one in its tail, so the limit-cycle claim judged this way is conservative.
+    """
+    out = []
+    for rec in frame.to_dict("records"):
+        m = {k[len("metric."):]: (None if v != v else v) for k, v in rec.items() if k.startswith("metric.")}
+        m["tail_gap_crossings"] = round(m["gap_crossings_per_s"] * rec["sim_time_s"])
+        out.append((rec, m))
+    return out
+
+
+def table_pass_rates(path: str) -> str:
+    """Pass rate per claim of a `bench sweep` table of BINV and the PID on the same draws (studies/binv_mc.toml)."""
+    import pandas as pd
+
+    frame = pd.read_parquet(path)
+    nominal_no_ff = {case: measure(case, *PID_NO_FF) for case in CASES}
+    by_sample: dict = {}
+    for rec, m in _table_rows(frame):
+        by_sample.setdefault(rec["sample"], {}).setdefault(rec["profile"], {})[rec["controller"]] = m
+    held = dict.fromkeys(CLAIMS, 0)
+    per_case = {case: dict.fromkeys(CLAIMS, 0) for case in CASES}
+    every = 0
+    for sample, cases in by_sample.items():
+        claims = {case: case_claims(case, cases[case]["binv"], cases[case]["pid"], nominal_no_ff[case])
+                  for case in CASES}
+        summary = summarise(claims)
+        every += all(summary.values())
+        for c in CLAIMS:
+            held[c] += summary[c]
+            for case in CASES:
+                per_case[case][c] += bool(claims[case][c])
+    n = len(by_sample)
+    lines = [f"{n} draws ({len(frame)} runs); every claim at once: {every}/{n} ({100 * every / n:.1f} %)", "",
+             "| case | " + " | ".join(CLAIMS) + " |", "|---" * (len(CLAIMS) + 1) + "|"]
+    for case in CASES:
+        lines.append(f"| {case} | " + " | ".join(
+            f"{100 * per_case[case][c] / n:.1f} %" if claims[case][c] is not None else "–" for c in CLAIMS) + " |")
+    lines.append("| **all cases** | " + " | ".join(f"**{100 * held[c] / n:.1f} %**" for c in CLAIMS) + " |")
+    return "\n".join(lines)
+
+
+def tune_table(path: str) -> str:
+    """How many trials of a `bench tune` table (studies/tune_cnftsmc_claims.toml) hold each claim, against its baselines."""
+    import pandas as pd
+
+    frame = pd.read_parquet(path)
+    base: dict = {}
+    trials: dict = {}
+    for rec, m in _table_rows(frame):
+        if isinstance(rec.get("baseline"), str):
+            base.setdefault(rec["baseline"], {})[rec["profile"]] = m
+        else:
+            trials.setdefault(rec["trial"], {})[rec["profile"]] = m
+    held = dict.fromkeys(CLAIMS, 0)
+    best = (-1, None, None)
+    for trial, cases in trials.items():
+        summary = summarise({case: case_claims(case, cases[case], base["pid"][case], base["pid_no_ff"][case])
+                             for case in CASES if case in cases})
+        for c in CLAIMS:
+            held[c] += summary[c]
+        if sum(summary.values()) > best[0]:
+            best = (sum(summary.values()), trial, summary)
+    n = len(trials)
+    return (f"{n} trials; held by how many: " + ", ".join(f"{c} {held[c]}" for c in CLAIMS)
+            + f"; the most claims at once: {best[0]} of {len(CLAIMS)} (trial {best[1]}: "
+            + ", ".join(f"{c} {fmt(v)}" for c, v in best[2].items()) + ")")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=["nominal", "phases"])
+    ap.add_argument("what", choices=["nominal", "phases", "mc", "tune"])
+    ap.add_argument("table", nargs="?", help="the Parquet table (mc, tune)")
     ap.add_argument("--draws", type=int, default=8)
     args = ap.parse_args()
-    print(nominal() if args.what == "nominal" else phases(args.draws))
+    if args.what in ("mc", "tune") and not args.table:
+        ap.error(f"{args.what} needs the table: python scripts/study11.py {args.what} TABLE.parquet")
+    run = {"nominal": nominal, "phases": lambda: phases(args.draws), "mc": lambda: table_pass_rates(args.table),
+           "tune": lambda: tune_table(args.table)}
+    print(run[args.what]())
 
 
 if __name__ == "__main__":

@@ -79,12 +79,13 @@ def _with(name: str, value: float) -> SimParams:
         changes["position_loop_hz"] = value / 10 if value >= 1000 else value
     elif name == "position_loop_hz":
         changes["current_loop_hz"] = value * 10 if value * 10 <= 100_000 else value
-    # the CNFTSMC's tracking differentiator must be stable at the position-loop rate (w·T <= 0.5)
+    # the tracking differentiators (CNFTSMC's, BINV's) must be stable at the position-loop rate (w·T <= 0.5)
     position_hz = changes.get("position_loop_hz", SimParams().position_loop_hz)
-    if name != "smc_td_bandwidth_rad_s":
-        changes["smc_td_bandwidth_rad_s"] = min(SimParams().smc_td_bandwidth_rad_s, 0.5 * position_hz)
-    elif value > 0.5 * position_hz:
-        changes["position_loop_hz"] = changes["current_loop_hz"] = 100_000.0
+    for td in ("smc_td_bandwidth_rad_s", "binv_gap_bandwidth_rad_s"):
+        if name != td:
+            changes[td] = min(getattr(SimParams(), td), 0.5 * position_hz)
+        elif value > 0.5 * position_hz:
+            changes["position_loop_hz"] = changes["current_loop_hz"] = 100_000.0
     try:
         return SimParams().with_overrides(changes)
     except ParameterError as err:

@@ -37,7 +37,8 @@ def _scale(message, signal):
 
 
 @pytest.mark.parametrize("kind,controller,profile", [
-    ("can", "pid", "step"), ("can", "cnftsmc", "step"), ("serial", "pid", "sinusoid"),
+    ("can", "pid", "step"), ("can", "cnftsmc", "step"), ("serial", "pid", "sinusoid"), ("can", "binv", "step"),
+    ("serial", "binv", "sinusoid"),
 ])
 def test_wire_telemetry_equals_bench_sim(kind, controller, profile):
     prof = load_profile(profile).with_duration(1.0)
