@@ -182,6 +182,8 @@ def table_pass_rates(path: str) -> str:
     held = dict.fromkeys(CLAIMS, 0)
     per_case = {case: dict.fromkeys(CLAIMS, 0) for case in CASES}
     every = 0
+    by_sample = {k: v for k, v in by_sample.items()  # an interrupted table: only the draws run on every case
+                 if all(len(v.get(case, {})) == 2 for case in CASES)}
     for sample, cases in by_sample.items():
         claims = {case: case_claims(case, cases[case]["binv"], cases[case]["pid"], nominal_no_ff[case])
                   for case in CASES}

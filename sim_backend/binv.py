@@ -140,8 +140,8 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
         c[GAP_X] = theta_m - eta * theta_s
     load_observer_step(p, c, theta_m, theta_s, omega, omega_s, i_q, period_s)
     c[STARTED] = 1.0
+    x, v, a = c[GEN_X], c[GEN_V], c[GEN_A]  # the trajectory at this sample; the step below is for the next
     jerk = generator_step(p, c, ref, period_s)
-    x, v, a = c[GEN_X], c[GEN_V], c[GEN_A]
     # the gear torque this trajectory needs (eq. (2) solved for eta·T_L), and its rate without the observer's
     # the observer's noise below binv_load_deadband_nm is not fed forward: at rest with no load it would push a
     # flap that nothing holds back (the gap lets it float), and a bounce off a flank is elastic

@@ -246,7 +246,7 @@ class SimParams:
         "binv", bounds=_r(1e-3, 1e6),
     )
     binv_observer_bandwidth_rad_s: float = _p(
-        60.0, "rad/s", "bandwidth of the momentum observer of the load torque (motor and flap together)", "binv",
+        90.0, "rad/s", "bandwidth of the load-torque observer (motor and flap together, from the two encoders and i_q)", "binv",
         bounds=_r(0, 1e4),
     )
     binv_observer_ramp: float = _p(
