@@ -59,22 +59,29 @@ def clamp(x, limit):
 def generator_step(p, c, ref, period_s):
     """Advance the reference generator one sample: e''' + 3w·e'' + 3w²·e' + w³·e = 0 for e = ref - x.
 
-    The acceleration is updated first, then the rate and the angle (semi-implicit Euler); the rate and
-    acceleration limits hold the trajectory inside what the drive can do (a step of any size).
+    The jerk is held over the sample and integrated exactly, so that a smooth reference passes with an
+    error of order (w·T)² rather than w·T; the rate and acceleration limits hold the trajectory inside
+    what the drive can do, for a step of any size. Returns the jerk.
     """
     w = p.binv_traj_bandwidth_rad_s
-    jerk = (ref[3] + 3.0 * w * (ref[2] - c[GEN_A]) + 3.0 * w * w * (ref[1] - c[GEN_V])
-            + w * w * w * (ref[0] - c[GEN_X]))
+    x0, v0, a0 = c[GEN_X], c[GEN_V], c[GEN_A]
+    jerk = ref[3] + 3.0 * w * (ref[2] - a0) + 3.0 * w * w * (ref[1] - v0) + w * w * w * (ref[0] - x0)
     a_lim = p.binv_traj_accel_limit_rad_s2
     v_lim = p.binv_traj_speed_limit_rad_s
-    a = clamp(c[GEN_A] + period_s * jerk, a_lim)
-    v = c[GEN_V] + period_s * a
-    if v > v_lim or v < -v_lim:
+    t = period_s
+    a = a0 + t * jerk
+    if a > a_lim or a < -a_lim:  # the acceleration limit: the jerk that reaches it
+        a = clamp(a, a_lim)
+        jerk = (a - a0) / t
+    v = v0 + t * a0 + 0.5 * t * t * jerk
+    x = x0 + t * v0 + 0.5 * t * t * a0 + t * t * t * jerk / 6.0
+    if v > v_lim or v < -v_lim:  # the speed limit: held once reached, with no acceleration winding up past it
         v = clamp(v, v_lim)
-        a = (v - c[GEN_V]) / period_s  # the acceleration that reaches the limit, not one that winds up past it
+        a = 0.0
+        x = x0 + 0.5 * t * (v0 + v)
     c[GEN_A] = a
     c[GEN_V] = v
-    c[GEN_X] += period_s * v
+    c[GEN_X] = x
     return jerk
 
 

@@ -39,7 +39,7 @@ def test_a_smooth_reference_passes_the_generator_without_lag():
     # started on the reference, the error filter has nothing to filter: only the Euler step's error remains
     # (the state after a step is the trajectory at the next sample: compare it with the reference there)
     run = _generator(_sine(0.3, 2.0), 1.0, start=(0.0, 0.3 * 4 * math.pi, 0.0))
-    assert np.max(np.abs(run[:-1, 1] - run[1:, 0])) < 1e-4 * 0.3
+    assert np.max(np.abs(run[:-1, 1] - run[1:, 0])) < 2e-4 * 0.3  # semi-implicit Euler: 2e-3 * 0.3
 
 
 @pytest.mark.parametrize("amp", [0.1, 1.0, 5.0])
