@@ -276,6 +276,10 @@ def main() -> None:
     print(sensitivity())
     print("\n### Convergence over time, 1 rad step held for 8 s (largest |e1| in the 0.5 s before each time)\n")
     print(convergence())
+    import study11  # issue 11's claims, each controller against both PIDs (its other tables: scripts/study11.py)
+
+    print("\n### The study that matters (issue 11): every claim on the eight cases, nominal plant\n")
+    print(study11.nominal())
 
 
 if __name__ == "__main__":

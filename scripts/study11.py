@@ -2,6 +2,8 @@
 
     python scripts/study11.py nominal              # the claims at nominal, each controller against both PIDs
     python scripts/study11.py phases [--draws N]   # the same over encoder zero phases drawn in [0, 1)
+    python scripts/study11.py pareto               # BINV's chattering against its tracking error over two gains
+    python scripts/study11.py tune TABLE.parquet   # claims held by the trials of a `bench tune` table
     python scripts/study11.py mc TABLE.parquet     # pass rate per claim of a `bench sweep` Monte Carlo table
 
 The eight cases are the profiles ``studies/profiles/claim_*.toml``: 1 rad and 0.1 rad steps, 0.3 rad and
@@ -156,6 +158,37 @@ def phases(draws: int, seed: int = 11) -> str:
     return "\n".join(lines)
 
 
+PARETO_GRID = {"binv_motor_bandwidth_rad_s": (60.0, 80.0, 100.0, 130.0, 160.0, 200.0),
+               "binv_observer_bandwidth_rad_s": (45.0, 60.0, 90.0, 130.0, 200.0)}
+
+
+def pareto() -> str:
+    """Where the claims conflict: the worst ratio to the PID of chattering and of tracking error over a grid.
+
+    A stiffer motor loop rejects the spring load's torque better (less tracking error) but passes more of
+    the encoders' quantisation into i_q* (more chattering); the observer's bandwidth trades its lag against
+    its noise. The front is the grid points no other point beats on both ratios.
+    """
+    import itertools
+
+    points = []
+    for wm, wo in itertools.product(*PARETO_GRID.values()):
+        rows, claims = evaluate("binv", {"binv_motor_bandwidth_rad_s": wm, "binv_observer_bandwidth_rad_s": wo})
+        chat = max(max(r["m"]["chattering_a_per_s"] / r["pid"]["chattering_a_per_s"],
+                       r["m"]["hf_current_rms_a"] / r["pid"]["hf_current_rms_a"]) for r in rows.values())
+        rms = max(r["m"]["rms_error_rad"] / r["pid"]["rms_error_rad"] for c, r in rows.items() if "sine" in c)
+        residual = max(r["m"]["limit_cycle_rad"] for c, r in rows.items() if "step" in c)
+        points.append((chat, rms, residual, wm, wo, summarise(claims)))
+    front = [p for p in points if not any(q[0] <= p[0] and q[1] <= p[1] and q[:2] != p[:2] for q in points)]
+    lines = ["| motor loop, rad/s | observer, rad/s | chattering / PID's (worst case) | RMS error / PID's (worst case)"
+             " | largest residual, mrad | claims held | on the front |", "|---" * 7 + "|"]
+    for chat, rms, residual, wm, wo, held in sorted(points, key=lambda p: (p[3], p[4])):
+        names = ", ".join(c for c, v in held.items() if v) or "–"
+        on = "**yes**" if any(f[3:5] == (wm, wo) for f in front) else ""
+        lines.append(f"| {wm:g} | {wo:g} | {chat:.2f} | {rms:.2f} | {1e3 * residual:.3f} | {names} | {on} |")
+    return "\n".join(lines)
+
+
 def _table_rows(frame) -> dict:
     """Rows of a sweep or tune table as metric dicts, with the tail's gap crossings bounded by the whole run's.
 
@@ -232,13 +265,13 @@ def tune_table(path: str) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=["nominal", "phases", "mc", "tune"])
+    ap.add_argument("what", choices=["nominal", "phases", "pareto", "mc", "tune"])
     ap.add_argument("table", nargs="?", help="the Parquet table (mc, tune)")
     ap.add_argument("--draws", type=int, default=8)
     args = ap.parse_args()
     if args.what in ("mc", "tune") and not args.table:
         ap.error(f"{args.what} needs the table: python scripts/study11.py {args.what} TABLE.parquet")
-    run = {"nominal": nominal, "phases": lambda: phases(args.draws), "mc": lambda: table_pass_rates(args.table),
+    run = {"nominal": nominal, "phases": lambda: phases(args.draws), "pareto": pareto, "mc": lambda: table_pass_rates(args.table),
            "tune": lambda: tune_table(args.table)}
     print(run[args.what]())
 

@@ -25,11 +25,15 @@ class Range:
     hi: float
     integer: bool = False
 
+    def __post_init__(self):
+        # the ends as the DSP's float32 holds them count as inside: a value at an end survives the rounding.
+        # Computed once: every point of a study checks every parameter three times (docs/PERFORMANCE.md)
+        object.__setattr__(self, "_inside", (min(self.lo, f32(self.lo)), max(self.hi, f32(self.hi))))
+
     def contains(self, value: float) -> bool:
         if not math.isfinite(value):
             return False
-        # the ends as the DSP's float32 holds them count as inside: a value at an end survives the rounding
-        lo, hi = min(self.lo, f32(self.lo)), max(self.hi, f32(self.hi))
+        lo, hi = self._inside
         if not lo <= value <= hi:
             return False
         return not self.integer or value == math.floor(value)
