@@ -258,11 +258,11 @@ class SimParams:
         " the observer's noise at rest", "binv", bounds=_r(0, 1e4),
     )
     binv_side_threshold_nm: float = _p(
-        0.02, "N·m", "hysteresis of the backlash inverse: the gear-torque demand (motor side) that must be passed the"
+        0.004, "N·m", "hysteresis of the backlash inverse: the gear-torque demand (motor side) that must be passed the"
         " other way before the motor changes flank", "binv", bounds=_r(0, 100),
     )
     binv_side_lead_s: float = _p(
-        0.002, "s", "how far ahead the gear-torque demand is predicted when choosing the flank", "binv",
+        0.004, "s", "how far ahead the gear-torque demand is predicted when choosing the flank", "binv",
         bounds=_r(0, 1),
     )
     binv_gap_bandwidth_rad_s: float = _p(
