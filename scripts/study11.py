@@ -3,6 +3,7 @@
     python scripts/study11.py nominal              # the claims at nominal, each controller against both PIDs
     python scripts/study11.py phases [--draws N]   # the same over encoder zero phases drawn in [0, 1)
     python scripts/study11.py pareto               # BINV's chattering against its tracking error over two gains
+    python scripts/study11.py mismatch             # BINV on the plant's ±20 % corners that its model is not told of
     python scripts/study11.py tune TABLE.parquet   # claims held by the trials of a `bench tune` table
     python scripts/study11.py mc TABLE.parquet     # pass rate per claim of a `bench sweep` Monte Carlo table
 
@@ -158,6 +159,45 @@ def phases(draws: int, seed: int = 11) -> str:
     return "\n".join(lines)
 
 
+MISMATCH = ("k_t_nm_per_rad", "alpha_rad", "j_flap_kgm2", "j_motor_kgm2")
+
+
+def measure_mismatched(case: str, controller: str, plant: dict) -> dict:
+    """One case on a plant that differs from the model the DSP holds (which stays nominal)."""
+    from bench.simrun import log_every_for, metrics_for, scenario_for
+    from sim_backend.engine import Simulation
+
+    prof = profile(case)
+    hardware = SimParams().with_overrides(plant)
+    sim = Simulation(hardware, controller, scenario_for(prof), log_every=log_every_for(hardware, RATE),
+                     dsp_params=SimParams().dsp_view())
+    result = sim.run(prof.duration_s)
+    row = metrics_for(prof, result).as_dict()
+    row["tail_gap_crossings"] = tail_crossings(result)
+    return row
+
+
+def mismatch(pct: float = 20.0) -> str:
+    """Every claim on the 16 corners of k_T, alpha, J_s, J within ±pct % that the DSP is not told of."""
+    import itertools
+
+    lines = ["| k_T | alpha | J_s | J | " + " | ".join(CLAIMS) + " |", "|---" * (len(CLAIMS) + 4) + "|"]
+    held = dict.fromkeys(CLAIMS, 0)
+    corners = list(itertools.product((-pct, pct), repeat=len(MISMATCH)))
+    nominal_no_ff = {case: measure(case, *PID_NO_FF) for case in CASES}
+    for signs in corners:
+        plant = {name: getattr(SimParams(), name) * (1 + s / 100) for name, s in zip(MISMATCH, signs)}
+        claims = {case: case_claims(case, measure_mismatched(case, "binv", plant),
+                                    measure_mismatched(case, "pid", plant), nominal_no_ff[case]) for case in CASES}
+        summary = summarise(claims)
+        for c in CLAIMS:
+            held[c] += summary[c]
+        lines.append("| " + " | ".join(f"{s:+g} %" for s in signs) + " | "
+                     + " | ".join(fmt(summary[c]) for c in CLAIMS) + " |")
+    lines.append("| **held** | | | | " + " | ".join(f"**{held[c]}/{len(corners)}**" for c in CLAIMS) + " |")
+    return "\n".join(lines)
+
+
 PARETO_GRID = {"binv_motor_bandwidth_rad_s": (60.0, 80.0, 100.0, 130.0, 160.0, 200.0),
                "binv_observer_bandwidth_rad_s": (45.0, 60.0, 90.0, 130.0, 200.0)}
 
@@ -265,13 +305,13 @@ def tune_table(path: str) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=["nominal", "phases", "pareto", "mc", "tune"])
+    ap.add_argument("what", choices=["nominal", "phases", "pareto", "mismatch", "mc", "tune"])
     ap.add_argument("table", nargs="?", help="the Parquet table (mc, tune)")
     ap.add_argument("--draws", type=int, default=8)
     args = ap.parse_args()
     if args.what in ("mc", "tune") and not args.table:
         ap.error(f"{args.what} needs the table: python scripts/study11.py {args.what} TABLE.parquet")
-    run = {"nominal": nominal, "phases": lambda: phases(args.draws), "pareto": pareto, "mc": lambda: table_pass_rates(args.table),
+    run = {"nominal": nominal, "phases": lambda: phases(args.draws), "pareto": pareto, "mismatch": mismatch, "mc": lambda: table_pass_rates(args.table),
            "tune": lambda: tune_table(args.table)}
     print(run[args.what]())
 
