@@ -68,21 +68,24 @@ def breakdown(study, n: int) -> dict[str, float]:
     pts = plan.points(study)[:n]
     job = job_for(study)
     worker.warm_up()
-    parts = {"parameters and profile": 0.0, "simulation (kernel)": 0.0, "metrics and verdicts": 0.0}
+    parts = {"parameters and profile": 0.0, "simulation set-up (checks, DSP view)": 0.0, "simulation (kernel)": 0.0,
+             "metrics and verdicts": 0.0}
     for p in pts:
         t0 = time.perf_counter()
         params = SimParams().with_overrides({**job.fixed, **p.sim_values})
         prof = model.with_fields(job.profiles[p.profile], p.field_values)
         t1 = time.perf_counter()
         sim = Simulation(params, p.controller, scenario_for(prof), log_every=log_every_for(params, job.sample_rate_hz))
-        result = sim.run(prof.duration_s)
         t2 = time.perf_counter()
+        result = sim.run(prof.duration_s)
+        t3 = time.perf_counter()
         metrics = metrics_for(prof, result)
         judge(metrics, prof.limits)
-        t3 = time.perf_counter()
+        t4 = time.perf_counter()
         parts["parameters and profile"] += t1 - t0
-        parts["simulation (kernel)"] += t2 - t1
-        parts["metrics and verdicts"] += t3 - t2
+        parts["simulation set-up (checks, DSP view)"] += t2 - t1
+        parts["simulation (kernel)"] += t3 - t2
+        parts["metrics and verdicts"] += t4 - t3
     start = time.perf_counter()
     rows = [worker.run_point(job, p) for p in pts]
     whole = (time.perf_counter() - start) / n
@@ -145,7 +148,7 @@ def main() -> None:
     print(f"\nwhere a point's time goes (in this process, mean of 40 points; the table: best of 3 writes of"
           f" {TABLE_ROWS} rows in parts of {TABLE_PART}; load average {os.getloadavg()[0]:.2f}):")
     for k, v in breakdown(study, 40).items():
-        print(f"  {k:30} {1e3 * v:8.2f} ms")
+        print(f"  {k:38} {1e3 * v:8.2f} ms")
 
 
 if __name__ == "__main__":
