@@ -17,8 +17,8 @@ Not the paper's controller: the structure issue 11's study found where the CNFTS
    around the instant the flap needs no torque.
 4. A motor-position PD around theta* = eta·x + offset with acceleration and torque feed-forward.
 
-At rest the flap is held against the flank of its last torque: nothing integrates the flap error,
-so nothing drives the motor back and forth across the gap (the PID's and the CNFTSMC's limit cycle).
+At rest the motor stays at the flank of the last torque: nothing integrates the flap error, so
+nothing drives the motor back and forth across the gap (the PID's and the CNFTSMC's limit cycle).
 Runs at the position-loop rate; returns i_q* in A (before the drive's current limit).
 """
 
@@ -149,10 +149,10 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     c[STARTED] = 1.0
     x, v, a = c[GEN_X], c[GEN_V], c[GEN_A]  # the trajectory at this sample; the step below is for the next
     jerk = generator_step(p, c, ref, period_s)
-    # the gear torque this trajectory needs (eq. (2) solved for eta·T_L), and its rate without the observer's
-    # the observer's noise below binv_load_deadband_nm is not fed forward: at rest with no load it would push a
-    # flap that nothing holds back (the gap lets it float), and a bounce off a flank is elastic
+    # the observer's estimate within ±binv_load_deadband_nm is not fed forward: at rest with no load its noise
+    # would push a flap that nothing holds back (the gap lets it float, and a bounce off a flank is elastic)
     load = c[LOAD_HAT] - clamp(c[LOAD_HAT], p.binv_load_deadband_nm)
+    # the gear torque this trajectory needs (eq. (2) solved for eta·T_L), and its rate without the observer's
     torque = (p.j_flap_kgm2 * a + p.b_flap_nms_per_rad * v + load) / eta
     torque_rate = (p.j_flap_kgm2 * jerk + p.b_flap_nms_per_rad * a) / eta
     c[TORQUE_DEMAND] = torque
