@@ -25,7 +25,7 @@ NO_DETAIL = 0xFFFF  # CMD_ACK.cmd_detail of an invalid_config when the profile, 
 
 # Telemetry frame D, one message per position controller (the name of its Controllers code): which one
 # the EMA sends says which controller runs, and its two last signals are that controller's terms.
-FRAME_D = {"cnftsmc": "EMA_TLM_D_SMC", "pid": "EMA_TLM_D_PID"}
+FRAME_D = {"cnftsmc": "EMA_TLM_D_SMC", "pid": "EMA_TLM_D_PID", "binv": "EMA_TLM_D_BINV"}
 
 
 def f32(value: float) -> float:

@@ -48,7 +48,7 @@ PARAM_RANGES: dict[str, tuple[float, float, str]] = {
 LIMIT_MAGNITUDE = 1e30  # a pass/fail bound beyond this is a typo, not a requirement
 # the position controllers the DSP (and sim_backend) implement; order is the code, on the wire the DBC's
 # Controllers value table (tests/test_codec.py holds the two equal)
-CONTROLLERS = ("cnftsmc", "pid")
+CONTROLLERS = ("cnftsmc", "pid", "binv")
 
 # Metric names a profile may put limits on (bench/metrics.py computes them).
 METRIC_NAMES = (
