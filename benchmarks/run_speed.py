@@ -36,7 +36,9 @@ def rss_mb() -> float:
 
 def full_run(duration_s: float, realtime: bool = False, record: bool = True, on_sample=None):
     with tempfile.TemporaryDirectory() as tmp:
-        config = load_config(None, env={}, overrides={"backend.realtime": realtime, "run.output_dir": tmp})
+        # speed, not the monitors: a loaded machine must not end a run by the 100 ms telemetry timeout
+        config = load_config(None, env={}, overrides={"backend.realtime": realtime, "run.output_dir": tmp,
+                                                      "run.telemetry_timeout_s": 2.0})
         recorder = Recorder(os.path.join(tmp, "run.mcap"))
         if not record:  # the clients and monitors alone: nothing written
             recorder.attach = lambda link, bus: None
