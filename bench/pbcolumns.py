@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-INT_FIELDS = ("sample_counter", "host_time_ns")  # kept exact as int64: host ns exceed a float's 2**53
+from .runlog import INT_FIELDS
+
 # the field kinds this decoder reads, by protobuf's FieldDescriptor type number
 DOUBLE, FLOAT, VARINT = 1, 2, 3
 _KIND_OF_TYPE = {1: DOUBLE, 2: FLOAT, 3: VARINT, 4: VARINT, 5: VARINT, 8: VARINT, 13: VARINT}  # int64 uint64 int32 bool uint32

@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 from mcap.records import Attachment, Channel, Message, Schema
 
+INT_FIELDS = ("sample_counter", "host_time_ns")  # a telemetry topic's fields kept exact: host ns exceed a float's 2**53
+
 
 @dataclass
 class RunLog:
@@ -44,7 +46,7 @@ class RunLog:
         if not msgs:
             return {}
         names = [f.name for f in msgs[0][1].DESCRIPTOR.fields]
-        ints = [n for n in names if n in ("sample_counter", "host_time_ns")]  # exact: host ns exceed 2**53
+        ints = [n for n in names if n in INT_FIELDS]
         floats = [n for n in names if n not in ints]
         get_f, get_i = operator.attrgetter(*floats), operator.attrgetter(*ints)
         frows = np.array([get_f(m) for _, m in msgs], dtype=float)  # one C call per message for all fields

@@ -58,7 +58,7 @@ def main() -> None:
             log = mcaplog.read(path, topics=OTHERS | TELEMETRY)
             return log, {t: log.telemetry(t) for t in TELEMETRY}
 
-        a, (b, arrays) = by_columns(), by_messages()
+        a, (_, arrays) = by_columns(), by_messages()
         for topic in TELEMETRY:
             x, y = a.telemetry(topic), arrays[topic]
             assert list(x) == list(y) and all(np.array_equal(x[k], y[k], equal_nan=True) for k in x), topic
