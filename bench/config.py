@@ -115,6 +115,15 @@ class BenchConfig:
         return "\n".join(line for line in lines if line is not None) + "\n"
 
 
+def __getattr__(name: str):
+    """``BenchLimits`` as before (``from bench.config import BenchLimits``), loaded only when asked for."""
+    if name == "BenchLimits":
+        from profiles.envelope import BenchLimits
+
+        return BenchLimits
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def _login() -> str:
     try:
         return getpass.getuser()

@@ -95,6 +95,10 @@ class DeviceProcess:
                 and self.fault_plan is None)
 
     @property
+    def ready(self) -> bool:
+        return self._ready
+
+    @property
     def pid(self) -> int:
         return self.proc.pid
 

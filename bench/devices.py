@@ -132,8 +132,7 @@ def _device_process(config, specs, shared, rig, timeout_s, opened, faults=None, 
     opened.append(_ProcessCloser(process))
     if started_early and (faults is not None or not process.serves(names, config["backend.realtime"], rig)):
         raise BenchError("the devices' process was started for another run (its lines, pacing, hardware or faults)")
-    _load_waveform_kernels()
-    process.wait_ready()
+    await_process(process)
     host_side = {}
     for name in names:
         baudrate = specs[name].baudrate if specs[name].kind == "serial" else 921_600
@@ -143,6 +142,13 @@ def _device_process(config, specs, shared, rig, timeout_s, opened, faults=None, 
     load_link = links["ema"] if shared else links["load_sim"]
     return Devices(EmaClient(links["ema"], timeout_s=timeout_s), LoadSimClient(load_link, timeout_s=timeout_s),
                    links, process=process)
+
+
+def await_process(process: DeviceProcess) -> None:
+    """Until the devices' process is ready, loading meanwhile what this process will need (twice is harmless)."""
+    if not process.ready:
+        _load_waveform_kernels()
+        process.wait_ready()
 
 
 def _load_waveform_kernels() -> None:

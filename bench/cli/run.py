@@ -153,10 +153,6 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     Exit codes: 0 passed, 1 a limit failed, 2 bad input (nothing moved), 3 aborted (a monitor, a device
     fault, Ctrl-C, SIGTERM or SIGHUP: the devices were stopped and left safe, the log is complete).
     """
-    from ..devices import open_devices
-    from ..recorder import Recorder
-    from ..runner import Runner
-
     config = resolve_config(config_path, backend, ema_transport, load_transport, **{
         "backend.realtime": realtime, "run.output_dir": output_dir, "run.operator": operator})
     params = SimParams().with_overrides(overrides(params_file, parse_assignments(assignments)))
@@ -170,6 +166,10 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     # run (a fault plan may need them on threads here instead: then open_devices decides)
     early = start_devices(config, rig) if inject_path is None else None
     try:
+        from ..devices import await_process, open_devices
+        from ..recorder import Recorder
+        from ..runner import Runner
+
         prof = model.load(profile)
         if duration is not None:
             prof = prof.with_duration(duration)
@@ -184,6 +184,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
 
         rerun_mode, rerun_target = parse_mode(rerun_spec)
         path = run_path(config, prof.name, controller)
+        if early is not None:  # the log is begun once the devices answer: a run whose log exists is under way
+            await_process(early)
     except BaseException:
         if early is not None:
             early.close()
