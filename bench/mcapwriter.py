@@ -31,7 +31,7 @@ from .signals import STOP_SIGNALS
 FLUSH_S = 0.5  # wall time: events and frames reach the disk this often when no telemetry flows
 FLUSH_DEVICE_S = 0.1  # device time spanned by one chunk of telemetry at most
 TOPICS = {"/frames": "RawFrames", "/ema/telemetry": "EmaTelemetry", "/load_sim/telemetry": "LoadTelemetry",
-          "/commands": "Command", "/events": "Event", "/metrics": "Metrics"}
+          "/commands": "Command", "/events": "Event", "/metrics": "Metrics", "/ema/scope": "ScopeSample"}
 QUIET = {"HOST_HEARTBEAT"}  # sent every 50 ms: raw frames only, not /commands
 EMA_FIELDS, LOAD_FIELDS = EmaSample._fields, LoadSample._fields
 
@@ -130,6 +130,14 @@ class McapSink:
         elif kind == "attachment":
             _, name, media_type, data, t_ns = item
             self._writer.add_attachment(create_time=t_ns, log_time=t_ns, name=name, media_type=media_type, data=data)
+        elif kind == "scope":  # published at the sample's device time, logged at the upload's host time
+            _, t_s, channels, t_ns = item
+            cls, nan = self._classes["ScopeSample"], float("nan")
+            names = [f.name for f in cls.DESCRIPTOR.fields][3:]
+            for i, t in enumerate(t_s):
+                values = {name: channels[name][i] if name in channels else nan for name in names}
+                self._add("/ema/scope", cls(sample_counter=i, t_s=t, host_time_ns=t_ns, **values), t_ns,
+                          int(round(t * 1e9)))
         elif kind == "metrics":
             _, values, passed, cause, t_ns = item
             fields = {k: (float("nan") if v is None else float(v)) for k, v in values.items()}

@@ -192,6 +192,12 @@ class Recorder:
     def attachment(self, name: str, media_type: str, data: bytes) -> None:
         self._queue.append(("attachment", name, media_type, bytes(data), time.time_ns()))
 
+    def scope(self, meta: dict, t_s, channels: dict) -> None:
+        """The scope's capture (bench/scope_data.py): its description as metadata, each sample on ``/ema/scope``."""
+        self.metadata("scope", meta)
+        self._queue.append(("scope", [float(t) for t in t_s], {k: [float(v) for v in vals] for k, vals in channels.items()},
+                            time.time_ns()))
+
     def metrics(self, values: dict, passed: bool, end_cause: str) -> None:
         self._queue.append(("metrics", dict(values), passed, end_cause, time.time_ns()))
 

@@ -25,12 +25,14 @@ from profiles import envelope
 from profiles.model import Profile
 from sim_backend.params import SimParams
 
+from . import scope as scope_mod
 from .config import BenchConfig
 from .devices import Devices
 from .errors import BenchError
 from .metrics import Metrics
 from .recorder import Recorder
 from .rerun_verdict import RunEnd, event_text
+from .scope_data import with_hf
 from .signals import Interrupted, StopSignals
 from .simrun import Verdict, judge, metrics_for_signals, verdicts_json
 from .upload import upload
@@ -107,12 +109,14 @@ class RunResult:
     dropped_samples: int
     wall_time_s: float
     readback: dict[str, float] = field(default_factory=dict)
+    scope: dict = field(default_factory=dict)  # the capture asked for: what came (scope.Outcome.as_json), or why not
 
     @property
     def passed(self) -> bool:
-        # a run with no metrics (every sample lost) measured nothing: it cannot pass
+        # a run with no metrics (every sample lost) measured nothing: it cannot pass; nor can one whose
+        # capture was asked for and did not come whole
         return (self.end_cause == EndCause.COMPLETE and self.metrics is not None
-                and all(v.passed is not False for v in self.verdicts))
+                and all(v.passed is not False for v in self.verdicts) and not self.scope.get("error"))
 
     def as_json(self) -> dict:
         metrics = self.metrics.as_dict() if self.metrics is not None else {}
@@ -122,6 +126,7 @@ class RunResult:
             "limits": verdicts_json(self.verdicts),
             "passed": self.passed, "mcap": self.mcap, "end_cause": self.end_cause.value, "detail": self.detail,
             "samples": self.samples, "dropped_samples": self.dropped_samples,
+            **({"scope": self.scope} if self.scope else {}),
         }
 
 
@@ -150,6 +155,9 @@ class Runner:
         self.ema_samples = 0
         self.load_samples = 0
         self.readback: dict[str, float] = {}
+        self._scope: scope_mod.Session | None = None  # the capture buffer's session, from upload to collection
+        self._started = False  # START was sent: a capture may exist
+        self.capture = None
         self._collecting = False  # the garbage collector was on before the run (it is off while running)
         self.expected = 0  # samples the profile should yield, known once the telemetry rate is read back
         limits = config.limits
@@ -239,7 +247,7 @@ class Runner:
             cause, detail = (EndCause.OPERATOR if err.by_operator else EndCause.TERMINATED), err.describe()
         except KeyboardInterrupt:  # no handler installed (a library caller): Python's own Ctrl-C
             cause, detail = EndCause.OPERATOR, "interrupted (Ctrl-C, SIGINT)"
-        except DriverError as err:
+        except (DriverError, BenchError) as err:  # a BenchError here: a check before anything moved (the scope's)
             cause, detail = EndCause.HOST_ERROR, str(err)
             if self.state in (RunState.IDLE, RunState.CONNECTED, RunState.CONFIGURED):
                 reraise = err  # nothing moved: a configuration or connection problem, reported as bad input
@@ -266,6 +274,9 @@ class Runner:
         self._connect()
         self._check_envelope(profile, params)
         self.readback = upload(d.ema, d.load, profile, params, controller)
+        self._scope = scope_mod.Session(d.ema.link, scope_mod.spec_of(profile), timeout_s=d.ema.timeout_s,
+                                        event=lambda kind, detail: self._event("host", kind, detail))
+        self._scope.configure()
         self.recorder.metadata("parameters", self.readback)
         self.expected = int(round(profile.duration_s * d.ema.telemetry_hz))
         self._set_state(RunState.CONFIGURED)
@@ -285,6 +296,7 @@ class Runner:
         gc.disable()
         self._last_sample = self._last_load_sample = time.monotonic() + START_GRACE_S
         self._set_state(RunState.RUNNING)
+        self._started = True
         start_all([d.ema, d.load], token)
 
     def _connect(self) -> None:
@@ -383,6 +395,7 @@ class Runner:
         dropped = d.ema.dropped_samples
         if cause == EndCause.COMPLETE:  # samples missing at the end of a whole run were lost, too
             dropped += max(expected - received - d.ema.dropped_samples, 0)
+        scope = self._collect_scope()
         self._event("host", "end", cause.value, detail)
         metrics, verdicts = None, []
         if (cause == EndCause.COMPLETE or received > 10) and self.recorder.error is None:
@@ -393,7 +406,7 @@ class Runner:
             verdicts = judge(metrics, profile.limits) if metrics else []
         wall = time.perf_counter() - t0
         result = RunResult(profile, controller, cause, detail, str(self.recorder.path), metrics, verdicts,
-                           received, expected, dropped, wall, readback)
+                           received, expected, dropped, wall, readback, scope)
         if metrics is not None:
             self.recorder.metrics(metrics.as_dict(), result.passed, cause.value)
         end = RunEnd(cause.value, detail, metrics.as_dict() if metrics is not None else {}, verdicts, result.passed)
@@ -404,6 +417,27 @@ class Runner:
                                           "dropped_samples": dropped, "wall_time_s": f"{wall:.3f}"})
         return result
 
+    def _collect_scope(self) -> dict:
+        """After the devices are safe: the capture the run asked for, uploaded and recorded; {} if none."""
+        session, self._scope = self._scope, None
+        if session is None:
+            return {}
+        try:
+            if session.spec is None or not self._started:
+                return {}
+            outcome = session.collect()
+        finally:
+            session.close()
+        if outcome.capture is not None:
+            c = self.capture = outcome.capture
+            self.recorder.scope(c.describe(), c.t_s, c.signals())
+            self._event("host", "scope", f"{c.samples} samples of {'+'.join(c.channels)} at {c.sample_rate_hz:g} Hz,"
+                                         f" trigger {c.trigger} at t = {c.trigger_t_s:.4f} s, {outcome.attempts} block"
+                                         f" request(s)")
+        else:
+            self._event("host", "scope_failed", outcome.error)
+        return outcome.as_json()
+
     def _metrics(self, profile: Profile, controller: str) -> Metrics | None:
         """From the samples as recorded, computed as bench sim computes them."""
         self.recorder.sync()
@@ -413,4 +447,4 @@ class Runner:
         model = SimParams()  # the DSP's model as read back: gear ratio and backlash for the gap metric
         gear = self.readback.get("gear_ratio", model.gear_ratio)
         alpha = self.readback.get("alpha_rad", model.alpha_rad)
-        return metrics_for_signals(profile, data, gear, alpha, self.devices.ema.telemetry_hz)
+        return with_hf(metrics_for_signals(profile, data, gear, alpha, self.devices.ema.telemetry_hz), self.capture)

@@ -14,6 +14,10 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from drivers.telemetry import EmaSample, LoadSample
 from profiles.model import METRIC_NAMES
 
+# the channels of drivers/ema_bench.dbc's ScopeChannels table, in code order (a test holds the two equal)
+SCOPE_CHANNELS = ("i_q_a", "i_d_a", "i_q_ref_a", "u_q_v", "u_d_v", "theta_rad", "theta_s_rad", "omega_rad_s",
+                  "ctrl_a", "ctrl_b")
+
 PACKAGE = "ema_bench"
 F = descriptor_pb2.FieldDescriptorProto
 _TYPES = {"double": F.TYPE_DOUBLE, "int64": F.TYPE_INT64, "uint64": F.TYPE_UINT64, "uint32": F.TYPE_UINT32,
@@ -36,6 +40,9 @@ MESSAGES: dict[str, list[tuple[str, str]]] = {
               ("host_time_ns", "int64"), ("t_s", "double")],  # t_s: device time (the source device's latest sample)
     "Command": [("device", "string"), ("message", "string"), ("signals", "string"), ("host_time_ns", "int64")],
     "Metrics": [(name, "double") for name in METRIC_NAMES] + [("passed", "bool"), ("end_cause", "string")],
+    # one sample of the DSP's capture buffer (uploaded after the run): every scope channel, NaN where not captured
+    "ScopeSample": [("sample_counter", "uint64"), ("t_s", "double"), ("host_time_ns", "int64")]
+                   + [(name, "double") for name in SCOPE_CHANNELS],
 }
 
 

@@ -58,6 +58,12 @@ METRIC_NAMES = (
 )
 
 
+# The [scope] table's keys and types: the DSP's capture buffer for the run (bench/scope.py checks the
+# channel names and sizes against the protocol's, which this layer does not import).
+SCOPE_KEYS: dict[str, type] = {"channels": list, "length_samples": int, "pretrigger_samples": int, "decimation": int,
+                               "trigger": str, "trigger_channel": str, "trigger_level": float, "trigger_time_s": float}
+
+
 @dataclass(frozen=True)
 class Limit:
     """Pass/fail bounds on one metric; either may be None. ``abs`` judges |value|."""
@@ -103,6 +109,7 @@ class Profile:
     load: Waveform
     limits: dict[str, Limit] = field(default_factory=dict)
     source: str = ""
+    scope: dict[str, Any] | None = None  # the [scope] table, keys and types checked (parse_scope)
 
     def reference_code(self) -> tuple[int, np.ndarray]:
         kind = self.reference.kind
@@ -111,6 +118,9 @@ class Profile:
     def load_code(self) -> tuple[int, np.ndarray]:
         kind = self.load.kind
         return waveforms.LOAD_KINDS.index(kind), waveforms.pack(waveforms.LOAD_PARAMS[kind], self.load.params)
+
+    def with_scope(self, table: dict[str, Any] | None, where: str = "--scope") -> "Profile":
+        return dataclasses.replace(self, scope=None if table is None else parse_scope(table, where))
 
     def with_duration(self, duration_s: float) -> "Profile":
         check_duration(duration_s, "the duration")
@@ -295,6 +305,24 @@ def parse_limits(table: dict, where: str, prefix: str = "limits") -> dict[str, L
     return limits
 
 
+def parse_scope(table: dict, where: str) -> dict[str, Any]:
+    """A ``[scope]`` table with known keys of the right types (channels: a list of names)."""
+    r = _Reader(table, where, "scope.")
+    out: dict[str, Any] = {}
+    for key, kind in SCOPE_KEYS.items():
+        if key in table:
+            value = r.get(key, kind)
+            if kind is int and isinstance(value, bool):
+                raise ProfileError(f"{where}: key 'scope.{key}' expects a whole number, but got {value!r}")
+            if kind is list and not all(isinstance(c, str) for c in value):
+                raise ProfileError(f"{where}: key 'scope.channels' expects a list of channel names, but got {value!r}")
+            out[key] = list(value) if kind is list else value
+    r.finish()
+    if "channels" not in out:
+        raise ProfileError(f"{where}: missing required key 'scope.channels'")
+    return out
+
+
 def from_dict(data: dict, where: str = "<profile>") -> Profile:
     r = _Reader(data, where)
     name = r.get("name", str)
@@ -310,8 +338,10 @@ def from_dict(data: dict, where: str = "<profile>") -> Profile:
     load_table = r.get("load", dict, {"kind": "none"})
     load = _waveform(load_table, where, "load", waveforms.LOAD_PARAMS, _LOAD_DEFAULTS)
     limits = parse_limits(r.get("limits", dict, {}), where)
+    scope_table = r.get("scope", dict, None)
     r.finish()
-    return Profile(name, description, duration, controller, ref, load, limits, where)
+    scope = None if scope_table is None else parse_scope(scope_table, where)
+    return Profile(name, description, duration, controller, ref, load, limits, where, scope)
 
 
 def to_toml(profile: Profile) -> str:
@@ -326,4 +356,6 @@ def to_toml(profile: Profile) -> str:
     if profile.limits:
         data["limits"] = {m: {**{k: float(getattr(lim, k)) for k in ("min", "max") if getattr(lim, k) is not None},
                               **({"abs": True} if lim.abs else {})} for m, lim in profile.limits.items()}
+    if profile.scope:
+        data["scope"] = dict(profile.scope)
     return dumps(data)

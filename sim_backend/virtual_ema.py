@@ -30,6 +30,7 @@ from .errors import ParameterError
 from .faults import CorruptingPort, FaultPlan, Injector
 from .params import SimParams
 from .virtual_device import NO_DETAIL, ConfigError, VirtualDevice
+from .virtual_scope import ScopeServer
 
 # Firmware defaults of the parameters that are the device's own, not the simulation's.
 DEVICE_PARAMS = {  # name: (default, unit, meaning)
@@ -66,7 +67,11 @@ class VirtualEma(VirtualDevice):
         self.inject: dict[str, object] = {"mute": False, "drop_every": 0}
         self._halt = threading.Event()
         self._runner: threading.Thread | None = None
+        self._every = 10  # current-loop periods per telemetry sample, set at each run's start
+        self._period = 0  # the next current-loop period to simulate
+        self._tripped_row = 0  # the telemetry row of the chunk at which a trip was found
         super().__init__(link, {**self.rig.dsp_values(), **DEVICE_DEFAULTS}, serial_number=serial_number, **kwargs)
+        self.scope = ScopeServer(self)  # the capture buffer (docs/protocol.md, "Scope")
         codec = self.link.codec
         self._tlm = [codec[n] for n in ("EMA_TLM_A", "EMA_TLM_B", "EMA_TLM_C")]
         self._frame_d = {controller: codec[name] for controller, name in FRAME_D.items()}
@@ -109,6 +114,11 @@ class VirtualEma(VirtualDevice):
                 return self.index[name]
         return NO_DETAIL
 
+    def _arm(self, command: int, token: int) -> None:
+        super()._arm(command, token)
+        if self.state == State.ARMED:  # the capture is armed with the run
+            self.scope.arm(CONTROLLERS[int(self.profile[ProfileField.CONTROLLER])], self.dsp_params().current_loop_hz)
+
     # --- running
     def begin(self) -> None:
         self._halt.clear()
@@ -118,6 +128,12 @@ class VirtualEma(VirtualDevice):
 
     def halt(self) -> None:
         self._halt.set()
+        self.scope.capture.finish()  # before the state leaves running: an upload may be asked for at once
+
+    def trip(self, fault: Fault) -> None:
+        with self._lock:  # a fault trigger fires at the period the fault stops the run
+            self.scope.capture.trigger_now(self._period)
+        super().trip(fault)
 
     def _build(self, token: int) -> tuple[Simulation, int, object]:
         dsp = self.dsp_params()
@@ -129,7 +145,10 @@ class VirtualEma(VirtualDevice):
         load_kind, load_params = (load if load is not None else (0, np.zeros(waveforms.MAX_PARAMS)))
         scenario = Scenario(int(self.profile[ProfileField.KIND]), ref, load_kind, load_params)
         controller = CONTROLLERS[int(self.profile[ProfileField.CONTROLLER])]
-        log_every = int(round(dsp.current_loop_hz / telemetry_hz))
+        self._every = int(round(dsp.current_loop_hz / telemetry_hz))
+        self._period = 0
+        # a capture needs every current-loop period; telemetry takes every _every-th of them
+        log_every = 1 if self.scope.capture.recording else self._every
         sim = Simulation(self.rig, controller, scenario, log_every=log_every, dsp_params=dsp)
         total = int(round(self.profile[ProfileField.DURATION_S] * telemetry_hz))
         return sim, total, load
@@ -166,9 +185,10 @@ class VirtualEma(VirtualDevice):
                 sim.set_load(0, np.zeros(waveforms.MAX_PARAMS))
                 load = None
             n = min(chunk, total - counter)
-            log = sim.advance(n * sim.log_every)
-            rows = log.T.tolist()
+            log = sim.advance(n * self._every)
+            rows = self._telemetry_rows(sim, log)
             fault = self._send_telemetry(rows, counter, d_codec, trip_a, travel)
+            self._feed_scope(sim, log, counter, fault)
             if load is not None and not self.load_sim.publish(rows, counter):
                 sim.set_load(0, np.zeros(waveforms.MAX_PARAMS))
                 load = None
@@ -183,8 +203,28 @@ class VirtualEma(VirtualDevice):
                 self._hold_back()
         with self._lock:
             if self.state == State.RUNNING and not self._halt.is_set():
+                self.scope.capture.finish()
                 self.set_state(State.STOPPING)
                 self.set_state(State.SAFE, StopCause.COMPLETE)
+
+    def _telemetry_rows(self, sim: Simulation, log: np.ndarray) -> list:
+        """The telemetry samples of a chunk: every _every-th period when the log has them all (a capture)."""
+        return (log[:, ::self._every] if sim.log_every == 1 and self._every > 1 else log).T.tolist()
+
+    def _feed_scope(self, sim: Simulation, log: np.ndarray, counter: int, fault: Fault | None) -> None:
+        """The chunk's periods into the capture: up to the trip sample if one tripped (the trigger sample of
+        a fault capture; the periods simulated after it were never run by the device)."""
+        k0 = counter * self._every
+        with self._lock:
+            if sim.log_every == 1:
+                if fault is None:
+                    self.scope.capture.feed(log, k0)
+                else:
+                    trip = self._tripped_row * self._every
+                    self.scope.capture.feed(log[:, :trip], k0)
+                    self.scope.capture.trigger_now(k0 + trip)
+                    self.scope.capture.feed(log[:, trip:trip + 1], k0 + trip)
+            self._period = k0 + log.shape[1] * (1 if sim.log_every == 1 else self._every)
 
     def _inject(self, planned, sim: Simulation) -> str | None:
         """Carry out a planned fault now (docs/RELIABILITY.md); "stop" ends the run loop."""
@@ -220,6 +260,10 @@ class VirtualEma(VirtualDevice):
             os.kill(os.getpid(), signal.SIGKILL)
         return None
 
+    def close(self) -> None:
+        self.scope.close()
+        super().close()
+
     def _hold_back(self) -> None:
         """As fast as possible, but no further ahead of the host than RUN_AHEAD_BYTES unread on the line:
         a medium with no speed of its own (a pty) would otherwise hold a second of samples in flight."""
@@ -246,14 +290,17 @@ class VirtualEma(VirtualDevice):
         if self.load_sim is not None:  # the flap's drive is stopping: the load comes off with it
             self.load_sim.stop(StopCause.ABORT)
         sim.set_load(0, np.zeros(waveforms.MAX_PARAMS))
+        with self._lock:  # the watchdog's trip sample is a fault capture's trigger; the ramp follows it
+            self.scope.capture.trigger_now(counter * self._every)
         steps = max(int(round(WATCHDOG_RAMP_S / period_s)), 1)
         i_max = sim.dsp_params.i_max_a
         for j in range(steps):
             if self._halt.is_set():
                 break
             sim.limit_current(i_max * (steps - 1 - j) / steps)  # the last ramp sample runs at zero current
-            rows = sim.advance(sim.log_every).T.tolist()
-            self._send_telemetry(rows, counter, d_codec, float("inf"), float("inf"))
+            log = sim.advance(self._every)
+            self._send_telemetry(self._telemetry_rows(sim, log), counter, d_codec, float("inf"), float("inf"))
+            self._feed_scope(sim, log, counter, None)
             counter += 1
             self.samples_sent = counter
             if self.realtime:
@@ -287,6 +334,7 @@ class VirtualEma(VirtualDevice):
             elif abs(r[th_s]) > travel:
                 fault = Fault.OVER_TRAVEL
             if fault is not None:
+                self._tripped_row = j
                 break
         if self.inject["mute"]:
             return fault

@@ -38,7 +38,7 @@ CTYPES = {"uint8_t": ctypes.c_uint8, "uint16_t": ctypes.c_uint16, "uint32_t": ct
           "uint64_t": ctypes.c_uint64, "int8_t": ctypes.c_int8, "int16_t": ctypes.c_int16,
           "int32_t": ctypes.c_int32, "int64_t": ctypes.c_int64, "float": ctypes.c_float, "double": ctypes.c_double}
 F32_REL = 2.0 ** -22  # float32: value / scale carries two roundings of 2**-24 each; a factor 2 to spare
-EXAMPLES = 80  # per message and direction: 26 messages x 2 directions x 80 = 4160 messages
+EXAMPLES = 80  # per message and direction: 32 messages x 2 directions x 80 = 5120 messages
 
 
 def f32(x: float) -> float:

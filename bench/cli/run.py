@@ -143,11 +143,17 @@ def _silence_output() -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object (bench sim's, plus mcap and end_cause).")
 @click.option("--inject", "inject_path", type=click.Path(dir_okay=False), default=None, metavar="PLAN.toml",
               help="Simulation only: carry out a fault plan on the virtual devices (docs/RELIABILITY.md).")
+@click.option("--scope", "scope_spec", default=None, metavar="SPEC",
+              help="The DSP's capture buffer at the current-loop rate, uploaded after the run (replaces the profile's"
+                   " [scope]): e.g. channels=i_q_a+u_q_v,length_samples=4096,trigger=fault,pretrigger_samples=2048."
+                   " Keys: channels, length_samples, pretrigger_samples, decimation, trigger (start|time|rising|"
+                   "falling|fault), trigger_channel, trigger_level, trigger_time_s.")
 @stop_signals
 def run(profile: str, controller: str | None, assignments: tuple[str, ...], params_file: str | None,
         rig_assignments: tuple[str, ...], duration: float | None,
         config_path, backend, ema_transport, load_transport, realtime, output_dir, operator, unit_fields,
-        force_envelope: bool, rerun_spec: str, as_json: bool, inject_path: str | None, signals: StopSignals) -> None:
+        force_envelope: bool, rerun_spec: str, as_json: bool, inject_path: str | None, scope_spec: str | None,
+        signals: StopSignals) -> None:
     """Run PROFILE (a built-in name or a TOML file): connect, configure with readback, arm, start,
     monitor, stop safe; record everything to one MCAP file and judge the metrics.
 
@@ -163,6 +169,11 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     prof = model.load(profile)
     if duration is not None:
         prof = prof.with_duration(duration)
+    from .. import scope
+
+    if scope_spec is not None:
+        prof = prof.with_scope(scope.parse_option(scope_spec))
+    scope.spec_of(prof)  # a capture the DSP cannot hold is refused before anything moves
     controller = controller or prof.controller
     params = SimParams().with_overrides(overrides(params_file, parse_assignments(assignments)))
     rig = params.with_overrides(parse_assignments(rig_assignments))
@@ -341,6 +352,11 @@ def _report(result, as_json: bool) -> None:
         console.print(metrics_table(title, result.metrics, result.verdicts))
     ended = "[green]complete[/]" if result.end_cause.value == "complete" else f"[red]{result.end_cause.value}[/]"
     console.print(f"run ended: {ended} ({result.detail}); dropped samples: {result.dropped_samples}")
+    if result.scope:
+        s = result.scope
+        console.print(f"scope: [red]{s['error']}[/]" if s.get("error") else
+                      f"scope: {s['samples']} samples of {'+'.join(s['channels'])} at {s['sample_rate_hz']:g} Hz,"
+                      f" trigger {s['trigger']} at t = {s['trigger_t_s']:.4f} s")
     if result.end_cause.value == "complete":
         console.print("[green]PASSED[/]" if result.passed else "[red]FAILED[/]")
     else:

@@ -1,0 +1,90 @@
+"""A scope capture on the host: the uploaded int16 samples with their scales and timing, and what is
+measured from them (the high-frequency metrics the 1 kHz telemetry cannot see).
+
+The same :class:`Capture` comes from a run's upload (bench/scope.py) and from its log (``/ema/scope``,
+``scope`` metadata), so a live run and ``bench report`` compute the same numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers import scope
+
+from .metrics import HF_CUTOFF_HZ, Metrics, hf_rms
+
+TOPIC = "/ema/scope"
+METADATA = "scope"
+
+
+@dataclass(frozen=True)
+class Capture:
+    channels: tuple[str, ...]
+    scales: tuple[float, ...]  # int16 LSB of each channel, SI
+    raw: np.ndarray  # int16, (samples, channels)
+    sample_rate_hz: float
+    t0_s: float  # device time of sample 0 (since START)
+    trigger: str  # start, time, rising, falling, fault
+    trigger_index: int  # the capture sample at which the trigger fired
+    decimation: int
+    attempts: int = 1  # block requests it took (more than the blocks: retried after a lost frame)
+
+    @property
+    def samples(self) -> int:
+        return int(self.raw.shape[0])
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return self.t0_s + np.arange(self.samples) / self.sample_rate_hz
+
+    def values(self, channel: str) -> np.ndarray:
+        """A channel in its SI unit."""
+        i = self.channels.index(channel)
+        return self.raw[:, i].astype(float) * self.scales[i]
+
+    def signals(self) -> dict[str, np.ndarray]:
+        return {name: self.values(name) for name in self.channels}
+
+    def describe(self) -> dict[str, str]:
+        """The ``scope`` metadata of the run's log: what reading ``/ema/scope`` back needs."""
+        return {"channels": ",".join(self.channels), "scales": ",".join(repr(s) for s in self.scales),
+                "units": ",".join(scope.UNITS[c] for c in self.channels), "samples": str(self.samples),
+                "sample_rate_hz": repr(self.sample_rate_hz), "t0_s": repr(self.t0_s), "trigger": self.trigger,
+                "trigger_index": str(self.trigger_index), "trigger_t_s": repr(self.trigger_t_s),
+                "decimation": str(self.decimation), "attempts": str(self.attempts)}
+
+    @property
+    def trigger_t_s(self) -> float:
+        return self.t0_s + self.trigger_index / self.sample_rate_hz
+
+
+def from_log(meta: dict[str, str], columns: dict[str, np.ndarray]) -> Capture | None:
+    """The capture of a run's log (``scope`` metadata and the ``/ema/scope`` columns), or None if it has none."""
+    if not meta or not columns or "samples" not in meta:
+        return None
+    channels = tuple(meta["channels"].split(","))
+    scales = tuple(float(s) for s in meta["scales"].split(","))
+    raw = np.column_stack([np.rint(columns[c] / s) for c, s in zip(channels, scales)]).astype(np.int16)
+    return Capture(channels, scales, raw, float(meta["sample_rate_hz"]), float(meta["t0_s"]), meta["trigger"],
+                   int(meta["trigger_index"]), int(meta["decimation"]), int(meta.get("attempts", "1")))
+
+
+def hf_rms_by_channel(capture: Capture) -> dict[str, float | None]:
+    """RMS above HF_CUTOFF_HZ of each channel (bench.metrics.hf_rms), None where the rate cannot see the band."""
+    if not capture.sample_rate_hz / 2 > HF_CUTOFF_HZ:
+        return {c: None for c in capture.channels}
+    return {c: hf_rms(capture.values(c), capture.sample_rate_hz) for c in capture.channels}
+
+
+def with_hf(metrics: Metrics | None, capture: Capture | None) -> Metrics | None:
+    """``hf_current_rms_a`` from the capture's i_q (over the capture's window), where the telemetry has none."""
+    if metrics is None or capture is None or "i_q_a" not in capture.channels:
+        return metrics
+    value = hf_rms_by_channel(capture)["i_q_a"]
+    if value is None or not math.isfinite(value):
+        return metrics
+    return dataclasses.replace(metrics, hf_current_rms_a=value)

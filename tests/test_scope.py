@@ -1,0 +1,253 @@
+"""The DSP's scope: a capture at the current-loop rate, configured before ARM, uploaded after the run
+(ISO-TP on CAN and, in envelope frames, on serial), recorded in the MCAP file, used for the hf metrics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from bench import mcaplog
+from bench.cli import cli
+from bench.config import load_config
+from bench.devices import open_devices
+from bench.metrics import hf_rms
+from bench.recorder import Recorder
+from bench.runner import Runner
+from bench.schemas import SCOPE_CHANNELS
+from bench.scope_data import METADATA, TOPIC, from_log
+from bench.simrun import run_profile
+from drivers import scope
+from profiles import model
+from sim_backend.capture import Capture
+from sim_backend.engine import COL, N_LOG
+from sim_backend.params import SimParams
+
+RATE_HZ = 10000.0
+
+
+def scoped_run(tmp_path, table, *, prof=None, duration_s=0.4, config=None, before=None, params=None):
+    """A run through the Runner as fast as possible, with ``table`` as the profile's [scope]; ``before(devices)``
+    runs once the devices are open. Returns the result and the log."""
+    config = load_config(None, env={}, overrides={"backend.realtime": False, "run.output_dir": str(tmp_path),
+                                                  **(config or {})})
+    prof = (prof or model.load("step")).with_duration(duration_s).with_scope(table)
+    recorder = Recorder(tmp_path / "run.mcap")
+    devices = open_devices(config)
+    try:
+        if before is not None:
+            before(devices)
+        result = Runner(devices, config, recorder).run(prof, params or SimParams())
+    finally:
+        devices.close()
+        recorder.close()
+    return result, mcaplog.read(tmp_path / "run.mcap")
+
+
+def capture_of(log):
+    return from_log(log.metadata.get(METADATA, {}), log.telemetry(TOPIC))
+
+
+def sim_10khz(prof, duration_s):
+    return run_profile(prof.with_duration(duration_s), SimParams(), None, RATE_HZ).result.data
+
+
+def assert_within_quantisation(capture, expected, periods):
+    """Each captured channel equals the simulation's values at ``periods`` to half its LSB (plus the
+    float32 rounding of the scale the device reports)."""
+    for name, lsb in zip(capture.channels, capture.scales):
+        want = expected[name][periods]
+        err = np.abs(capture.values(name) - want)
+        assert err.max() <= lsb / 2 + 1e-6 * lsb + np.abs(want).max() * 1e-7, (name, err.max(), lsb)
+
+
+CHANNELS = ["i_q_a", "u_q_v", "theta_s_rad", "ctrl_a"]
+
+
+@pytest.mark.parametrize("transport", ["serial", "can"])
+def test_the_capture_equals_bench_sim_at_10_khz(tmp_path, transport):
+    """Uploaded over the serial envelope and over CAN (ISO-TP) alike, the 10 kHz capture is bench sim's
+    `--sample-rate-hz 10000` run to the capture's quantisation; hf_current_rms_a comes from it."""
+    config = {} if transport == "serial" else {"ema.transport": "can"}
+    result, log = scoped_run(tmp_path, {"channels": CHANNELS, "length_samples": 4000}, config=config)
+    assert result.end_cause.value == "complete" and result.passed, result.detail
+    capture = capture_of(log)
+    assert capture.channels == tuple(CHANNELS) and capture.samples == 4000 and capture.sample_rate_hz == RATE_HZ
+    assert capture.trigger == "start" and capture.trigger_index == 0 and capture.t0_s == 0.0
+    assert result.scope["samples"] == 4000 and result.scope["error"] is None
+    expected = sim_10khz(model.load("step"), 0.4)
+    assert_within_quantisation(capture, expected, np.arange(4000))
+    # the capture's time base is the device's: sample k at k / 10 kHz, as bench sim's
+    assert np.allclose(capture.t_s, expected["t_s"][:4000], atol=1e-12)
+    # int16 rounding moves each sample by at most LSB/2, so the RMS of its part above 500 Hz by at most that
+    # (triangle inequality, and a high-pass passes no more than the whole): the stated tolerance is 0.5 mA
+    assert result.metrics.hf_current_rms_a == pytest.approx(hf_rms(expected["i_q_a"][:4000], RATE_HZ), abs=0.5e-3)
+
+
+def test_hf_current_rms_over_a_whole_run_equals_the_direct_simulation(tmp_path):
+    """One channel, the whole 1.6 s run: the bench's hf_current_rms_a is bench sim's at 10 kHz within 0.5 mA."""
+    result, _ = scoped_run(tmp_path, {"channels": ["i_q_a"]}, duration_s=1.6)
+    direct = run_profile(model.load("step").with_duration(1.6), SimParams(), None, RATE_HZ).metrics
+    assert result.scope["samples"] == 16000
+    assert result.metrics.hf_current_rms_a == pytest.approx(direct.hf_current_rms_a, abs=0.5e-3)
+    assert direct.hf_current_rms_a > 0.05  # a band with something in it: the comparison means something
+
+
+def late_step():
+    """The step of the built-in profile, 0.2 s after START: the capture has quiet samples before it."""
+    table = {"name": "late_step", "duration_s": 1.0, "controller": "pid",
+             "reference": {"kind": "step", "amplitude_rad": 1.0, "start_s": 0.2}}
+    return model.from_dict(table, "<test>")
+
+
+def test_a_fault_capture_holds_the_pre_trigger_samples(tmp_path):
+    """Overcurrent trip at 5 A: the capture holds the 1000 samples before the trip sample and the trip sample
+    (the power stage is off after it), each as bench sim computed it."""
+    prof = late_step()
+
+    def low_trip(devices):
+        devices.virtual.ema.params["overcurrent_trip_a"] = 5.0
+
+    table = {"channels": ["i_q_a", "theta_s_rad"], "length_samples": 2000, "pretrigger_samples": 1000,
+             "trigger": "fault"}
+    result, log = scoped_run(tmp_path, table, prof=prof, duration_s=1.0, before=low_trip)
+    assert result.end_cause.value == "device_fault" and "overcurrent" in result.detail
+    capture = capture_of(log)
+    assert capture.trigger == "fault" and capture.trigger_index == 1000 and capture.samples == 1001
+    trip_period = int(round(capture.trigger_t_s * RATE_HZ))
+    assert trip_period % 10 == 0 and trip_period > 2000  # a telemetry sample, after the step at 0.2 s
+    expected = sim_10khz(prof, 1.0)
+    periods = np.arange(trip_period - 1000, trip_period + 1)
+    assert_within_quantisation(capture, expected, periods)
+    i_q = expected["i_q_a"]
+    assert abs(i_q[trip_period]) > 5.0 >= abs(i_q[trip_period - 10])  # the trip: the first telemetry sample above
+
+
+def test_a_lost_frame_is_asked_for_again(tmp_path):
+    """A consecutive frame of block 2 lost on the line: ISO-TP's sequence number shows it, the block is asked
+    for again, and the capture is whole; the log says a block was retried."""
+    def lose(devices):
+        devices.virtual.ema.scope.lose_frame(5, transfers=1)
+
+    result, log = scoped_run(tmp_path, {"channels": CHANNELS, "length_samples": 2000}, before=lose)
+    blocks = scope.block_count(2000, len(CHANNELS))
+    assert result.passed and result.scope["attempts"] == blocks + 1
+    assert [e.kind for e in log.events()].count("scope_retry") == 1
+    assert_within_quantisation(capture_of(log), sim_10khz(model.load("step"), 0.4), np.arange(2000))
+
+
+def test_an_upload_that_keeps_losing_frames_is_reported_not_short(tmp_path):
+    def lose(devices):
+        devices.virtual.ema.scope.lose_frame(40, transfers=10)
+
+    result, log = scoped_run(tmp_path, {"channels": CHANNELS, "length_samples": 2000}, before=lose)
+    assert result.end_cause.value == "complete" and not result.passed
+    assert "block 1 of 4 not received whole in 3 attempts" in result.scope["error"]
+    assert "scope_failed" in [e.kind for e in log.events()]
+    assert not log.telemetry(TOPIC) and METADATA not in log.metadata  # nothing short in the log
+
+
+def test_a_trigger_that_never_fires_is_reported(tmp_path):
+    table = {"channels": ["i_q_a"], "trigger": "rising", "trigger_channel": "i_q_a", "trigger_level": 30.0}
+    result, _ = scoped_run(tmp_path, table, duration_s=0.2)
+    assert not result.passed and "trigger never fired" in result.scope["error"]
+
+
+def test_a_threshold_trigger_with_pre_trigger_and_decimation(tmp_path):
+    """i_q rising through 6 A, every 2nd period (5 kHz), 100 samples before it."""
+    table = {"channels": ["i_q_a"], "length_samples": 300, "pretrigger_samples": 100, "decimation": 2,
+             "trigger": "rising", "trigger_level": 6.0}
+    result, log = scoped_run(tmp_path, table, prof=late_step(), duration_s=0.4)
+    capture = capture_of(log)
+    assert capture.sample_rate_hz == RATE_HZ / 2 and capture.samples == 300 and capture.trigger_index == 100
+    first = int(round(capture.t0_s * RATE_HZ))
+    periods = first + 2 * np.arange(300)
+    expected = sim_10khz(late_step(), 0.4)
+    assert_within_quantisation(capture, expected, periods)
+    i_q = expected["i_q_a"][periods]
+    assert i_q[99] < 6.0 <= i_q[100]
+
+
+# --- the capture buffer alone
+
+
+def log_of(n_periods, values):
+    log = np.zeros((N_LOG, n_periods))
+    log[COL["t_s"]] = np.arange(n_periods) / RATE_HZ
+    log[COL["i_q_a"]] = values
+    return log
+
+
+def configured(**fields):
+    c = Capture()
+    f = scope.field_enum()
+    for name, value in fields.items():
+        assert c.acceptable(f[name.upper()], value), name
+        c.set(f[name.upper()], value)
+    return c
+
+
+def test_the_pre_trigger_ring_wraps_and_keeps_the_latest_samples():
+    codes = scope.channel_codes()
+    c = configured(length_samples=50, pretrigger_samples=10, trigger_kind=scope.trigger_codes()["rising"],
+                   trigger_level=0.5, channel_0=codes["i_q_a"])
+    c.arm("pid", RATE_HZ)
+    values = np.arange(1000.0) * 1e-3  # i_q = k mA at period k (k LSB): through 0.5 A at k = 500
+    for k0 in range(0, 1000, 37):  # chunks that do not line up with anything
+        c.feed(log_of(1000, values)[:, k0:k0 + 37], k0)
+    assert c.state == "complete" and c.trigger_index == 10 and c.first_period == 490
+    assert (c.samples()[:, 0] == np.arange(490, 540)).all()
+
+
+def test_the_configuration_is_checked_against_the_buffer():
+    f, codes = scope.field_enum(), scope.channel_codes()
+    c = configured(length_samples=4096)
+    for slot in (f.CHANNEL_0, f.CHANNEL_1, f.CHANNEL_2, f.CHANNEL_3):
+        assert c.acceptable(slot, codes["u_q_v"])
+        c.set(slot, codes["u_q_v"])
+    assert not c.acceptable(f.LENGTH_SAMPLES, 4097)  # 4 x 4097 words do not fit
+    assert not c.acceptable(f.PRETRIGGER_SAMPLES, 4096)  # at least the trigger sample after it
+    assert not c.acceptable(f.DECIMATION, 0.5) and not c.acceptable(f.TRIGGER_KIND, 9)
+    assert not c.acceptable(f.CHANNEL_0, 42) and not c.acceptable(f.TRIGGER_LEVEL, float("nan"))
+
+
+def test_the_log_schema_has_every_channel_of_the_catalogue():
+    assert SCOPE_CHANNELS == tuple(scope.channel_codes())
+    assert set(scope.UNITS) == set(scope.channel_codes())
+    assert all(name in COL for name in scope.channel_codes())
+
+
+def test_the_buffer_fits_the_f28335():
+    # 4 channels x 4096 int16 samples = 16 384 16-bit words: four of the eight 4K-word L0-L7 SARAM blocks
+    assert scope.CAPACITY_WORDS == 4 * 4096 == 16_384
+    assert scope.HEADER_BYTES + scope.BLOCK_DATA_BYTES <= 4095  # one classic ISO-TP message per block
+
+
+# --- bad input: one line, exit 2, nothing moved
+
+
+@pytest.mark.parametrize("spec,says", [
+    ("channels=i_q_a+u_q_v+u_d_v+i_d_a,length_samples=4097", "fit 4096 samples"),
+    ("channels=i_x", "expected a channel among"),
+    ("channels=i_q_a,length_samples=100,pretrigger_samples=100", "pretrigger_samples"),
+    ("channels=i_q_a,trigger=rising", "needs trigger_level"),
+    ("channels=i_q_a,trigger=sometimes", "trigger: expected one of"),
+    ("channels=i_q_a,lenght_samples=10", "--scope expects KEY=VALUE"),
+    ("channels=i_q_a,length_samples=1e3", "whole number"),
+])
+def test_a_bad_scope_is_refused_before_anything_moves(tmp_path, spec, says):
+    out = CliRunner().invoke(cli, ["run", "step", "--output-dir", str(tmp_path), "--scope", spec])
+    assert out.exit_code == 2, out.output
+    assert says in out.output and len(out.output.strip().splitlines()) == 1
+    assert not list(tmp_path.glob("*.mcap"))
+
+
+def test_a_scope_table_round_trips_through_a_profile_file(tmp_path):
+    table = {"channels": ["i_q_a", "u_q_v"], "length_samples": 1024, "trigger": "time", "trigger_time_s": 0.5}
+    prof = model.load("step").with_scope(table, "<test>")
+    path = tmp_path / "p.toml"
+    path.write_text(model.to_toml(prof))
+    assert model.load(str(path)).scope == table
+    path.write_text(model.to_toml(prof).replace("length_samples = 1024", "length_samples = true"))
+    with pytest.raises(Exception, match="length_samples"):
+        model.load(str(path))
