@@ -9,7 +9,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import derived, figures
+from . import derived, figures, scope_report
 from .analysis import Backlash, FrequencyResponse
 from .metrics import Metrics
 from .rundata import RunData
@@ -40,6 +40,8 @@ def build_report(run: RunData) -> Report:
     rep = Report(run, metrics, verdicts)
     rep.figures = {"tracking": figures.tracking([run]), "error": figures.error([run]),
                    "currents": figures.currents([run]), "phase_plane": figures.phase_plane([run])}
+    if run.capture is not None:
+        rep.figures["scope"] = scope_report.figure(run.capture)
     kind, p = run.profile.reference.kind, run.profile.reference.params
     if kind == "triangle":
         rep.backlash = derived.backlash(run)
@@ -131,6 +133,8 @@ def _html(rep: Report, images: list[tuple[str, bytes]]) -> str:
         parts.append(f"<p>−3 dB bandwidth: <b>{'n/a' if bw is None else f'{bw:.2f} Hz'}</b></p>")
     for note in rep.notes:
         parts.append(f"<p><i>{html.escape(note)}</i></p>")
+    if run.capture is not None:
+        parts.append(scope_report.section(run.capture))
     for name, data in images:
         parts.append(f"<h2>{html.escape(name.replace('_', ' '))}</h2>"
                      f"<img alt='{html.escape(name)}' src='data:image/png;base64,{base64.b64encode(data).decode()}'>")

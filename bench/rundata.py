@@ -17,9 +17,12 @@ from profiles.model import Profile
 from . import mcaplog
 from .errors import BenchError
 from .metrics import Metrics
+from .scope_data import METADATA as SCOPE_METADATA
+from .scope_data import TOPIC as SCOPE_TOPIC
+from .scope_data import Capture, from_log, with_hf
 from .simrun import Verdict, judge, metrics_for_signals
 
-TOPICS = {"/ema/telemetry", "/load_sim/telemetry", "/events", "/metrics"}
+TOPICS = {"/ema/telemetry", "/load_sim/telemetry", "/events", "/metrics", SCOPE_TOPIC}
 
 
 @dataclass
@@ -31,6 +34,7 @@ class RunData:
     profile: Profile
     controller: str
     parameters: dict[str, float]
+    capture: Capture | None = None  # the DSP's scope, when the run had one
 
     @property
     def label(self) -> str:
@@ -52,6 +56,7 @@ class RunData:
     def metrics(self) -> tuple[Metrics, list[Verdict]]:
         """Recomputed from the logged telemetry, judged against the profile's limits."""
         m = metrics_for_signals(self.profile, self.ema, self.gear_ratio, self.alpha_rad, self.sample_rate_hz)
+        m = with_hf(m, self.capture)  # the high-frequency metrics from the scope, as the run computed them
         return m, judge(m, self.profile.limits)
 
 
@@ -64,7 +69,9 @@ def load_run(path: str | Path, keep_raw: bool = False) -> RunData:
     run = log.metadata.get("run", {})
     profile = profile_of(log, run.get("profile", ""), path)
     params = {k: float(v) for k, v in log.metadata.get("parameters", {}).items()}
-    return RunData(path, log, ema, log.telemetry("/load_sim/telemetry"), profile, run.get("controller", "?"), params)
+    capture = from_log(log.metadata.get(SCOPE_METADATA, {}), log.telemetry(SCOPE_TOPIC))
+    return RunData(path, log, ema, log.telemetry("/load_sim/telemetry"), profile, run.get("controller", "?"), params,
+                   capture)
 
 
 def profile_of(log: mcaplog.RunLog, name: str, path: Path) -> Profile:

@@ -3,6 +3,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -251,3 +254,32 @@ def test_a_scope_table_round_trips_through_a_profile_file(tmp_path):
     path.write_text(model.to_toml(prof).replace("length_samples = 1024", "length_samples = true"))
     with pytest.raises(Exception, match="length_samples"):
         model.load(str(path))
+
+
+# --- the report
+
+
+def test_the_report_takes_the_hf_metric_and_a_figure_from_the_capture(tmp_path):
+    ran = CliRunner().invoke(cli, ["run", "step", "--fast", "--duration", "0.3", "--output-dir", str(tmp_path), "--json",
+                                   "--scope", "channels=i_q_a+u_q_v,length_samples=3000"])
+    assert ran.exit_code in (0, 1), ran.output  # 0.3 s of a step: its steady-state limits may fail
+    run = json.loads(ran.output)
+    assert run["scope"]["samples"] == 3000 and run["metrics"]["hf_current_rms_a"] > 0
+    out = CliRunner().invoke(cli, ["report", run["mcap"], "--out", str(tmp_path / "rep"), "--json"])
+    assert out.exit_code == ran.exit_code, out.output
+    report = json.loads(out.output)
+    assert report["metrics"]["hf_current_rms_a"] == pytest.approx(run["metrics"]["hf_current_rms_a"], rel=1e-12)
+    assert report["scope"]["samples"] == 3000 and set(report["scope"]["hf_rms"]) == {"i_q_a", "u_q_v"}
+    assert any(f.endswith("_scope.png") for f in report["figures"])
+    assert "Scope (the DSP's capture at 10000 Hz)" in Path(report["html"]).read_text()
+
+
+def test_a_run_without_a_scope_reports_hf_as_before(tmp_path):
+    """No [scope]: the host clears the device's scope, nothing is captured, hf_current_rms_a stays n/a at 1 kHz."""
+    def leftover(devices):  # a capture configured by an earlier run must not come back
+        codes, f = scope.channel_codes(), scope.field_enum()
+        devices.virtual.ema.scope.capture.set(f.CHANNEL_0, codes["i_q_a"])
+
+    result, log = scoped_run(tmp_path, None, duration_s=0.2, before=leftover)
+    assert result.scope == {} and result.metrics.hf_current_rms_a is None
+    assert not log.telemetry(TOPIC)

@@ -55,6 +55,10 @@ def report(path: str, out_dir: str | None, as_json: bool) -> None:
         extra["backlash_width_flap_rad"] = rep.backlash.width_flap_rad
     if rep.response is not None:
         extra["bandwidth_hz"] = rep.bandwidth_hz
+    if run.capture is not None:
+        from ..scope_report import summary
+
+        extra["scope"] = summary(run.capture)
     if as_json:
         click.echo(json.dumps({"mcap": path, "html": str(page), "figures": [str(p) for p in pngs],
                                "metrics": rep.metrics.as_dict(), "passed": rep.passed, **extra,
@@ -67,7 +71,11 @@ def report(path: str, out_dir: str | None, as_json: bool) -> None:
         console = Console()
         console.print(metrics_table(run.label, rep.metrics, rep.verdicts))
         for key, value in extra.items():
-            console.print(f"{key}: {_fmt(value)}")
+            if key == "scope":
+                hf = ", ".join(f"{c} {_fmt(v)}" for c, v in value["hf_rms"].items())
+                console.print(f"scope: {value['samples']} samples at {value['sample_rate_hz']:g} Hz; RMS above 500 Hz: {hf}")
+            else:
+                console.print(f"{key}: {_fmt(value)}")
         for note in rep.notes:
             console.print(note)
         console.print(f"report: {page}")
