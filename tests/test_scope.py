@@ -4,6 +4,10 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +15,7 @@ import pytest
 from click.testing import CliRunner
 
 from bench import mcaplog
+from bench import scope as bench_scope
 from bench.cli import cli
 from bench.config import load_config
 from bench.devices import open_devices
@@ -20,11 +25,23 @@ from bench.runner import Runner
 from bench.schemas import SCOPE_CHANNELS
 from bench.scope_data import METADATA, TOPIC, from_log
 from bench.simrun import run_profile
+from bench.upload import upload
 from drivers import scope
+from drivers.catalogue import State
+from drivers.device import start_all
+from drivers.ema import EmaClient
+from drivers.errors import DeviceError
+from drivers.link import Link
+from drivers.loadsim import LoadSimClient
+from drivers.pty import open_pty
+from drivers.resources import TransportSpec, open_transport
 from profiles import model
 from sim_backend.capture import Capture
 from sim_backend.engine import COL, N_LOG
 from sim_backend.params import SimParams
+
+from hw_helpers import NullModem, stderr_line
+from wire_helpers import make_wire
 
 RATE_HZ = 10000.0
 
@@ -283,3 +300,112 @@ def test_a_run_without_a_scope_reports_hf_as_before(tmp_path):
     result, log = scoped_run(tmp_path, None, duration_s=0.2, before=leftover)
     assert result.scope == {} and result.metrics.hf_current_rms_a is None
     assert not log.telemetry(TOPIC)
+
+
+# --- the virtual EMA in another process, behind python-can's slcan driver (tests/test_cross_process.py's setup)
+
+
+def test_a_capture_from_another_process_over_slcan():
+
+    device_end, host_end = open_pty(), open_pty()
+    modem = NullModem(device_end, host_end)
+    proc = subprocess.Popen([sys.executable, "-m", "bench", "sim-device", "--ema-interface", "slcan", "--ema-channel",
+                             device_end.slave_path, "--fast"], stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, RERUN_ANALYTICS="0"))
+    prof = model.load("step").with_duration(0.3).with_scope({"channels": ["i_q_a", "u_d_v"], "length_samples": 1500})
+    try:
+        assert stderr_line(proc).startswith("sim-device: EMA on CAN slcan:")
+        link = Link(open_transport(TransportSpec(interface="slcan", channel=host_end.slave_path)))
+        ema, load = EmaClient(link, timeout_s=2.0), LoadSimClient(link, timeout_s=2.0)
+        session = bench_scope.Session(link, bench_scope.spec_of(prof), timeout_s=2.0)
+        try:
+            ema.connect()
+            load.connect()
+            upload(ema, load, prof, SimParams())
+            session.configure()
+            ema.arm(5)
+            load.arm(5)
+            start_all([ema, load], 5)
+            ema.wait_for_state({State.SAFE}, timeout_s=60)
+            outcome = session.collect()
+        finally:
+            session.close()
+            ema.close()
+            load.close()
+            link.close()
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=10)
+        modem.close()
+    assert outcome.error is None and outcome.capture.samples == 1500
+    assert_within_quantisation(outcome.capture, sim_10khz(model.load("step"), 0.3), np.arange(1500))
+
+
+# --- the protocol's states, through a client on the wire (tests/wire_helpers.py)
+
+
+def _wire_run(kind, spec_table, *, realtime=False, during=None, duration_s=0.3):
+    """Configure, arm, start; ``during(w, samples)`` while it runs; returns the wire (closed) and a scope
+    client's results gathered by ``during`` and after the run."""
+
+    prof = model.load("sinusoid").with_duration(duration_s).with_scope(spec_table)
+    w = make_wire(kind, realtime=realtime)
+    session = bench_scope.Session(w.ema.link, bench_scope.spec_of(prof), timeout_s=1.0)
+    seen = {}
+    try:
+        w.ema.connect()
+        w.load.connect()
+        upload(w.ema, w.load, prof, SimParams())
+        session.configure()
+        samples = []
+        w.ema.add_sample_listener(samples.append)
+        w.ema.arm(9)
+        w.load.arm(9)
+        start_all([w.ema, w.load], 9)
+        if during is not None:
+            during(w, samples, session, seen)
+        w.ema.wait_for_state({State.SAFE, State.FAULT}, timeout_s=30)
+        seen["outcome"] = session.collect()
+        seen["bench"] = w.bench
+    finally:
+        session.close()
+        w.close()
+    return seen
+
+
+def test_the_scope_refuses_changes_and_uploads_while_it_records():
+    def while_running(w, samples, session, seen):
+        f = scope.field_enum()
+        with pytest.raises(DeviceError, match="wrong_state"):
+            session.client.configure([(f.LENGTH_SAMPLES, 100.0)])
+        with pytest.raises(DeviceError, match="refused the upload of block 0: wrong_state"):
+            session.client.upload_block(0, 1.0)
+        seen["status"] = session.client.status()
+
+    seen = _wire_run("can", {"channels": ["i_q_a"], "length_samples": 1000}, realtime=True, during=while_running)
+    assert seen["status"].state in ("triggered", "complete")  # running: the capture fills (or is full)
+    assert seen["outcome"].error is None and seen["outcome"].capture.samples == 1000
+
+
+@pytest.mark.parametrize("kind", ["serial", "can"])
+def test_a_watchdog_trip_triggers_a_fault_capture_with_its_ramp(kind):
+    """The host goes quiet: the capture's trigger is the watchdog's trip sample, the 20 ms ramp after it."""
+    def go_quiet(w, samples, session, seen):
+        while len(samples) < 300:
+            time.sleep(0.01)
+        for client in (w.ema, w.load):
+            client.stop_heartbeat()
+        w.ema.wait_for_state({State.FAULT}, timeout_s=3.0)
+        for client in (w.ema, w.load):
+            client._start_heartbeat()
+
+    table = {"channels": ["i_q_ref_a"], "length_samples": 1500, "pretrigger_samples": 1000, "trigger": "fault"}
+    seen = _wire_run(kind, table, realtime=True, during=go_quiet, duration_s=10.0)
+    capture = seen["outcome"].capture
+    trip_sample, _ = seen["bench"].ema.watchdog_trip
+    assert capture.trigger == "fault" and capture.trigger_index == 1000
+    assert capture.samples == 1000 + 200  # the ramp: 20 ms at 10 kHz, then the power stage is off
+    assert capture.trigger_t_s == pytest.approx(trip_sample / 1000.0, abs=1e-9)
+    limits = SimParams().i_max_a * (20 - 1 - np.arange(200) // 10) / 20  # the limit on i_q*, per telemetry step
+    ramp = np.abs(capture.values("i_q_ref_a")[1000:])
+    assert (ramp[10:] <= limits[:-10] + 1e-3).all()  # i_q* applies the limit one position-loop step late
