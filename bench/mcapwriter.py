@@ -32,7 +32,7 @@ FLUSH_S = 0.5  # wall time: events and frames reach the disk this often when no 
 FLUSH_DEVICE_S = 0.1  # device time spanned by one chunk of telemetry at most
 TOPICS = {"/frames": "RawFrames", "/ema/telemetry": "EmaTelemetry", "/load_sim/telemetry": "LoadTelemetry",
           "/commands": "Command", "/events": "Event", "/metrics": "Metrics", "/ema/scope": "ScopeSample"}
-QUIET = {"HOST_HEARTBEAT"}  # sent every 50 ms: raw frames only, not /commands
+QUIET = {"HOST_HEARTBEAT", "EMA_SCOPE_FLOW"}  # the heartbeat every 50 ms, ISO-TP flow control: raw frames only
 EMA_FIELDS, LOAD_FIELDS = EmaSample._fields, LoadSample._fields
 
 

@@ -99,8 +99,9 @@ def spec_of(profile: Profile) -> ScopeSpec | None:
         if key not in table:
             raise BenchError(f"{where}: trigger '{trigger}' needs {key}")
     time_s = table.get("trigger_time_s", 0.0)
-    if time_s < 0:
-        raise BenchError(f"{where} trigger_time_s: expected a time >= 0 s after START, but got {time_s!r}")
+    if trigger == "time" and not 0 <= time_s < profile.duration_s:
+        raise BenchError(f"{where} trigger_time_s: expected a time from 0 to the run's {profile.duration_s:g} s,"
+                         f" but got {time_s!r}")
     return ScopeSpec(channels, length, pre, decimation, trigger, table.get("trigger_channel", channels[0]),
                      float(table.get("trigger_level", 0.0)), float(time_s))
 

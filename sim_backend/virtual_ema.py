@@ -225,6 +225,8 @@ class VirtualEma(VirtualDevice):
                     self.scope.capture.trigger_now(k0 + trip)
                     self.scope.capture.feed(log[:, trip:trip + 1], k0 + trip)
             self._period = k0 + log.shape[1] * (1 if sim.log_every == 1 else self._every)
+            if sim.log_every == 1 and self._every > 1 and not self.scope.capture.recording:
+                sim.log_every = self._every  # the capture is full: telemetry's rate from the next chunk on
 
     def _inject(self, planned, sim: Simulation) -> str | None:
         """Carry out a planned fault now (docs/RELIABILITY.md); "stop" ends the run loop."""

@@ -252,6 +252,7 @@ def test_the_buffer_fits_the_f28335():
     ("channels=i_q_a,length_samples=100,pretrigger_samples=100", "pretrigger_samples"),
     ("channels=i_q_a,trigger=rising", "needs trigger_level"),
     ("channels=i_q_a,trigger=sometimes", "trigger: expected one of"),
+    ("channels=i_q_a,trigger=time,trigger_time_s=2.5", "trigger_time_s: expected a time from 0 to the run's 2 s"),
     ("channels=i_q_a,lenght_samples=10", "--scope expects KEY=VALUE"),
     ("channels=i_q_a,length_samples=1e3", "whole number"),
 ])
@@ -409,3 +410,15 @@ def test_a_watchdog_trip_triggers_a_fault_capture_with_its_ramp(kind):
     limits = SimParams().i_max_a * (20 - 1 - np.arange(200) // 10) / 20  # the limit on i_q*, per telemetry step
     ramp = np.abs(capture.values("i_q_ref_a")[1000:])
     assert (ramp[10:] <= limits[:-10] + 1e-3).all()  # i_q* applies the limit one position-loop step late
+
+
+def test_profiles_check_checks_the_scope_table(tmp_path):
+    path = tmp_path / "p.toml"
+    good = model.load("step").with_scope({"channels": ["i_q_a", "u_q_v"], "trigger": "fault",
+                                          "pretrigger_samples": 4000}, "<test>")
+    path.write_text(model.to_toml(good))
+    out = CliRunner().invoke(cli, ["profiles", "check", str(path)])
+    assert out.exit_code == 0 and "scope: i_q_a+u_q_v, 8192 samples (4000 before the trigger)" in out.output
+    path.write_text(model.to_toml(good).replace('"u_q_v"', '"u_x"'))
+    out = CliRunner().invoke(cli, ["profiles", "check", str(path)])
+    assert out.exit_code == 2 and "expected a channel among" in out.output

@@ -40,8 +40,10 @@ def show(name: str) -> None:
 def check(file: str, config_path, backend, ema_transport, load_transport, assignments, as_json: bool) -> None:
     """Validate a profile and run the envelope check against the bench's limits (exit 1 if it would be refused)."""
     from ..runner import actuator_of
+    from ..scope import spec_of
 
     prof = model.load(file)
+    spec_of(prof)  # a [scope] the DSP cannot hold is as invalid as a bad key
     cfg = resolve_config(config_path, backend, ema_transport, load_transport)
     params = SimParams().with_overrides(parse_assignments(assignments))
     prediction, violations = envelope.check(prof, actuator_of(params), cfg.limits)
@@ -53,6 +55,8 @@ def check(file: str, config_path, backend, ema_transport, load_transport, assign
                                "grid_points": int(instants.size), "windowed": windowed}))
     else:
         click.echo(f"{prof.name}: valid profile ({prof.duration_s:g} s, {prof.reference.kind}, load {prof.load.kind})")
+        if prof.scope:
+            click.echo(f"  scope: {spec_of(prof).describe()}")
         click.echo(f"  envelope evaluated at {instants.size} instants over {where}")
         for key, value in envelope.describe(prediction).items():
             click.echo(f"  predicted {key} = {value:.4g}")
