@@ -112,4 +112,25 @@ def protocol_header(db, digest: str) -> str:
         if choices and f.name in catalogue.parameter_table(catalogue.NODE_EMA):
             lines += ["", f"/* Codes of the option parameter {f.name}. */"]
             lines += [_define(f"{_c_name(f.name)}_{_c_name(c)}", i) for i, c in enumerate(choices)]
-    return "\n".join(lines + ["", f"#endif /* {PREFIX}_PROTOCOL_H */", ""])
+    return "\n".join(lines + _scope_lines() + ["", f"#endif /* {PREFIX}_PROTOCOL_H */", ""])
+
+
+def _scope_lines() -> list[str]:
+    """The scope's codes, sizes and int16 LSBs (drivers/scope.py; docs/protocol.md, "Scope")."""
+    from drivers import scope
+
+    lines = ["", "/* The scope (capture buffer): sizes in 16-bit words and octets, codes, channel LSBs. */",
+             _define("SCOPE_CAPACITY_WORDS", scope.CAPACITY_WORDS), _define("SCOPE_MAX_CHANNELS", scope.MAX_CHANNELS),
+             _define("SCOPE_MAX_DECIMATION", scope.MAX_DECIMATION), _define("SCOPE_NO_CHANNEL", scope.NO_CHANNEL),
+             _define("SCOPE_NO_TRIGGER_INDEX", scope.NO_TRIGGER_INDEX, 4),
+             _define("SCOPE_BLOCK_DATA_OCTETS", scope.BLOCK_DATA_BYTES),
+             _define("SCOPE_HEADER_OCTETS", scope.HEADER_BYTES), _define("SCOPE_FORMAT", scope.FORMAT)]
+    for e in (scope.field_enum(), scope.state_enum(), scope.command_enum()):
+        lines += [_define(f"{camel_to_snake_case(e.__name__).upper()}_{member.name}", member.value) for member in e]
+    lines += [_define(f"SCOPE_CHANNEL_{_c_name(name)}", code) for name, code in scope.channel_codes().items()]
+    lines += [_define(f"SCOPE_TRIGGER_{_c_name(name)}", code) for name, code in scope.trigger_codes().items()]
+    lines += [f"#define {PREFIX}_SCOPE_LSB_{_c_name(name)} {lsb!r}f" for name, lsb in scope.SCALES.items()]
+    for controller, scales in scope.CONTROLLER_SCALES.items():
+        lines += [f"#define {PREFIX}_SCOPE_LSB_{_c_name(name)}_{_c_name(controller)} {lsb!r}f"
+                  for name, lsb in scales.items()]
+    return lines
