@@ -21,11 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers import catalogue
+from drivers import catalogue, scope
 from drivers.ema import FRAME_D, controller_terms
 
 from . import mcaplog
 from .errors import BenchError
+from .scope_data import METADATA as SCOPE_METADATA
+from .scope_data import TOPIC as SCOPE_TOPIC
+from .scope_data import from_log
 
 # topic -> (channel group, the messages its fields come from; frame D is the run's controller's)
 TELEMETRY = {"/ema/telemetry": ("EMA telemetry", ("EMA_TLM_A", "EMA_TLM_B", "EMA_TLM_C", "frame D")),
@@ -34,6 +37,7 @@ MAX_DATA_BYTES = 8  # classic CAN
 # Fields of the telemetry samples that are no DBC signal: (unit, comment).
 HOST_FIELDS = {"host_time_ns": ("ns", "host clock (ns since the epoch) when the sample's first frame arrived")}
 FLAGS = {"voltage_saturated", "current_saturated"}
+SCOPE_GROUP = "EMA scope"
 
 
 @dataclass(frozen=True)
@@ -61,7 +65,7 @@ def export(src: str | Path, dst: str | Path) -> Mdf4Export:
         from asammdf import MDF
     except ImportError as err:
         raise BenchError(f"MDF4 export needs asammdf ({err}); install it: pip install 'ema-bench[mf4]'") from err
-    log = mcaplog.read(src, topics={"/frames", *TELEMETRY})
+    log = mcaplog.read(src, topics={"/frames", *TELEMETRY, SCOPE_TOPIC})
     frames = sorted(log.frames(), key=lambda f: f[4])
     if not frames and not any(log.messages.get(t) for t in TELEMETRY):
         raise BenchError(f"'{src}' holds no telemetry and no frames to export")
@@ -89,6 +93,12 @@ def _fill(mdf, log: mcaplog.RunLog, frames: list, start_ns: int) -> tuple[dict[s
             mdf.append(telemetry_signals(columns, messages, controller), acq_name=label,
                        comment=f"{label} from {topic}; time: device time since START")
             samples[label] = int(columns["t_s"].size)
+    capture = from_log(log.metadata.get(SCOPE_METADATA, {}), log.telemetry(SCOPE_TOPIC))
+    if capture is not None:  # the DSP's capture at its own rate: a channel group of its own
+        mdf.append(scope_signals(capture), acq_name=SCOPE_GROUP,
+                   comment=f"the EMA's scope from {SCOPE_TOPIC}: {capture.samples} samples at {capture.sample_rate_hz:g}"
+                           f" Hz, trigger {capture.trigger} at t = {capture.trigger_t_s:.6f} s; time: device time since START")
+        samples[SCOPE_GROUP] = capture.samples
     counts = {}
     for channel, (bus, rows) in enumerate(_by_bus(frames).items(), start=1):
         mdf.append([can_signal(rows, channel, bus, start_ns)], acq_name=bus, acq_source=_bus_source(bus),
@@ -142,6 +152,16 @@ def telemetry_signals(columns: dict[str, np.ndarray], messages: tuple[str, ...],
             values = values.astype(np.uint8)
         signals.append(Signal(values, t, name=channel_name(field, controller), unit=unit, comment=comment))
     return signals
+
+
+def scope_signals(capture) -> list:
+    """Each captured channel in its SI unit on the capture's device time (the int16 LSB in the comment)."""
+    from asammdf import Signal
+
+    t = device_time_ns(capture.t_s) / 1e9
+    return [Signal(capture.values(name), t, name=f"scope.{name}", unit=scope.UNITS[name],
+                   comment=f"EMA scope channel {name}, int16 LSB {lsb:g}")
+            for name, lsb in zip(capture.channels, capture.scales)]
 
 
 def device_time_ns(t_s: np.ndarray) -> np.ndarray:

@@ -46,7 +46,7 @@ class IsoTpEndpoint:
         self._rx_message = rx_message
         self._rx: queue.SimpleQueue = queue.SimpleQueue()
         self._errors: list[str] = []
-        self._drop = drop
+        self.drop = drop
         self.frames_sent = 0
         self.frames_dropped = 0
         address = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=self._tx_id,
@@ -71,7 +71,7 @@ class IsoTpEndpoint:
     def _send_frame(self, msg: isotp.CanMessage) -> None:
         n = self.frames_sent
         self.frames_sent += 1
-        if self._drop is not None and self._drop(n):
+        if self.drop is not None and self.drop(n):
             self.frames_dropped += 1
             return
         self.link.send_encoded([(self._tx_id, bytes(msg.data))])

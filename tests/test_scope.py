@@ -422,3 +422,34 @@ def test_profiles_check_checks_the_scope_table(tmp_path):
     path.write_text(model.to_toml(good).replace('"u_q_v"', '"u_x"'))
     out = CliRunner().invoke(cli, ["profiles", "check", str(path)])
     assert out.exit_code == 2 and "expected a channel among" in out.output
+
+
+def test_the_mf4_export_carries_the_capture_as_a_channel_group(tmp_path):
+    pytest.importorskip("asammdf")
+    from bench import mdf4
+
+    _, log = scoped_run(tmp_path, {"channels": ["i_q_a", "u_q_v"], "length_samples": 2000}, duration_s=0.3)
+    # the Runner alone attaches no profile; the export needs only the log's topics and metadata
+    exported = mdf4.export(tmp_path / "run.mcap", tmp_path / "run.mf4")
+    assert exported.samples[mdf4.SCOPE_GROUP] == 2000
+    from asammdf import MDF
+
+    capture = capture_of(log)
+    with MDF(tmp_path / "run.mf4") as mdf:
+        for name in capture.channels:
+            sig = mdf.get(f"scope.{name}")
+            assert sig.unit == scope.UNITS[name]
+            assert np.array_equal(sig.samples, capture.values(name))
+            assert np.allclose(sig.timestamps, capture.t_s, atol=1e-9)
+
+
+def test_a_lost_flow_control_frame_is_asked_for_again():
+    """The host's first flow-control frame lost: the device waits for it (N_Bs), the host for the
+    consecutive frames (N_Cr); both give up, the host asks again, the block arrives."""
+    def lose_first_flow_control(w, samples, session, seen):
+        session.client.transfer.drop = lambda n: n == 0
+
+    seen = _wire_run("serial", {"channels": ["i_q_a"], "length_samples": 1000}, during=lose_first_flow_control)
+    outcome = seen["outcome"]
+    assert outcome.error is None and outcome.capture.samples == 1000
+    assert outcome.attempts == scope.block_count(1000, 1) + 1
