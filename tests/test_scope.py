@@ -30,7 +30,7 @@ from drivers import scope
 from drivers.catalogue import State
 from drivers.device import start_all
 from drivers.ema import EmaClient
-from drivers.errors import DeviceError
+from drivers.errors import DeviceError, ProtocolError
 from drivers.link import Link
 from drivers.loadsim import LoadSimClient
 from drivers.pty import open_pty
@@ -453,3 +453,19 @@ def test_a_lost_flow_control_frame_is_asked_for_again():
     outcome = seen["outcome"]
     assert outcome.error is None and outcome.capture.samples == 1000
     assert outcome.attempts == scope.block_count(1000, 1) + 1
+
+
+def test_a_damaged_block_is_refused():
+    data = np.arange(20, dtype="<i2").tobytes()
+    header = scope.BlockHeader(2, 0, 1, 10, 0, 10, 0, 0, 1, 0, RATE_HZ, (0, 3, 255, 255), (1e-3, 1e-2, 0.0, 0.0),
+                               scope.crc32(data))
+    block = scope.pack_block(header, data)
+    got, got_data = scope.unpack_block(block)
+    assert got_data == data and (got.channels, got.samples, got.crc32) == (header.channels, 10, header.crc32)
+    assert got.scales == tuple(float(np.float32(s)) for s in header.scales)  # float32 on the wire
+    flipped = bytearray(block)
+    flipped[-1] ^= 0x01
+    with pytest.raises(ProtocolError, match="CRC-32"):
+        scope.unpack_block(bytes(flipped))
+    with pytest.raises(ProtocolError, match="expected 40 data bytes"):
+        scope.unpack_block(block[:-2])
