@@ -139,7 +139,8 @@ class Capture:
         """A fault at current-loop period ``period``: the trigger of a fault capture (the caller feeds
         the fault's sample next; it is the trigger sample)."""
         if self.state == "armed" and self._kind == "fault":
-            self._fire(period)
+            # the trigger sample is the first sampled period at or after the fault (decimation's grid)
+            self._fire(-(-period // self.decimation) * self.decimation)
 
     def finish(self) -> None:
         """The run is over: a capture whose trigger fired is complete (its post-trigger part maybe cut short)."""

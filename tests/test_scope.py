@@ -469,3 +469,20 @@ def test_a_damaged_block_is_refused():
         scope.unpack_block(bytes(flipped))
     with pytest.raises(ProtocolError, match="expected 40 data bytes"):
         scope.unpack_block(block[:-2])
+
+
+def test_a_fault_between_decimated_samples_keeps_the_time_base():
+    """decimation 3: a fault at period 1000 (not on the grid) fires at period 1002, the next sample; every
+    sample keeps its period (first_period + 3 i)."""
+    codes = scope.channel_codes()
+    c = configured(length_samples=100, pretrigger_samples=50, decimation=3,
+                   trigger_kind=scope.trigger_codes()["fault"], channel_0=codes["i_q_a"])
+    c.arm("pid", RATE_HZ)
+    values = np.arange(2000.0) * 1e-3  # k LSB at period k
+    c.feed(log_of(2000, values)[:, :1000], 0)
+    c.trigger_now(1000)
+    c.feed(log_of(2000, values)[:, 1000:1001], 1000)  # the fault's own period: not a sample
+    c.finish()
+    held = c.samples()[:, 0]
+    assert c.state == "complete" and c.trigger_index == 50 and len(held) == 50
+    assert c.first_period == 1002 - 50 * 3 and (held == c.first_period + 3 * np.arange(50)).all()
