@@ -41,7 +41,7 @@ def build_report(run: RunData) -> Report:
     rep.figures = {"tracking": figures.tracking([run]), "error": figures.error([run]),
                    "currents": figures.currents([run]), "phase_plane": figures.phase_plane([run])}
     if run.capture is not None:
-        rep.figures["scope"] = scope_report.figure(run.capture)
+        rep.figures["scope"] = scope_report.figure(run.capture, run.controller)
     kind, p = run.profile.reference.kind, run.profile.reference.params
     if kind == "triangle":
         rep.backlash = derived.backlash(run)
@@ -134,7 +134,7 @@ def _html(rep: Report, images: list[tuple[str, bytes]]) -> str:
     for note in rep.notes:
         parts.append(f"<p><i>{html.escape(note)}</i></p>")
     if run.capture is not None:
-        parts.append(scope_report.section(run.capture))
+        parts.append(scope_report.section(run.capture, run.controller))
     for name, data in images:
         parts.append(f"<h2>{html.escape(name.replace('_', ' '))}</h2>"
                      f"<img alt='{html.escape(name)}' src='data:image/png;base64,{base64.b64encode(data).decode()}'>")

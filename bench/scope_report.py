@@ -12,6 +12,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from drivers import scope
+from drivers.ema import FRAME_D, controller_terms
 
 from .metrics import HF_CUTOFF_HZ
 from .scope_data import Capture, hf_rms_by_channel
@@ -27,7 +28,14 @@ def amplitude_spectrum(x: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.nd
     return np.fft.rfftfreq(n, 1.0 / rate_hz), amp
 
 
-def figure(capture: Capture) -> Figure:
+def label(name: str, controller: str) -> str:
+    """A channel's name, the controller's terms as frame D names them (ctrl_a: s1 for the CNFTSMC)."""
+    if name in ("ctrl_a", "ctrl_b") and controller in FRAME_D:
+        return f"{name} ({controller_terms(controller)[name == 'ctrl_b']})"
+    return name
+
+
+def figure(capture: Capture, controller: str = "") -> Figure:
     """Each channel: its trace over the capture (the trigger marked) beside its spectrum (the 500 Hz cut-off marked)."""
     n = len(capture.channels)
     fig = Figure(figsize=(11, 2.6 * n))
@@ -40,7 +48,7 @@ def figure(capture: Capture) -> Figure:
         x = capture.values(name)
         trace.plot(t, x, lw=0.7)
         trace.axvline(capture.trigger_t_s, color="r", lw=0.8, ls="--", label="trigger")
-        trace.set_ylabel(f"{name}{f', {unit}' if unit else ''}")
+        trace.set_ylabel(f"{label(name, controller)}{f', {unit}' if unit else ''}")
         trace.grid(alpha=0.3)
         if x.size >= 4:
             f, amp = amplitude_spectrum(x, capture.sample_rate_hz)
@@ -56,18 +64,19 @@ def figure(capture: Capture) -> Figure:
     return fig
 
 
-def section(capture: Capture) -> str:
+def section(capture: Capture, controller: str = "") -> str:
     """The HTML of the report's scope section (the figure itself goes with the report's other figures)."""
     hf = hf_rms_by_channel(capture)
     rows = "".join(
-        f"<tr><td>{html.escape(name)}</td><td>{html.escape(scope.UNITS[name])}</td><td>{lsb:.3g}</td>"
+        f"<tr><td>{html.escape(label(name, controller))}</td><td>{html.escape(scope.UNITS[name])}</td><td>{lsb:.3g}</td>"
         f"<td>{'n/a' if hf[name] is None else f'{hf[name]:.4g}'}</td></tr>"
         for name, lsb in zip(capture.channels, capture.scales))
     return (f"<h2>Scope (the DSP's capture at {capture.sample_rate_hz:g} Hz)</h2>"
             f"<p>{capture.samples} samples from t = {capture.t0_s:.4f} s, trigger <b>{html.escape(capture.trigger)}</b>"
             f" at t = {capture.trigger_t_s:.4f} s (sample {capture.trigger_index}), every {capture.decimation}"
-            f" current-loop period(s); uploaded in {capture.attempts} block request(s). hf_current_rms_a above"
-            f" is computed from this capture, over its window.</p>"
+            f" current-loop period(s); uploaded in {capture.attempts} block request(s)."
+            + (" hf_current_rms_a above is computed from this capture, over its window." if "i_q_a" in capture.channels
+               else "") + "</p>"
             f"<table><tr><th>channel</th><th>unit</th><th>LSB</th><th>RMS above {HF_CUTOFF_HZ:g} Hz</th></tr>"
             f"{rows}</table>")
 
