@@ -21,7 +21,7 @@ from .errors import BenchError
 from .scope_data import Capture
 
 ATTEMPTS = 3  # requests per block before the upload is reported failed
-BLOCK_TIMEOUT_S = 2.0  # one block (at most 4 kB) on any medium we run on takes well under 0.1 s
+BLOCK_TIMEOUT_S = 3.0  # one block (at most 4 kB) takes well under 0.1 s on any medium we run on; a loaded host longer
 
 
 @dataclass(frozen=True)

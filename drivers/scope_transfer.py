@@ -26,7 +26,7 @@ from .transport import Frame
 
 PADDING = 0x00
 RX_BLOCKSIZE = 16  # consecutive frames between two flow-control frames: the receiver paces the sender
-FRAME_TIMEOUT_MS = 250  # N_Bs / N_Cr: a missing flow-control or consecutive frame, as ISO 15765-2's 1 s but shorter
+FRAME_TIMEOUT_MS = 1000  # N_Bs / N_Cr: a missing flow-control or consecutive frame (ISO 15765-2: 1 s)
 POLL_S = 0.005
 _STALE = (isotp.errors.UnexpectedConsecutiveFrameError, isotp.errors.UnexpectedFlowControlError)
 

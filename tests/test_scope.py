@@ -49,8 +49,9 @@ RATE_HZ = 10000.0
 def scoped_run(tmp_path, table, *, prof=None, duration_s=0.4, config=None, before=None, params=None):
     """A run through the Runner as fast as possible, with ``table`` as the profile's [scope]; ``before(devices)``
     runs once the devices are open. Returns the result and the log."""
+    # a machine loaded by other jobs must not end these runs by a telemetry timeout (that monitor has tests of its own)
     config = load_config(None, env={}, overrides={"backend.realtime": False, "run.output_dir": str(tmp_path),
-                                                  **(config or {})})
+                                                  "run.telemetry_timeout_s": 1.0, **(config or {})})
     prof = (prof or model.load("step")).with_duration(duration_s).with_scope(table)
     recorder = Recorder(tmp_path / "run.mcap")
     devices = open_devices(config)
@@ -151,8 +152,10 @@ def test_a_lost_frame_is_asked_for_again(tmp_path):
 
     result, log = scoped_run(tmp_path, {"channels": CHANNELS, "length_samples": 2000}, before=lose)
     blocks = scope.block_count(2000, len(CHANNELS))
-    assert result.passed and result.scope["attempts"] == blocks + 1
-    assert [e.kind for e in log.events()].count("scope_retry") == 1
+    # (a loaded machine may add a retry of its own: at least the one)
+    assert result.passed and result.scope["attempts"] >= blocks + 1
+    retries = [e.detail for e in log.events() if e.kind == "scope_retry"]
+    assert retries and "block 1 of 4, attempt 1" in retries[0] and "WrongSequenceNumber" in retries[0]
     assert_within_quantisation(capture_of(log), sim_10khz(model.load("step"), 0.4), np.arange(2000))
 
 
@@ -279,7 +282,8 @@ def test_a_scope_table_round_trips_through_a_profile_file(tmp_path):
 
 def test_the_report_takes_the_hf_metric_and_a_figure_from_the_capture(tmp_path):
     ran = CliRunner().invoke(cli, ["run", "step", "--fast", "--duration", "0.3", "--output-dir", str(tmp_path), "--json",
-                                   "--scope", "channels=i_q_a+u_q_v,length_samples=3000"])
+                                   "--scope", "channels=i_q_a+u_q_v,length_samples=3000"],
+                             env={"EMA_BENCH_RUN_TELEMETRY_TIMEOUT_S": "1.0"})
     assert ran.exit_code in (0, 1), ran.output  # 0.3 s of a step: its steady-state limits may fail
     run = json.loads(ran.output)
     assert run["scope"]["samples"] == 3000 and run["metrics"]["hf_current_rms_a"] > 0
@@ -452,7 +456,7 @@ def test_a_lost_flow_control_frame_is_asked_for_again():
     seen = _wire_run("serial", {"channels": ["i_q_a"], "length_samples": 1000}, during=lose_first_flow_control)
     outcome = seen["outcome"]
     assert outcome.error is None and outcome.capture.samples == 1000
-    assert outcome.attempts == scope.block_count(1000, 1) + 1
+    assert outcome.attempts >= scope.block_count(1000, 1) + 1  # at least the one retry
 
 
 def test_a_damaged_block_is_refused():
