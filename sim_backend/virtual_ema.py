@@ -215,17 +215,19 @@ class VirtualEma(VirtualDevice):
         """The chunk's periods into the capture: up to the trip sample if one tripped (the trigger sample of
         a fault capture; the periods simulated after it were never run by the device)."""
         k0 = counter * self._every
+        if sim.log_every != 1:  # no capture recording: nothing to feed, and no lock taken
+            self._period = k0 + log.shape[1] * self._every
+            return
         with self._lock:
-            if sim.log_every == 1:
-                if fault is None:
-                    self.scope.capture.feed(log, k0)
-                else:
-                    trip = self._tripped_row * self._every
-                    self.scope.capture.feed(log[:, :trip], k0)
-                    self.scope.capture.trigger_now(k0 + trip)
-                    self.scope.capture.feed(log[:, trip:trip + 1], k0 + trip)
-            self._period = k0 + log.shape[1] * (1 if sim.log_every == 1 else self._every)
-            if sim.log_every == 1 and self._every > 1 and not self.scope.capture.recording:
+            if fault is None:
+                self.scope.capture.feed(log, k0)
+            else:
+                trip = self._tripped_row * self._every
+                self.scope.capture.feed(log[:, :trip], k0)
+                self.scope.capture.trigger_now(k0 + trip)
+                self.scope.capture.feed(log[:, trip:trip + 1], k0 + trip)
+            self._period = k0 + log.shape[1]
+            if self._every > 1 and not self.scope.capture.recording:
                 sim.log_every = self._every  # the capture is full: telemetry's rate from the next chunk on
 
     def _inject(self, planned, sim: Simulation) -> str | None:

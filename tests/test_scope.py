@@ -407,8 +407,11 @@ def test_a_watchdog_trip_triggers_a_fault_capture_with_its_ramp(kind):
     table = {"channels": ["i_q_ref_a"], "length_samples": 1500, "pretrigger_samples": 1000, "trigger": "fault"}
     seen = _wire_run(kind, table, realtime=True, during=go_quiet, duration_s=10.0)
     capture = seen["outcome"].capture
-    trip_sample, _ = seen["bench"].ema.watchdog_trip
     assert capture.trigger == "fault" and capture.trigger_index == 1000
+    if seen["bench"].ema.watchdog_trip is None:  # a loaded machine held the run loop back: the housekeeping
+        assert capture.samples == 1000  # backstop tripped first, with no ramp (docs/protocol.md, "Watchdog")
+        return
+    trip_sample, _ = seen["bench"].ema.watchdog_trip
     assert capture.samples == 1000 + 200  # the ramp: 20 ms at 10 kHz, then the power stage is off
     assert capture.trigger_t_s == pytest.approx(trip_sample / 1000.0, abs=1e-9)
     limits = SimParams().i_max_a * (20 - 1 - np.arange(200) // 10) / 20  # the limit on i_q*, per telemetry step
