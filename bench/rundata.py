@@ -19,9 +19,12 @@ from .columns import TelemetryColumns
 from .errors import BenchError
 from .metrics import Metrics
 from .judge import Verdict, judge, metrics_for_signals
+from .scope_data import METADATA as SCOPE_METADATA
+from .scope_data import TOPIC as SCOPE_TOPIC
+from .scope_data import Capture, from_log, with_hf
 
 TOPICS = {"/events", "/metrics"}  # kept as messages (a few); the telemetry is gathered into columns
-TELEMETRY = ("/ema/telemetry", "/load_sim/telemetry")
+TELEMETRY = ("/ema/telemetry", "/load_sim/telemetry", SCOPE_TOPIC)
 
 
 @dataclass
@@ -33,6 +36,7 @@ class RunData:
     profile: Profile
     controller: str
     parameters: dict[str, float]
+    capture: Capture | None = None  # the DSP's scope, when the run had one
 
     @property
     def label(self) -> str:
@@ -54,6 +58,7 @@ class RunData:
     def metrics(self) -> tuple[Metrics, list[Verdict]]:
         """Recomputed from the logged telemetry, judged against the profile's limits."""
         m = metrics_for_signals(self.profile, self.ema, self.gear_ratio, self.alpha_rad, self.sample_rate_hz)
+        m = with_hf(m, self.capture)  # the high-frequency metrics from the scope, as the run computed them
         return m, judge(m, self.profile.limits)
 
 
@@ -70,7 +75,9 @@ def load_run(path: str | Path, keep_raw: bool = False) -> RunData:
     run = log.metadata.get("run", {})
     profile = profile_of(log, run.get("profile", ""), path)
     params = {k: float(v) for k, v in log.metadata.get("parameters", {}).items()}
-    return RunData(path, log, ema, gather["/load_sim/telemetry"].columns(), profile, run.get("controller", "?"), params)
+    capture = from_log(log.metadata.get(SCOPE_METADATA, {}), gather[SCOPE_TOPIC].columns())
+    return RunData(path, log, ema, gather["/load_sim/telemetry"].columns(), profile, run.get("controller", "?"), params,
+                   capture)
 
 
 def profile_of(log: mcaplog.RunLog, name: str, path: Path) -> Profile:

@@ -24,6 +24,7 @@ from drivers.telemetry import EmaSample, LoadSample
 from profiles import envelope
 from profiles.model import Profile
 
+from . import scope as scope_mod
 from .config import BenchConfig
 from .devices import Devices
 from .errors import BenchError
@@ -31,6 +32,7 @@ from .listener import Broadcast, Event, Listener, RunStart
 from .metrics import Metrics
 from .recorder import Recorder
 from .runresult import EndCause, RunResult, dropped  # EndCause, RunResult: the runner's callers import them here too
+from .scope_data import with_hf
 from .signals import Interrupted, StopSignals
 from .judge import judge, metrics_for_signals
 from .spool import SampleSpool
@@ -106,6 +108,9 @@ class Runner:
         self.ema_samples = 0
         self.load_samples = 0
         self.readback: dict[str, float] = {}
+        self._scope: scope_mod.Session | None = None  # the capture buffer's session, from upload to collection
+        self._started = False  # START was sent: a capture may exist
+        self.capture = None
         self._collecting = False  # the garbage collector was on before the run (it is off while running)
         self.expected = 0  # samples the profile should yield, known once the telemetry rate is read back
         limits = config.limits
@@ -187,7 +192,7 @@ class Runner:
             cause, detail = (EndCause.OPERATOR if err.by_operator else EndCause.TERMINATED), err.describe()
         except KeyboardInterrupt:  # no handler installed (a library caller): Python's own Ctrl-C
             cause, detail = EndCause.OPERATOR, "interrupted (Ctrl-C, SIGINT)"
-        except DriverError as err:
+        except (DriverError, BenchError) as err:  # a BenchError here: a check before anything moved (the scope's)
             cause, detail = EndCause.HOST_ERROR, str(err)
             if self.state in (RunState.IDLE, RunState.CONNECTED, RunState.CONFIGURED):
                 reraise = err  # nothing moved: a configuration or connection problem, reported as bad input
@@ -217,6 +222,9 @@ class Runner:
         self._connect()
         self._check_envelope(profile, params)
         self.readback = upload(d.ema, d.load, profile, params, controller)
+        self._scope = scope_mod.Session(d.ema.link, scope_mod.spec_of(profile), timeout_s=d.ema.timeout_s,
+                                        event=lambda kind, detail: self._event("host", kind, detail))
+        self._scope.configure()
         self.recorder.metadata("parameters", self.readback)
         self.expected = int(round(profile.duration_s * d.ema.telemetry_hz))
         self._set_state(RunState.CONFIGURED)
@@ -236,6 +244,7 @@ class Runner:
         gc.disable()
         self._last_sample = self._last_load_sample = time.monotonic() + START_GRACE_S
         self._set_state(RunState.RUNNING)
+        self._started = True
         start_all([d.ema, d.load], token)
 
     def _connect(self) -> None:
@@ -319,12 +328,13 @@ class Runner:
         d.ema.assembler.finish()
         d.load.assembler.finish()
         received = self.ema_samples
+        scope = self._collect_scope()
         self._event("host", "end", cause.value, detail)
         metrics = self._metrics(profile) if cause == EndCause.COMPLETE or received > 10 else None
         verdicts = judge(metrics, profile.limits) if metrics else []
         result = RunResult(profile, controller, cause, detail, str(self.recorder.path), metrics, verdicts,
                            received, expected, dropped(cause, expected, received, d.ema.dropped_samples),
-                           time.perf_counter() - t0, readback)
+                           time.perf_counter() - t0, readback, scope)
         self.listeners.on_end(result.as_end())
         self.recorder.metadata("result", result.as_metadata())
         return result
@@ -345,6 +355,27 @@ class Runner:
                 states.append(None)
         self._set_state(RunState.FAULTED if State.FAULT in states or None in states else RunState.SAFE)
 
+    def _collect_scope(self) -> dict:
+        """After the devices are safe: the capture the run asked for, uploaded and recorded; {} if none."""
+        session, self._scope = self._scope, None
+        if session is None:
+            return {}
+        try:
+            if session.spec is None or not self._started:
+                return {}
+            outcome = session.collect()
+        finally:
+            session.close()
+        if outcome.capture is not None:
+            c = self.capture = outcome.capture
+            self.recorder.scope(c.describe(), c.t_s, c.signals())
+            self._event("host", "scope", f"{c.samples} samples of {'+'.join(c.channels)} at {c.sample_rate_hz:g} Hz,"
+                                         f" trigger {c.trigger} at t = {c.trigger_t_s:.4f} s, {outcome.attempts} block"
+                                         f" request(s)")
+        else:
+            self._event("host", "scope_failed", outcome.error)
+        return outcome.as_json()
+
     def _metrics(self, profile: Profile) -> Metrics | None:
         """From the samples as recorded, computed as bench sim computes them; none from a run whose
         log failed (the CLI reports log_failed)."""
@@ -360,4 +391,4 @@ class Runner:
         model = DspParams()  # the DSP's model as read back: gear ratio and backlash for the gap metric
         gear = self.readback.get("gear_ratio", model.gear_ratio)
         alpha = self.readback.get("alpha_rad", model.alpha_rad)
-        return metrics_for_signals(profile, data, gear, alpha, self.devices.ema.telemetry_hz)
+        return with_hf(metrics_for_signals(profile, data, gear, alpha, self.devices.ema.telemetry_hz), self.capture)

@@ -42,12 +42,14 @@ class RunResult:
     dropped_samples: int
     wall_time_s: float
     readback: dict[str, float] = field(default_factory=dict)
+    scope: dict = field(default_factory=dict)  # the capture asked for: what came (scope.Outcome.as_json), or why not
 
     @property
     def passed(self) -> bool:
-        # a run with no metrics (every sample lost) measured nothing: it cannot pass
+        # a run with no metrics (every sample lost) measured nothing: it cannot pass; nor can one whose
+        # capture was asked for and did not come whole
         return (self.end_cause == EndCause.COMPLETE and self.metrics is not None
-                and all(v.passed is not False for v in self.verdicts))
+                and all(v.passed is not False for v in self.verdicts) and not self.scope.get("error"))
 
     def as_json(self) -> dict:
         metrics = self.metrics.as_dict() if self.metrics is not None else {}
@@ -57,6 +59,7 @@ class RunResult:
             "limits": verdicts_json(self.verdicts),
             "passed": self.passed, "mcap": self.mcap, "end_cause": self.end_cause.value, "detail": self.detail,
             "samples": self.samples, "dropped_samples": self.dropped_samples,
+            **({"scope": self.scope} if self.scope else {}),
         }
 
     def as_metadata(self) -> dict:
