@@ -38,6 +38,7 @@ SCALES: dict[str, float] = {
 CONTROLLER_SCALES: dict[str, dict[str, float]] = {
     "cnftsmc": {"ctrl_a": 5e-3, "ctrl_b": 5e-3},  # s1, s2
     "pid": {"ctrl_a": 1e-2, "ctrl_b": 5e-4},  # motor-speed demand rad/s, speed-PI integrator A
+    "binv": {"ctrl_a": 1e-2, "ctrl_b": 5e-6},  # load-torque estimate N·m (±328), flank offset rad (±0.16)
 }
 UNITS = {"i_q_a": "A", "i_d_a": "A", "i_q_ref_a": "A", "u_q_v": "V", "u_d_v": "V", "theta_rad": "rad",
          "theta_s_rad": "rad", "omega_rad_s": "rad/s", "ctrl_a": "", "ctrl_b": ""}

@@ -51,7 +51,8 @@ def scoped_run(tmp_path, table, *, prof=None, duration_s=0.4, config=None, befor
     runs once the devices are open. Returns the result and the log."""
     # a machine loaded by other jobs must not end these runs by a telemetry timeout (that monitor has tests of its own)
     config = load_config(None, env={}, overrides={"backend.realtime": False, "run.output_dir": str(tmp_path),
-                                                  "run.telemetry_timeout_s": 1.0, **(config or {})})
+                                                  "run.telemetry_timeout_s": 1.0,
+                                                  "backend.devices": "thread", **(config or {})})  # before() reaches into them
     prof = (prof or model.load("step")).with_duration(duration_s).with_scope(table)
     recorder = Recorder(tmp_path / "run.mcap")
     devices = open_devices(config)
