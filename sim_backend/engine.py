@@ -44,7 +44,33 @@ LOG_CHANNELS = (
     "theta_s_ref_rate_rad_s",
 )
 COL = {name: i for i, name in enumerate(LOG_CHANNELS)}
+# The controllers' kernel codes (profiles.model.CONTROLLERS: the wire's controller code).
+CTRL_CNFTSMC = CONTROLLERS.index("cnftsmc")
+CTRL_PID = CONTROLLERS.index("pid")
 N_LOG = len(LOG_CHANNELS)
+# Each channel's row, looked up by its name once: reordering LOG_CHANNELS moves the data with its label
+# (tests/test_controllers.py feeds every source a distinct value and reads each back by name).
+_T_S = COL["t_s"]
+_THETA_S_REF = COL["theta_s_ref_rad"]
+_THETA_S = COL["theta_s_rad"]
+_OMEGA_S = COL["omega_s_rad_s"]
+_THETA = COL["theta_rad"]
+_OMEGA = COL["omega_rad_s"]
+_I_Q = COL["i_q_a"]
+_I_Q_REF = COL["i_q_ref_a"]
+_I_D = COL["i_d_a"]
+_U_Q = COL["u_q_v"]
+_U_D = COL["u_d_v"]
+_GEAR_TORQUE = COL["gear_torque_nm"]
+_LOAD_TORQUE = COL["load_torque_nm"]
+_CTRL_A = COL["ctrl_a"]
+_CTRL_B = COL["ctrl_b"]
+_VOLT_SAT = COL["voltage_saturated"]
+_CUR_SAT = COL["current_saturated"]
+_THETA_S_TRUE = COL["theta_s_true_rad"]
+_THETA_TRUE = COL["theta_true_rad"]
+_OMEGA_S_TRUE = COL["omega_s_true_rad_s"]
+_THETA_S_REF_RATE = COL["theta_s_ref_rate_rad_s"]
 # A load torque given as samples (a recorded run's measured torque, for bench validate and identify):
 # simulation only, never uploaded, so its code lies outside the wire's load kinds.
 LOAD_TABLE = -1
@@ -65,6 +91,50 @@ def table_torque(table, rate_hz, t_s):
         return table[table.shape[0] - 1]
     f = x - k
     return table[k] + f * (table[k + 1] - table[k])
+
+
+@njit(cache=True, inline="always")
+def _log_row(r, t_s, ref, d, x, gear_torque_nm, load_torque_nm, ctrl_a, ctrl_b):
+    """One logged row: what the DSP measured and commanded, and the plant's truth, each by channel name."""
+    r[_T_S] = t_s
+    r[_THETA_S_REF] = ref[0]
+    r[_THETA_S_REF_RATE] = ref[1]
+    r[_THETA_S] = d[dsp.THETA_S]
+    r[_OMEGA_S] = d[dsp.OMEGA_S_HAT]
+    r[_THETA] = d[dsp.THETA_M]
+    r[_OMEGA] = d[dsp.OMEGA_HAT]
+    r[_I_Q] = d[dsp.I_Q]
+    r[_I_Q_REF] = d[dsp.IQ_REF_ACTIVE]
+    r[_I_D] = d[dsp.I_D]
+    r[_U_Q] = d[dsp.U_Q_APPLIED]
+    r[_U_D] = d[dsp.U_D_APPLIED]
+    r[_GEAR_TORQUE] = gear_torque_nm
+    r[_LOAD_TORQUE] = load_torque_nm
+    r[_CTRL_A] = ctrl_a
+    r[_CTRL_B] = ctrl_b
+    r[_VOLT_SAT] = d[dsp.VOLT_SAT]
+    r[_CUR_SAT] = d[dsp.CUR_SAT]
+    r[_THETA_S_TRUE] = x[plant.THETA_S]
+    r[_THETA_TRUE] = x[plant.THETA]
+    r[_OMEGA_S_TRUE] = x[plant.OMEGA_S]
+
+
+@njit(cache=True, inline="always")
+def _controller_update(ctrl_kind, m, c, d, ref, t_p):
+    """One position-loop step of the chosen controller on what the DSP measured; returns i_q* in A."""
+    if ctrl_kind == CTRL_CNFTSMC:
+        return cnftsmc.update(
+            m, c, d[dsp.THETA_M], d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], d[dsp.I_Q], ref, t_p
+        )
+    return pid.update(m, c, d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], ref, t_p)
+
+
+@njit(cache=True, inline="always")
+def _controller_channels(ctrl_kind, c):
+    """ctrl_a, ctrl_b: the controller's two logged internals (CNFTSMC: s1, s2; PID: speed demand, integrator)."""
+    if ctrl_kind == CTRL_CNFTSMC:
+        return c[cnftsmc.S1], c[cnftsmc.S2]
+    return c[pid.OMEGA_REF], c[pid.SPEED_INT]
 
 
 @njit(cache=True)
@@ -89,45 +159,15 @@ def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, load
         waveforms.reference(ref_kind, ref_p, t, ref)
         if k % n_pos == 0:
             dsp.estimate_speeds(m, d, t_p)
-            if ctrl_kind == 0:
-                iq = cnftsmc.update(
-                    m, c, d[dsp.THETA_M], d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], d[dsp.I_Q], ref, t_p
-                )
-            else:
-                iq = pid.update(m, c, d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], ref, t_p)
-            dsp.set_current_reference(m, d, iq)
+            dsp.set_current_reference(m, d, _controller_update(ctrl_kind, m, c, d, ref, t_p))
         dsp.current_loop(m, d, t_i)
         if load_kind == LOAD_TABLE:
             t_load = table_torque(load_table, table_rate_hz, t)
         else:
             t_load = waveforms.load_torque(load_kind, load_p, t, x[plant.THETA_S], x[plant.OMEGA_S])
         if k % log_every == 0 and row < log.shape[1]:
-            r = log[:, row]
-            r[0] = t
-            r[1] = ref[0]
-            r[2] = d[dsp.THETA_S]
-            r[3] = d[dsp.OMEGA_S_HAT]
-            r[4] = d[dsp.THETA_M]
-            r[5] = d[dsp.OMEGA_HAT]
-            r[6] = d[dsp.I_Q]
-            r[7] = d[dsp.IQ_REF_ACTIVE]
-            r[8] = d[dsp.I_D]
-            r[9] = d[dsp.U_Q_APPLIED]
-            r[10] = d[dsp.U_D_APPLIED]
-            r[11] = plant.gear_torque(p, x)
-            r[12] = t_load
-            if ctrl_kind == 0:
-                r[13] = c[cnftsmc.S1]
-                r[14] = c[cnftsmc.S2]
-            else:
-                r[13] = c[pid.OMEGA_REF]
-                r[14] = c[pid.SPEED_INT]
-            r[15] = d[dsp.VOLT_SAT]
-            r[16] = d[dsp.CUR_SAT]
-            r[17] = x[plant.THETA_S]
-            r[18] = x[plant.THETA]
-            r[19] = x[plant.OMEGA_S]
-            r[20] = ref[1]
+            ctrl_a, ctrl_b = _controller_channels(ctrl_kind, c)
+            _log_row(log[:, row], t, ref, d, x, plant.gear_torque(p, x), t_load, ctrl_a, ctrl_b)
             row += 1
         u_d, u_q = plant.limit_voltage(d[dsp.U_D_APPLIED], d[dsp.U_Q_APPLIED], p.v_dc_v / math.sqrt(3.0))
         for i in range(n_sub):

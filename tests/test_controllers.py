@@ -72,3 +72,30 @@ def test_halving_the_integration_step_converges_in_closed_loop(step):
     d2 = np.max(np.abs(runs[1] - runs[2]))
     assert d1 < 1e-4  # rad of flap, under 1 % of the backlash at the flap (1.33 mrad)
     assert d2 <= d1
+
+
+def test_every_logged_channel_is_written_once_from_its_own_source():
+    """Each source gets a distinct value; each must come back under its own name, and no row slot is left
+    unwritten. The row's indices are looked up by name, so this holds whatever order LOG_CHANNELS takes."""
+    from sim_backend import cnftsmc, dsp, engine, pid, plant
+
+    d = np.arange(dsp.N_DSP) + 100.0
+    x = np.arange(plant.N_STATE) + 200.0
+    ref = np.array([301.0, 302.0, 303.0, 304.0])
+    row = np.full(engine.N_LOG, np.nan)
+    engine._log_row(row, 1.0, ref, d, x, 401.0, 402.0, 403.0, 404.0)
+    expected = {
+        "t_s": 1.0, "theta_s_ref_rad": ref[0], "theta_s_ref_rate_rad_s": ref[1],
+        "theta_s_rad": d[dsp.THETA_S], "omega_s_rad_s": d[dsp.OMEGA_S_HAT], "theta_rad": d[dsp.THETA_M],
+        "omega_rad_s": d[dsp.OMEGA_HAT], "i_q_a": d[dsp.I_Q], "i_q_ref_a": d[dsp.IQ_REF_ACTIVE], "i_d_a": d[dsp.I_D],
+        "u_q_v": d[dsp.U_Q_APPLIED], "u_d_v": d[dsp.U_D_APPLIED], "gear_torque_nm": 401.0, "load_torque_nm": 402.0,
+        "ctrl_a": 403.0, "ctrl_b": 404.0, "voltage_saturated": d[dsp.VOLT_SAT], "current_saturated": d[dsp.CUR_SAT],
+        "theta_s_true_rad": x[plant.THETA_S], "theta_true_rad": x[plant.THETA], "omega_s_true_rad_s": x[plant.OMEGA_S],
+    }
+    assert set(expected) == set(engine.LOG_CHANNELS)
+    assert {name: row[engine.COL[name]] for name in engine.LOG_CHANNELS} == expected
+    # and each controller's two internals land in ctrl_a, ctrl_b
+    c = np.arange(cnftsmc.N_STATE) + 500.0
+    assert engine._controller_channels(engine.CTRL_CNFTSMC, c) == (c[cnftsmc.S1], c[cnftsmc.S2])
+    c = np.arange(pid.N_STATE) + 600.0
+    assert engine._controller_channels(engine.CTRL_PID, c) == (c[pid.OMEGA_REF], c[pid.SPEED_INT])
