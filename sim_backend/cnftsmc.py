@@ -121,7 +121,7 @@ def first_order(state, target, a):
     return state + a * (target - state)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def accel_source(choice, scheme):
     """The flap-acceleration source a choice of smc_sigma1_accel / smc_ref_accel stands for."""
     if choice != ACCEL_SCHEME:
@@ -133,7 +133,7 @@ def accel_source(choice, scheme):
     return ACCEL_MODEL
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def flap_accel(source, p, c, t_f, omega_s, ref):
     """The flap acceleration as the chosen source estimates it, rad/s²."""
     if source == ACCEL_DESIGN:
@@ -147,7 +147,7 @@ def flap_accel(source, p, c, t_f, omega_s, ref):
     return c[ACC_S]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def stage1(p, c, theta_s, omega_s, delta, a_sigma, ref, period_s):
     """Eqs. (8)-(9): the flap's surface, v1, and theta*; advances the v1 filter. Returns (theta*, theta_sw')."""
     eta = p.gear_ratio
@@ -173,7 +173,7 @@ def stage1(p, c, theta_s, omega_s, delta, a_sigma, ref, period_s):
     return theta_star, theta_sw_rate
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def derivatives_chain_rule(p, c, theta_star, theta_s, omega, omega_s, delta, a_ref, theta_sw_rate, ref, period_s):
     """'model': theta* = eta·theta_s + gap*(T*), so theta*' = eta·omega_s + gap*'; T*' from theta_sw' exactly."""
     eta = p.gear_ratio
@@ -192,7 +192,7 @@ def derivatives_chain_rule(p, c, theta_star, theta_s, omega, omega_s, delta, a_r
     return eta * omega_s + gap_rate, eta * a_ref + c[DD_THETA_STAR]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def derivatives_command_filter(p, c, theta_star, period_s):
     """'command_filter': theta* through a critically damped second-order filter (semi-implicit Euler)."""
     if c[STARTED] == 0.0:
@@ -208,7 +208,7 @@ def derivatives_command_filter(p, c, theta_star, period_s):
     return c[CF_X], c[CF_V], wn * wn * (theta_star - c[CF_X]) - 2.0 * wn * c[CF_V]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def derivatives_difference(p, c, theta_star, period_s):
     """'difference': filtered backward differences of theta*."""
     if c[STARTED] == 0.0:
@@ -221,7 +221,7 @@ def derivatives_difference(p, c, theta_star, period_s):
     return c[D_THETA_STAR], c[DD_THETA_STAR]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def derivatives_tracking(p, c, theta_star, theta_s, omega_s, a_ref, period_s):
     """'design': the gap demand theta* - eta·theta_s through a third-order tracking differentiator.
 
@@ -242,7 +242,7 @@ def derivatives_tracking(p, c, theta_star, theta_s, omega_s, a_ref, period_s):
     return eta * omega_s + c[TD_V], eta * a_ref + c[TD_A]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def stage2(p, c, theta_m, omega, i_q, t_f, th_star, th_star_d, th_star_dd, scheme, period_s):
     """Eqs. (12)-(14): the motor's surface, v2 and i_q* in A; advances the v2 filter."""
     e3 = theta_m - th_star
@@ -269,6 +269,38 @@ def stage2(p, c, theta_m, omega, i_q, t_f, th_star, th_star_d, th_star_dd, schem
     return iq_ref
 
 
+@njit(cache=True, inline="always")
+def measure_accelerations(p, c, omega, omega_s, ref, src_sigma, src_ref, period_s):
+    """The differenced accelerations, kept current whatever reads them, and the blend's slow d1 estimate."""
+    if c[STARTED] == 0.0:
+        c[PREV_OMEGA_S] = omega_s
+        c[PREV_OMEGA] = omega
+    a_diff = 1.0 - math.exp(-TWO_PI * p.smc_diff_filter_hz * period_s)
+    c[ACC_S] = first_order(c[ACC_S], (omega_s - c[PREV_OMEGA_S]) / period_s, a_diff)
+    c[ACC_M] = first_order(c[ACC_M], (omega - c[PREV_OMEGA]) / period_s, a_diff)
+    if src_sigma == ACCEL_BLEND or src_ref == ACCEL_BLEND:
+        # the blend's slow disturbance estimate: the measured acceleration's departure from the design's
+        a_blend = 1.0 - math.exp(-TWO_PI * p.smc_blend_hz * period_s)
+        c[D1_HAT] = first_order(c[D1_HAT], c[ACC_S] - ref[2] - c[THETA_SW], a_blend)
+
+
+@njit(cache=True, inline="always")
+def derivatives(scheme, p, c, theta_star, theta_s, omega, omega_s, delta, a_ref, theta_sw_rate, ref, period_s):
+    """theta* as stage 2 tracks it, and its first two derivatives, by the chosen scheme."""
+    if scheme == SCHEME_DESIGN:
+        th_star_d, th_star_dd = derivatives_tracking(p, c, theta_star, theta_s, omega_s, a_ref, period_s)
+        return theta_star, th_star_d, th_star_dd
+    if scheme == SCHEME_MODEL:
+        th_star_d, th_star_dd = derivatives_chain_rule(
+            p, c, theta_star, theta_s, omega, omega_s, delta, a_ref, theta_sw_rate, ref, period_s
+        )
+        return theta_star, th_star_d, th_star_dd
+    if scheme == SCHEME_COMMAND_FILTER:
+        return derivatives_command_filter(p, c, theta_star, period_s)
+    th_star_d, th_star_dd = derivatives_difference(p, c, theta_star, period_s)
+    return theta_star, th_star_d, th_star_dd
+
+
 @njit(cache=True)
 def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     """One position-loop step; returns the commanded i_q* in A.
@@ -279,38 +311,17 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     scheme = int(p.smc_derivatives)
     delta = theta_m - p.gear_ratio * theta_s
     t_f = smooth_torque(delta, p.k_t_nm_per_rad, p.alpha_rad, p.smc_h)
-    if c[STARTED] == 0.0:
-        c[PREV_OMEGA_S] = omega_s
-        c[PREV_OMEGA] = omega
-    # the differenced accelerations, kept current whatever reads them
-    a_diff = 1.0 - math.exp(-TWO_PI * p.smc_diff_filter_hz * period_s)
-    c[ACC_S] = first_order(c[ACC_S], (omega_s - c[PREV_OMEGA_S]) / period_s, a_diff)
-    c[ACC_M] = first_order(c[ACC_M], (omega - c[PREV_OMEGA]) / period_s, a_diff)
     src_sigma = accel_source(int(p.smc_sigma1_accel), scheme)
     src_ref = accel_source(int(p.smc_ref_accel), scheme)
-    if src_sigma == ACCEL_BLEND or src_ref == ACCEL_BLEND:
-        # the blend's slow disturbance estimate: the measured acceleration's departure from the design's
-        a_blend = 1.0 - math.exp(-TWO_PI * p.smc_blend_hz * period_s)
-        c[D1_HAT] = first_order(c[D1_HAT], c[ACC_S] - ref[2] - c[THETA_SW], a_blend)
+    measure_accelerations(p, c, omega, omega_s, ref, src_sigma, src_ref, period_s)
     # both estimates are of this sample, before stage 1 moves theta_sw
     a_sigma = flap_accel(src_sigma, p, c, t_f, omega_s, ref)
     a_ref = flap_accel(src_ref, p, c, t_f, omega_s, ref)
-
     theta_star, theta_sw_rate = stage1(p, c, theta_s, omega_s, delta, a_sigma, ref, period_s)
-
-    th_star = theta_star
-    if scheme == SCHEME_DESIGN:
-        th_star_d, th_star_dd = derivatives_tracking(p, c, theta_star, theta_s, omega_s, a_ref, period_s)
-    elif scheme == SCHEME_MODEL:
-        th_star_d, th_star_dd = derivatives_chain_rule(
-            p, c, theta_star, theta_s, omega, omega_s, delta, a_ref, theta_sw_rate, ref, period_s
-        )
-    elif scheme == SCHEME_COMMAND_FILTER:
-        th_star, th_star_d, th_star_dd = derivatives_command_filter(p, c, theta_star, period_s)
-    else:
-        th_star_d, th_star_dd = derivatives_difference(p, c, theta_star, period_s)
+    th_star, th_star_d, th_star_dd = derivatives(
+        scheme, p, c, theta_star, theta_s, omega, omega_s, delta, a_ref, theta_sw_rate, ref, period_s
+    )
     c[STARTED] = 1.0
-
     iq_ref = stage2(p, c, theta_m, omega, i_q, t_f, th_star, th_star_d, th_star_dd, scheme, period_s)
     c[PREV_OMEGA_S] = omega_s
     c[PREV_OMEGA] = omega
