@@ -50,7 +50,13 @@ def smooth_stiffness(delta_rad, k_t, alpha_rad, h):
 @njit(cache=True)
 def smooth_torque(delta_rad, k_t, alpha_rad, h):
     """Eq. (4): T_f = k_T·delta + k_T/(2h)·tau(delta)."""
-    return k_t * delta_rad + k_t / (2.0 * h) * tau(delta_rad, h, alpha_rad)
+    return smooth_torque_of_tau(delta_rad, tau(delta_rad, h, alpha_rad), k_t, h)
+
+
+@njit(cache=True)
+def smooth_torque_of_tau(delta_rad, tau_value, k_t, h):
+    """Eq. (4) with tau(delta) already known (the CNFTSMC needs tau at the measured gap twice)."""
+    return k_t * delta_rad + k_t / (2.0 * h) * tau_value
 
 
 @njit(cache=True)

@@ -27,7 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .backlash import smooth_stiffness, smooth_torque, smooth_torque_inverse, tau, tau_rate
+from .backlash import smooth_stiffness, smooth_torque_inverse, smooth_torque_of_tau, tau, tau_rate
 
 TWO_PI = 2.0 * math.pi
 
@@ -67,6 +67,8 @@ ACCEL_DIFFERENCE = 3
 ACCEL_BLEND = 4
 VC_PAPER = 0
 VC_INVERSE = 1
+# indices into the per-run coefficients (:func:`coefficients`)
+K_DIFF, K_BLEND, K_SW1, K_SW2 = range(4)
 
 
 def new_state() -> np.ndarray:
@@ -74,12 +76,38 @@ def new_state() -> np.ndarray:
 
 
 @njit(cache=True)
+def coefficients(p, period_s):
+    """The filter gains per position-loop period, constant for a run: computed once, not at every sample."""
+    k = np.empty(4)
+    k[K_DIFF] = 1.0 - math.exp(-TWO_PI * p.smc_diff_filter_hz * period_s)
+    k[K_BLEND] = 1.0 - math.exp(-TWO_PI * p.smc_blend_hz * period_s)
+    k[K_SW1] = 1.0 - math.exp(-period_s / p.smc_lambda1)
+    k[K_SW2] = 1.0 - math.exp(-period_s / p.smc_lambda2)
+    return k
+
+
+@njit(cache=True, inline="always")
+def power(x, a):
+    """x**a for x >= 0, with the exponents the paper's gammas give (2, 1.5, 1, 0.5) by multiplication and
+    square root: a general power costs several times more, and the controller takes eight a sample."""
+    if a == 2.0:
+        return x * x
+    if a == 1.0:
+        return x
+    if a == 1.5:
+        return x * math.sqrt(x)
+    if a == 0.5:
+        return math.sqrt(x)
+    return x**a
+
+
+@njit(cache=True)
 def sig(x, a):
     """sig^a(x) = |x|^a·sgn(x)."""
     if x > 0.0:
-        return x**a
+        return power(x, a)
     if x < 0.0:
-        return -((-x) ** a)
+        return -power(-x, a)
     return 0.0
 
 
@@ -96,7 +124,7 @@ def sgn(x):
 def reaching_law(sigma, sigma_dot, s, beta1, beta2, gamma1, gamma2, k, big_k):
     """v of eqs. (9)/(14) with the bracket of PAPER_NOTES item 8."""
     return -(
-        sig(sigma_dot, 2.0 - gamma2) * (1.0 + beta1 * gamma1 * abs(sigma) ** (gamma1 - 1.0)) / (beta2 * gamma2)
+        sig(sigma_dot, 2.0 - gamma2) * (1.0 + beta1 * gamma1 * power(abs(sigma), gamma1 - 1.0)) / (beta2 * gamma2)
         + k * s
         + big_k * sgn(s)
     )
@@ -148,7 +176,7 @@ def flap_accel(source, p, c, t_f, omega_s, ref):
 
 
 @njit(cache=True, inline="always")
-def stage1(p, c, theta_s, omega_s, delta, a_sigma, ref, period_s):
+def stage1(p, k, c, theta_s, omega_s, tau_delta, a_sigma, ref):
     """Eqs. (8)-(9): the flap's surface, v1, and theta*; advances the v1 filter. Returns (theta*, theta_sw')."""
     eta = p.gear_ratio
     e1 = theta_s - ref[0]
@@ -163,18 +191,18 @@ def stage1(p, c, theta_s, omega_s, delta, a_sigma, ref, period_s):
     torque_demand = (p.b_flap_nms_per_rad * omega_s + p.j_flap_kgm2 * (ref[2] + c[THETA_SW])) / eta
     if int(p.smc_virtual_control) == VC_PAPER:
         # theta* = J_s/(eta k_T)(theta_eq* + theta_sw*), with tau at the measured gap (eq. 9)
-        theta_star = eta * theta_s + torque_demand / p.k_t_nm_per_rad - tau(delta, p.smc_h, p.alpha_rad) / (2.0 * p.smc_h)
+        theta_star = eta * theta_s + torque_demand / p.k_t_nm_per_rad - tau_delta / (2.0 * p.smc_h)
     else:
         theta_star = eta * theta_s + smooth_torque_inverse(torque_demand, p.k_t_nm_per_rad, p.alpha_rad, p.smc_h)
     # Remark 7 low-pass filter theta_sw + lambda1·theta_sw' = v1; its rate is known exactly
     theta_sw_rate = (v1 - c[THETA_SW]) / p.smc_lambda1
-    c[THETA_SW] = clamp(first_order(c[THETA_SW], v1, 1.0 - math.exp(-period_s / p.smc_lambda1)), p.smc_sw1_limit_rad_s2)
+    c[THETA_SW] = clamp(first_order(c[THETA_SW], v1, k[K_SW1]), p.smc_sw1_limit_rad_s2)
     c[S1] = s1
     return theta_star, theta_sw_rate
 
 
 @njit(cache=True, inline="always")
-def derivatives_chain_rule(p, c, theta_star, theta_s, omega, omega_s, delta, a_ref, theta_sw_rate, ref, period_s):
+def derivatives_chain_rule(p, k, c, theta_star, theta_s, omega, omega_s, delta, a_ref, theta_sw_rate, ref, period_s):
     """'model': theta* = eta·theta_s + gap*(T*), so theta*' = eta·omega_s + gap*'; T*' from theta_sw' exactly."""
     eta = p.gear_ratio
     torque_rate = (p.b_flap_nms_per_rad * a_ref + p.j_flap_kgm2 * (ref[3] + theta_sw_rate)) / eta
@@ -186,8 +214,7 @@ def derivatives_chain_rule(p, c, theta_star, theta_s, omega, omega_s, delta, a_r
         gap_rate = torque_rate / smooth_stiffness(theta_star - eta * theta_s, p.k_t_nm_per_rad, p.alpha_rad, p.smc_h)
     if c[STARTED] == 0.0:
         c[PREV_D_THETA_STAR] = gap_rate  # no difference spike on the first sample
-    a_diff = 1.0 - math.exp(-TWO_PI * p.smc_diff_filter_hz * period_s)
-    c[DD_THETA_STAR] = first_order(c[DD_THETA_STAR], (gap_rate - c[PREV_D_THETA_STAR]) / period_s, a_diff)
+    c[DD_THETA_STAR] = first_order(c[DD_THETA_STAR], (gap_rate - c[PREV_D_THETA_STAR]) / period_s, k[K_DIFF])
     c[PREV_D_THETA_STAR] = gap_rate
     return eta * omega_s + gap_rate, eta * a_ref + c[DD_THETA_STAR]
 
@@ -209,11 +236,11 @@ def derivatives_command_filter(p, c, theta_star, period_s):
 
 
 @njit(cache=True, inline="always")
-def derivatives_difference(p, c, theta_star, period_s):
+def derivatives_difference(p, k, c, theta_star, period_s):
     """'difference': filtered backward differences of theta*."""
     if c[STARTED] == 0.0:
         c[PREV_THETA_STAR] = theta_star
-    a_diff = 1.0 - math.exp(-TWO_PI * p.smc_diff_filter_hz * period_s)
+    a_diff = k[K_DIFF]
     c[D_THETA_STAR] = first_order(c[D_THETA_STAR], (theta_star - c[PREV_THETA_STAR]) / period_s, a_diff)
     c[DD_THETA_STAR] = first_order(c[DD_THETA_STAR], (c[D_THETA_STAR] - c[PREV_D_THETA_STAR]) / period_s, a_diff)
     c[PREV_THETA_STAR] = theta_star
@@ -243,7 +270,7 @@ def derivatives_tracking(p, c, theta_star, theta_s, omega_s, a_ref, period_s):
 
 
 @njit(cache=True, inline="always")
-def stage2(p, c, theta_m, omega, i_q, t_f, th_star, th_star_d, th_star_dd, scheme, period_s):
+def stage2(p, k, c, theta_m, omega, i_q, t_f, th_star, th_star_d, th_star_dd, scheme):
     """Eqs. (12)-(14): the motor's surface, v2 and i_q* in A; advances the v2 filter."""
     e3 = theta_m - th_star
     e4 = omega - th_star_d
@@ -264,40 +291,38 @@ def stage2(p, c, theta_m, omega, i_q, t_f, th_star, th_star_d, th_star_dd, schem
     # i_qeq* = -J^-1(eta k_T theta_s - k_T theta - B omega - k_T/(2h) tau) + theta** = (T_f + B omega)/J + theta**
     iq_eq = (t_f + p.b_motor_nms_per_rad * omega) / p.j_motor_kgm2 + th_star_dd
     iq_ref = p.j_motor_kgm2 / k_torque * (iq_eq + c[IQ_SW])  # (2/3)·J/(p phi_f)·(...)
-    c[IQ_SW] = clamp(first_order(c[IQ_SW], v2, 1.0 - math.exp(-period_s / p.smc_lambda2)), p.smc_sw2_limit_rad_s2)
+    c[IQ_SW] = clamp(first_order(c[IQ_SW], v2, k[K_SW2]), p.smc_sw2_limit_rad_s2)
     c[S2] = s2
     return iq_ref
 
 
 @njit(cache=True, inline="always")
-def measure_accelerations(p, c, omega, omega_s, ref, src_sigma, src_ref, period_s):
+def measure_accelerations(p, k, c, omega, omega_s, ref, src_sigma, src_ref, period_s):
     """The differenced accelerations, kept current whatever reads them, and the blend's slow d1 estimate."""
     if c[STARTED] == 0.0:
         c[PREV_OMEGA_S] = omega_s
         c[PREV_OMEGA] = omega
-    a_diff = 1.0 - math.exp(-TWO_PI * p.smc_diff_filter_hz * period_s)
-    c[ACC_S] = first_order(c[ACC_S], (omega_s - c[PREV_OMEGA_S]) / period_s, a_diff)
-    c[ACC_M] = first_order(c[ACC_M], (omega - c[PREV_OMEGA]) / period_s, a_diff)
+    c[ACC_S] = first_order(c[ACC_S], (omega_s - c[PREV_OMEGA_S]) / period_s, k[K_DIFF])
+    c[ACC_M] = first_order(c[ACC_M], (omega - c[PREV_OMEGA]) / period_s, k[K_DIFF])
     if src_sigma == ACCEL_BLEND or src_ref == ACCEL_BLEND:
         # the blend's slow disturbance estimate: the measured acceleration's departure from the design's
-        a_blend = 1.0 - math.exp(-TWO_PI * p.smc_blend_hz * period_s)
-        c[D1_HAT] = first_order(c[D1_HAT], c[ACC_S] - ref[2] - c[THETA_SW], a_blend)
+        c[D1_HAT] = first_order(c[D1_HAT], c[ACC_S] - ref[2] - c[THETA_SW], k[K_BLEND])
 
 
 @njit(cache=True, inline="always")
-def derivatives(scheme, p, c, theta_star, theta_s, omega, omega_s, delta, a_ref, theta_sw_rate, ref, period_s):
+def derivatives(scheme, p, k, c, theta_star, theta_s, omega, omega_s, delta, a_ref, theta_sw_rate, ref, period_s):
     """theta* as stage 2 tracks it, and its first two derivatives, by the chosen scheme."""
     if scheme == SCHEME_DESIGN:
         th_star_d, th_star_dd = derivatives_tracking(p, c, theta_star, theta_s, omega_s, a_ref, period_s)
         return theta_star, th_star_d, th_star_dd
     if scheme == SCHEME_MODEL:
         th_star_d, th_star_dd = derivatives_chain_rule(
-            p, c, theta_star, theta_s, omega, omega_s, delta, a_ref, theta_sw_rate, ref, period_s
+            p, k, c, theta_star, theta_s, omega, omega_s, delta, a_ref, theta_sw_rate, ref, period_s
         )
         return theta_star, th_star_d, th_star_dd
     if scheme == SCHEME_COMMAND_FILTER:
         return derivatives_command_filter(p, c, theta_star, period_s)
-    th_star_d, th_star_dd = derivatives_difference(p, c, theta_star, period_s)
+    th_star_d, th_star_dd = derivatives_difference(p, k, c, theta_star, period_s)
     return theta_star, th_star_d, th_star_dd
 
 
@@ -306,23 +331,31 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     """One position-loop step; returns the commanded i_q* in A.
 
     ``ref`` holds theta_s*, its rate, acceleration and jerk; the angles and speeds are what the DSP
-    measured (encoders and their filtered differences), i_q the sampled current.
+    measured (encoders and their filtered differences), i_q the sampled current. The kernel calls
+    :func:`step` with the coefficients computed once per run.
     """
+    return step(p, coefficients(p, period_s), c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s)
+
+
+@njit(cache=True, inline="always")
+def step(p, k, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
+    """:func:`update` with its per-run ``coefficients(p, period_s)`` given."""
     scheme = int(p.smc_derivatives)
     delta = theta_m - p.gear_ratio * theta_s
-    t_f = smooth_torque(delta, p.k_t_nm_per_rad, p.alpha_rad, p.smc_h)
+    tau_delta = tau(delta, p.smc_h, p.alpha_rad)  # the smooth model at the measured gap, used twice
+    t_f = smooth_torque_of_tau(delta, tau_delta, p.k_t_nm_per_rad, p.smc_h)
     src_sigma = accel_source(int(p.smc_sigma1_accel), scheme)
     src_ref = accel_source(int(p.smc_ref_accel), scheme)
-    measure_accelerations(p, c, omega, omega_s, ref, src_sigma, src_ref, period_s)
+    measure_accelerations(p, k, c, omega, omega_s, ref, src_sigma, src_ref, period_s)
     # both estimates are of this sample, before stage 1 moves theta_sw
     a_sigma = flap_accel(src_sigma, p, c, t_f, omega_s, ref)
     a_ref = flap_accel(src_ref, p, c, t_f, omega_s, ref)
-    theta_star, theta_sw_rate = stage1(p, c, theta_s, omega_s, delta, a_sigma, ref, period_s)
+    theta_star, theta_sw_rate = stage1(p, k, c, theta_s, omega_s, tau_delta, a_sigma, ref)
     th_star, th_star_d, th_star_dd = derivatives(
-        scheme, p, c, theta_star, theta_s, omega, omega_s, delta, a_ref, theta_sw_rate, ref, period_s
+        scheme, p, k, c, theta_star, theta_s, omega, omega_s, delta, a_ref, theta_sw_rate, ref, period_s
     )
     c[STARTED] = 1.0
-    iq_ref = stage2(p, c, theta_m, omega, i_q, t_f, th_star, th_star_d, th_star_dd, scheme, period_s)
+    iq_ref = stage2(p, k, c, theta_m, omega, i_q, t_f, th_star, th_star_d, th_star_dd, scheme)
     c[PREV_OMEGA_S] = omega_s
     c[PREV_OMEGA] = omega
     return iq_ref

@@ -64,37 +64,53 @@ def gaussian(rng):
 
 
 @njit(cache=True)
-def quantise(value, lsb):
-    return math.floor(value / lsb + 0.5) * lsb
+def quantise(value, lsb, per_lsb):
+    """The nearest multiple of lsb (per_lsb = 1/lsb: a multiplication, not a division, per sample)."""
+    return math.floor(value * per_lsb + 0.5) * lsb
 
 
 @njit(cache=True)
-def sample_sensors(p, x, d, rng):
-    """Encoders and current ADC as the DSP reads them at the start of a period."""
-    # an encoder counts whole steps from a zero that sits anywhere within a count: floor(x/lsb + phase)
+def sensor_scales(p):
+    """(lsb, 1/lsb) of the motor encoder, the flap encoder and the current ADC, for :func:`sample_sensors`."""
     lsb_m = TWO_PI / p.enc_motor_counts
     lsb_s = TWO_PI / p.enc_flap_counts
-    d[THETA_M] = math.floor(x[0] / lsb_m + p.enc_motor_phase_counts) * lsb_m
-    d[THETA_S] = math.floor(x[2] / lsb_s + p.enc_flap_phase_counts) * lsb_s
+    return lsb_m, 1.0 / lsb_m, lsb_s, 1.0 / lsb_s, p.current_lsb_a, 1.0 / p.current_lsb_a
+
+
+@njit(cache=True)
+def sample_sensors(p, scales, x, d, rng):
+    """Encoders and current ADC as the DSP reads them at the start of a period; ``scales``: :func:`sensor_scales`."""
+    # an encoder counts whole steps from a zero that sits anywhere within a count: floor(x/lsb + phase)
+    d[THETA_M] = math.floor(x[0] * scales[1] + p.enc_motor_phase_counts) * scales[0]
+    d[THETA_S] = math.floor(x[2] * scales[3] + p.enc_flap_phase_counts) * scales[2]
     i_d = x[4]
     i_q = x[5]
     if p.current_noise_a > 0.0:
         i_d += p.current_noise_a * gaussian(rng)
         i_q += p.current_noise_a * gaussian(rng)
-    d[I_D] = quantise(i_d, p.current_lsb_a)
-    d[I_Q] = quantise(i_q, p.current_lsb_a)
+    d[I_D] = quantise(i_d, scales[4], scales[5])
+    d[I_Q] = quantise(i_q, scales[4], scales[5])
 
 
 @njit(cache=True)
-def estimate_speeds(p, d, period_s):
-    """Encoder-difference speeds through a first-order filter, run at the position-loop rate."""
+def speed_filter_gain(p, period_s):
+    """The speed filter's gain per position-loop period (constant for a run: computed once, not per sample)."""
+    return 1.0 - math.exp(-TWO_PI * p.speed_filter_hz * period_s)
+
+
+@njit(cache=True)
+def estimate_speeds(d, gain, per_period):
+    """Encoder-difference speeds through a first-order filter, run at the position-loop rate.
+
+    ``gain``: :func:`speed_filter_gain`; ``per_period``: 1 / the position-loop period.
+    """
     if d[STARTED] == 0.0:
         d[THETA_M_PREV] = d[THETA_M]
         d[THETA_S_PREV] = d[THETA_S]
         d[STARTED] = 1.0
-    a = 1.0 - math.exp(-TWO_PI * p.speed_filter_hz * period_s)
-    raw_m = (d[THETA_M] - d[THETA_M_PREV]) / period_s
-    raw_s = (d[THETA_S] - d[THETA_S_PREV]) / period_s
+    a = gain
+    raw_m = (d[THETA_M] - d[THETA_M_PREV]) * per_period
+    raw_s = (d[THETA_S] - d[THETA_S_PREV]) * per_period
     d[OMEGA_HAT] += a * (raw_m - d[OMEGA_HAT])
     d[OMEGA_S_HAT] += a * (raw_s - d[OMEGA_S_HAT])
     d[THETA_M_PREV] = d[THETA_M]

@@ -74,9 +74,10 @@ _THETA_S_REF_RATE = COL["theta_s_ref_rate_rad_s"]
 # A load torque given as samples (a recorded run's measured torque, for bench validate and identify):
 # simulation only, never uploaded, so its code lies outside the wire's load kinds.
 LOAD_TABLE = -1
-# Plant RK4 steps per compiled call: about 10 ms of work here (88 ns a step plus the loops, docs/
-# PERFORMANCE.md), so that a signal waits about that long, well within 100 ms on a loaded machine too
-# (benchmarks/signal_latency.py measures it); the call itself costs microseconds, so chunks are free.
+# Plant RK4 steps per compiled call, counted at substeps per period (the most a period takes): at most
+# about 10 ms of work here (docs/PERFORMANCE.md), so that a signal waits about that long, well within
+# 100 ms on a loaded machine too (benchmarks/signal_latency.py measures it); the call itself costs
+# microseconds, so chunks are free.
 CHUNK_RK4_STEPS = 100_000
 
 
@@ -120,11 +121,19 @@ def _log_row(r, t_s, ref, d, x, gear_torque_nm, load_torque_nm, ctrl_a, ctrl_b):
 
 
 @njit(cache=True, inline="always")
-def _controller_update(ctrl_kind, m, c, d, ref, t_p):
+def _controller_constants(ctrl_kind, m, t_p):
+    """The chosen controller's per-run constants (filter gains), as a float array; computed once per call."""
+    if ctrl_kind == CTRL_CNFTSMC:
+        return cnftsmc.coefficients(m, t_p)
+    return np.zeros(0)
+
+
+@njit(cache=True, inline="always")
+def _controller_update(ctrl_kind, m, k, c, d, ref, t_p):
     """One position-loop step of the chosen controller on what the DSP measured; returns i_q* in A."""
     if ctrl_kind == CTRL_CNFTSMC:
-        return cnftsmc.update(
-            m, c, d[dsp.THETA_M], d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], d[dsp.I_Q], ref, t_p
+        return cnftsmc.step(
+            m, k, c, d[dsp.THETA_M], d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], d[dsp.I_Q], ref, t_p
         )
     return pid.update(m, c, d[dsp.THETA_S], d[dsp.OMEGA_HAT], d[dsp.OMEGA_S_HAT], ref, t_p)
 
@@ -139,7 +148,7 @@ def _controller_channels(ctrl_kind, c):
 
 @njit(cache=True)
 def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, load_table, table_rate_hz, k0, n_periods,
-         log, log_every):
+         log, log_every, n_smooth):
     """Advance ``n_periods`` current-loop periods from period index ``k0``; returns rows logged.
 
     ``p``: the simulated hardware (plant, sensors, inverter); ``m``: the parameters the DSP holds
@@ -152,31 +161,51 @@ def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, load
     h = t_i / n_sub
     ref = np.zeros(4)
     row = 0
+    # per-run constants, computed once rather than every period
+    q = plant.reciprocals(p)
+    scales = dsp.sensor_scales(p)
+    speed_gain = dsp.speed_filter_gain(m, t_p)
+    per_t_p = 1.0 / t_p
+    v_max = p.v_dc_v / math.sqrt(3.0)  # the averaged inverter's limit
+    ctrl_k = _controller_constants(ctrl_kind, m, t_p)
+    # the period's place in the position loop and in the log decimation (counters: a division per period costs)
+    pos_phase = k0 % n_pos
+    log_phase = k0 % log_every
     for j in range(n_periods):
         k = k0 + j
         t = k * t_i
-        dsp.sample_sensors(p, x, d, rng)
+        dsp.sample_sensors(p, scales, x, d, rng)
         waveforms.reference(ref_kind, ref_p, t, ref)
-        if k % n_pos == 0:
-            dsp.estimate_speeds(m, d, t_p)
-            dsp.set_current_reference(m, d, _controller_update(ctrl_kind, m, c, d, ref, t_p))
+        if pos_phase == 0:
+            dsp.estimate_speeds(d, speed_gain, per_t_p)
+            dsp.set_current_reference(m, d, _controller_update(ctrl_kind, m, ctrl_k, c, d, ref, t_p))
+        pos_phase += 1
+        if pos_phase == n_pos:
+            pos_phase = 0
         dsp.current_loop(m, d, t_i)
         if load_kind == LOAD_TABLE:
             t_load = table_torque(load_table, table_rate_hz, t)
         else:
             t_load = waveforms.load_torque(load_kind, load_p, t, x[plant.THETA_S], x[plant.OMEGA_S])
-        if k % log_every == 0 and row < log.shape[1]:
+        if log_phase == 0 and row < log.shape[1]:
             ctrl_a, ctrl_b = _controller_channels(ctrl_kind, c)
             _log_row(log[:, row], t, ref, d, x, plant.gear_torque(p, x), t_load, ctrl_a, ctrl_b)
             row += 1
-        u_d, u_q = plant.limit_voltage(d[dsp.U_D_APPLIED], d[dsp.U_Q_APPLIED], p.v_dc_v / math.sqrt(3.0))
-        for i in range(n_sub):
-            if i > 0 and (load_kind == 2 or load_kind == 4):  # spring and damper follow the flap within the period
-                t_load = waveforms.load_torque(load_kind, load_p, t + i * h, x[plant.THETA_S], x[plant.OMEGA_S])
-            elif i > 0 and load_kind == LOAD_TABLE:
-                t_load = table_torque(load_table, table_rate_hz, t + i * h)
-            plant.rk4_step(p, x, u_d, u_q, t_load, True, h)
+        u_d, u_q = plant.limit_voltage(d[dsp.U_D_APPLIED], d[dsp.U_Q_APPLIED], v_max)
+        if load_kind == 2 or load_kind == 4 or load_kind == LOAD_TABLE:
+            # spring and damper follow the flap within the period, a table its samples: re-read every substep
+            for i in range(n_sub):
+                if i > 0 and load_kind == LOAD_TABLE:
+                    t_load = table_torque(load_table, table_rate_hz, t + i * h)
+                elif i > 0:
+                    t_load = waveforms.load_torque(load_kind, load_p, t + i * h, x[plant.THETA_S], x[plant.OMEGA_S])
+                plant.step_through_contact(p, q, x, u_d, u_q, t_load, h)
+        else:
+            plant.advance_period(p, q, x, u_d, u_q, t_load, t_i, n_smooth, n_sub)
         dsp.end_period(d)
+        log_phase += 1
+        if log_phase == log_every:
+            log_phase = 0
     return row
 
 
@@ -224,9 +253,13 @@ class Simulation:
 
     def __init__(
         self, params: SimParams, controller: str, scenario: Scenario, log_every: int = 1,
-        dsp_params: SimParams | None = None,
+        dsp_params: SimParams | None = None, fixed_step: bool = False,
     ):
-        """``params``: the simulated hardware; ``dsp_params``: what the DSP holds (default: ``params.dsp_view()``)."""
+        """``params``: the simulated hardware; ``dsp_params``: what the DSP holds (default: ``params.dsp_view()``).
+
+        ``fixed_step``: every period in ``substeps`` RK4 steps, as before issue 14, instead of the long step
+        between contact changes (:func:`plant.advance_period`); for the benchmarks and tests that compare them.
+        """
         if controller not in CONTROLLERS:
             from .errors import ParameterError
 
@@ -246,6 +279,8 @@ class Simulation:
         self._c = cnftsmc.new_state() if controller == "cnftsmc" else pid.new_state()
         self._rng = dsp.new_rng(params.noise_seed)
         self._ctrl_kind = CONTROLLERS.index(controller)
+        n_smooth, n_impact = plant.steps_per_period(params)
+        self._n_smooth = n_impact if fixed_step else n_smooth
         self.period_index = 0
         self.advance(0)  # load (or compile) the kernel now, so that start-up is not counted as run time
 
@@ -292,7 +327,7 @@ class Simulation:
         return _run(
             self._p, self._m, self._x, self._d, self._c, self._rng, self._ctrl_kind,
             s.reference_kind, s.reference_params, self.load_kind, self.load_params,
-            s.load_table_nm, s.load_table_rate_hz, k0, n_periods, log, self.log_every,
+            s.load_table_nm, s.load_table_rate_hz, k0, n_periods, log, self.log_every, self._n_smooth,
         )
 
     def set_load(self, kind: int, params: np.ndarray) -> None:

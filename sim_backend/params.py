@@ -120,7 +120,8 @@ class SimParams:
         bounds=_r(100, 100_000),
     )
     substeps: float = _p(
-        5.0, "-", "plant RK4 steps per current-loop period (20 µs at 10 kHz)", "timing", dsp=False,
+        5.0, "-", "plant RK4 steps per current-loop period where the gear changes contact (20 µs at 10 kHz);"
+        " elsewhere the step is 2.5 times longer (sim_backend/plant.py)", "timing", dsp=False,
         bounds=_r(1, 100, integer=True),
     )
     # --- current loops (PI with decoupling), tuned for 1 kHz bandwidth: kp = L·w_c, ki = R·w_c
@@ -333,6 +334,13 @@ class SimParams:
     def plant_step_s(self) -> float:
         return 1.0 / (self.current_loop_hz * self.substeps)
 
+    def plant_rates_per_s(self) -> tuple[float, float]:
+        """Bounds on |λ| of the plant's linear part: (the gear mesh in contact, the winding's R/L), 1/s."""
+        inv = 1.0 / self.j_motor_kgm2 + self.gear_ratio**2 / self.j_flap_kgm2  # 1/inertia of the gear mode
+        mechanical = (math.sqrt(self.k_t_nm_per_rad * inv) + self.gear_damping_nms_per_rad * inv
+                      + self.b_motor_nms_per_rad / self.j_motor_kgm2 + self.b_flap_nms_per_rad / self.j_flap_kgm2)
+        return mechanical, self.r_ohm / self.l_h
+
     def _check_integration_step(self) -> None:
         """Refuse a plant the fixed RK4 step cannot integrate: it would blow up to inf and NaN.
 
@@ -340,10 +348,7 @@ class SimParams:
         20 µs): the largest eigenvalue of the plant's linear part times the step must stay inside
         RK4's stability region (|λh| < 2.78 on the real axis, 2.83 on the imaginary), with a margin.
         """
-        inv = 1.0 / self.j_motor_kgm2 + self.gear_ratio**2 / self.j_flap_kgm2  # 1/inertia of the gear mode
-        mechanical = (math.sqrt(self.k_t_nm_per_rad * inv) + self.gear_damping_nms_per_rad * inv
-                      + self.b_motor_nms_per_rad / self.j_motor_kgm2 + self.b_flap_nms_per_rad / self.j_flap_kgm2)
-        electrical = self.r_ohm / self.l_h
+        mechanical, electrical = self.plant_rates_per_s()
         for what, rate in (("the gear mesh (k_t, damping, inertias)", mechanical), ("the winding (R/L)", electrical)):
             if rate * self.plant_step_s > RK4_STABLE:
                 raise ParameterError(

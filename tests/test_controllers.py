@@ -99,3 +99,13 @@ def test_every_logged_channel_is_written_once_from_its_own_source():
     assert engine._controller_channels(engine.CTRL_CNFTSMC, c) == (c[cnftsmc.S1], c[cnftsmc.S2])
     c = np.arange(pid.N_STATE) + 600.0
     assert engine._controller_channels(engine.CTRL_PID, c) == (c[pid.OMEGA_REF], c[pid.SPEED_INT])
+
+
+@pytest.mark.parametrize("controller", ["pid", "cnftsmc"])
+def test_the_period_stepper_follows_the_fixed_step_in_closed_loop(step, controller):
+    """The long step between contact changes (the default) against every period in 20 µs steps: the
+    closed loops' trajectories agree far below an encoder count (48 µrad of flap) over the step's rise."""
+    prof = step.with_duration(0.5)
+    runs = [Simulation(SimParams(), controller, scenario_for(prof), log_every=10, fixed_step=fixed).run(0.5)
+            for fixed in (False, True)]
+    assert np.max(np.abs(runs[0]["theta_s_true_rad"] - runs[1]["theta_s_true_rad"])) < 1e-6

@@ -108,3 +108,95 @@ def test_halving_the_step_converges_through_gear_impacts():
     errs = [np.max(np.abs(f[:, THETA_S] - finals[-1][:, THETA_S])) for f in finals[:-1]]
     assert errs[0] < 1e-6  # rad of flap at 20 µs
     assert errs[1] < errs[0] and errs[2] < errs[1]
+
+
+# --- the period stepper the engine uses (issue 14): long RK4 steps between contact changes, short ones
+# --- split at the contact instant where the gear changes branch; the same physics must hold for it
+
+
+def advance(p, x, seconds, u=(0.0, 0.0), load=0.0, every=1, period_s=1e-4):
+    """Integrate with plant.advance_period as the engine does, at p.substeps; the state after every ``every`` periods."""
+    kp = p.kernel_tuple()
+    q = plant.reciprocals(kp)
+    n_smooth, n_impact = plant.steps_per_period(p)
+    out = [x.copy()]
+    for i in range(int(round(seconds / period_s))):
+        plant.advance_period(kp, q, x, u[0], u[1], load, period_s, n_smooth, n_impact)
+        if (i + 1) % every == 0:
+            out.append(x.copy())
+    return np.array(out)
+
+
+def test_period_stepper_balances_energy_with_friction_and_shorted_windings():
+    p = SimParams()
+    x = plant.new_state()
+    x[OMEGA] = 100.0
+    period = 1e-4
+    xs = advance(p, x, 0.2, period_s=period)
+    e = energy(p, xs)
+    loss = (
+        p.b_motor_nms_per_rad * xs[:, OMEGA] ** 2
+        + p.b_flap_nms_per_rad * xs[:, OMEGA_S] ** 2
+        + 1.5 * p.r_ohm * (xs[:, I_D] ** 2 + xs[:, I_Q] ** 2)
+    )
+    dissipated = np.concatenate([[0.0], np.cumsum(0.5 * (loss[1:] + loss[:-1]) * period)])
+    assert e[-1] < 0.5 * e[0]
+    assert np.max(np.abs(e + dissipated - e[0])) / e[0] < 1e-3
+
+
+def test_period_stepper_keeps_the_two_mass_natural_frequency():
+    """As the linear-regime check above, with the windings' coupling made negligible (the stepper's inverter is on)."""
+    p = SimParams(alpha_rad=0.0, b_motor_nms_per_rad=0.0, b_flap_nms_per_rad=0.0, flux_wb=1e-4)
+    x = plant.new_state()
+    x[THETA] = 0.01
+    period = 1e-4
+    xs = advance(p, x, 0.1, period_s=period)
+    delta = xs[:, THETA] - p.gear_ratio * xs[:, THETA_S]
+    crossings = np.nonzero(np.diff(np.sign(delta)) != 0)[0]
+    # a crossing's instant, interpolated between the periods that hold it
+    frac = delta[crossings] / (delta[crossings] - delta[crossings + 1])
+    times = (crossings + frac) * period
+    measured_period = 2.0 * np.mean(np.diff(times))
+    wn = math.sqrt(p.k_t_nm_per_rad * (1.0 / p.j_motor_kgm2 + p.gear_ratio**2 / p.j_flap_kgm2))
+    assert measured_period == pytest.approx(2.0 * math.pi / wn, rel=1e-3)
+
+
+def test_period_stepper_converges_through_gear_impacts():
+    """The open-loop drive into the flap of the test above, by the engine's stepper: at the default
+    substeps at least as close as the fixed 20 µs step, and closer with every halving."""
+    finals = []
+    for n in (5, 10, 20, 80):
+        finals.append(advance(SimParams(substeps=n), plant.new_state(), 0.2, u=(0.0, 60.0), every=10))
+    errs = [np.max(np.abs(f[:, THETA_S] - finals[-1][:, THETA_S])) for f in finals[:-1]]
+    assert errs[0] < 1e-6  # rad of flap, today's bound for the fixed 20 µs step
+    assert errs[1] < errs[0] and errs[2] < errs[1]
+
+
+def test_a_step_is_split_at_the_contact_instant():
+    """The motor closes the gap 10 µs into a 20 µs step: a step split there is far closer to a fine
+    integration than one RK4 step across the kink."""
+    p = SimParams(b_flap_nms_per_rad=0.0)
+    kp = p.kernel_tuple()
+    start = plant.new_state()
+    start[OMEGA] = 10.0
+    start[THETA] = p.alpha_rad - 10.0 * 10e-6
+    fine = start.copy()
+    for _ in range(2000):
+        plant.rk4_step(kp, fine, 0.0, 0.0, 0.0, True, 1e-8)
+    whole = start.copy()
+    plant.rk4_step(kp, whole, 0.0, 0.0, 0.0, True, 20e-6)
+    split = start.copy()
+    plant.step_through_contact(kp, plant.reciprocals(kp), split, 0.0, 0.0, 0.0, 20e-6)
+    assert fine[OMEGA_S] > 0.0  # the flap was hit
+    err_whole = abs(whole[OMEGA_S] - fine[OMEGA_S])
+    err_split = abs(split[OMEGA_S] - fine[OMEGA_S])
+    assert err_split < 1e-3 * err_whole
+
+
+def test_steps_per_period_keep_the_long_step_accurate_for_a_stiff_gear():
+    n_smooth, n_impact = plant.steps_per_period(SimParams())
+    assert (n_smooth, n_impact) == (2, 5)
+    stiff = SimParams(k_t_nm_per_rad=1e5, substeps=40)  # a gear mode of 24 000 rad/s
+    n_smooth, _ = plant.steps_per_period(stiff)
+    mechanical, _ = stiff.plant_rates_per_s()
+    assert mechanical * 1e-4 / n_smooth <= plant.SMOOTH_STEP
