@@ -86,7 +86,7 @@ def coefficients(p, period_s):
     return k
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def power(x, a):
     """x**a for x >= 0, with the exponents the paper's gammas give (2, 1.5, 1, 0.5) by multiplication and
     square root: a general power costs several times more, and the controller takes eight a sample."""

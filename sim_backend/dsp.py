@@ -77,7 +77,7 @@ def sensor_scales(p):
     return lsb_m, 1.0 / lsb_m, lsb_s, 1.0 / lsb_s, p.current_lsb_a, 1.0 / p.current_lsb_a
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sample_sensors(p, scales, x, d, rng):
     """Encoders and current ADC as the DSP reads them at the start of a period; ``scales``: :func:`sensor_scales`."""
     # an encoder counts whole steps from a zero that sits anywhere within a count: floor(x/lsb + phase)
@@ -98,7 +98,7 @@ def speed_filter_gain(p, period_s):
     return 1.0 - math.exp(-TWO_PI * p.speed_filter_hz * period_s)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def estimate_speeds(d, gain, per_period):
     """Encoder-difference speeds through a first-order filter, run at the position-loop rate.
 
@@ -117,7 +117,7 @@ def estimate_speeds(d, gain, per_period):
     d[THETA_S_PREV] = d[THETA_S]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def set_current_reference(p, d, iq_ref):
     """Clamp i_q* to the current limit; it takes effect one current period later (computation delay)."""
     lim = p.i_max_a
@@ -132,7 +132,7 @@ def set_current_reference(p, d, iq_ref):
     d[IQ_REF_PENDING] = iq_ref
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def current_loop(p, d, period_s):
     """PI on i_d (i_d* = 0) and i_q with dq decoupling and d-axis-priority voltage limit.
 
@@ -174,7 +174,7 @@ def current_loop(p, d, period_s):
     d[VOLT_SAT] = sat
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def end_period(d):
     """Latch this period's outputs: the voltage and i_q* computed now act from the next period."""
     d[U_D_APPLIED] = d[U_D_NEXT]

@@ -17,7 +17,7 @@ def new_state() -> np.ndarray:
     return np.zeros(N_STATE)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def update(p, c, theta_s, omega, omega_s, ref, period_s):
     """One position-loop step; returns i_q* in A (before the drive's current limit)."""
     e = ref[0] - theta_s

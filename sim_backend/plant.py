@@ -97,9 +97,19 @@ def _rk4(p, q, a0, a1, a2, a3, a4, a5, u_d, u_q, t_s_nm, inverter_on, dt):
     n3 = a3 + s * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
     n4 = a4 + s * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
     n5 = a5 + s * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+    # the same branch at every stage: the gap's extremes over the stages against the dead zone's edges,
+    # without a branch per stage (a mispredicted one costs more than the step's arithmetic)
+    eta = p.gear_ratio
+    g1, g2, g3, g4 = b2[0] - eta * b2[2], b3[0] - eta * b3[2], b4[0] - eta * b4[2], n0 - eta * n2
+    lo = min(min(g1, g2), min(g3, g4))
+    hi = max(max(g1, g2), max(g3, g4))
     b = _branch(p, a0, a2)
-    smooth = (_branch(p, b2[0], b2[2]) == b and _branch(p, b3[0], b3[2]) == b and _branch(p, b4[0], b4[2]) == b
-              and _branch(p, n0, n2) == b)
+    if b > 0:
+        smooth = lo > p.alpha_rad
+    elif b < 0:
+        smooth = hi < -p.alpha_rad
+    else:
+        smooth = hi <= p.alpha_rad and lo >= -p.alpha_rad
     return n0, n1, n2, n3, n4, n5, smooth
 
 
@@ -114,7 +124,7 @@ def rk4_step(p, x, u_d, u_q, t_s_nm, inverter_on, dt):
         x[I_Q] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def advance_period(p, q, x, u_d, u_q, t_s_nm, period_s, n_smooth, n_impact):
     """Advance x over one period with its inputs held: in ``n_smooth`` RK4 steps while the gear stays on one
     branch of eq. (3), else (the period holds a contact change) in ``n_impact``; returns the steps kept.
@@ -141,7 +151,7 @@ def advance_period(p, q, x, u_d, u_q, t_s_nm, period_s, n_smooth, n_impact):
     return n_impact
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def step_through_contact(p, q, x, u_d, u_q, t_s_nm, dt):
     """One RK4 step of dt, split where the gear changes branch, so that neither part straddles the kink.
 
