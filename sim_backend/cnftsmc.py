@@ -177,7 +177,10 @@ def flap_accel(source, p, c, t_f, omega_s, ref):
 
 @njit(cache=True, inline="always")
 def stage1(p, k, c, theta_s, omega_s, tau_delta, a_sigma, ref):
-    """Eqs. (8)-(9): the flap's surface, v1, and theta*; advances the v1 filter. Returns (theta*, theta_sw')."""
+    """Eqs. (8)-(9): the flap's surface, v1, and theta*; advances the v1 filter. Returns (theta*, theta_sw').
+
+    ``k``: :func:`coefficients`; ``tau_delta``: tau of eq. (5) at the measured gap.
+    """
     eta = p.gear_ratio
     e1 = theta_s - ref[0]
     e2 = omega_s - ref[1]
