@@ -200,3 +200,16 @@ def test_steps_per_period_keep_the_long_step_accurate_for_a_stiff_gear():
     n_smooth, _ = plant.steps_per_period(stiff)
     mechanical, _ = stiff.plant_rates_per_s()
     assert mechanical * 1e-4 / n_smooth <= plant.SMOOTH_STEP
+
+
+def test_the_short_step_is_spent_only_on_the_periods_with_a_contact_change():
+    """A count, not a time: driving into the flap through repeated impacts, almost every period takes the long step."""
+    p = SimParams()
+    kp = p.kernel_tuple()
+    q = plant.reciprocals(kp)
+    n_smooth, n_impact = plant.steps_per_period(p)
+    x = plant.new_state()
+    kept = [plant.advance_period(kp, q, x, 0.0, 60.0, 0.0, 1e-4, n_smooth, n_impact) for _ in range(2000)]
+    impacts = sum(k == n_impact for k in kept)
+    assert 0 < impacts < 0.02 * len(kept)  # the gear does change contact, in under 2 % of the periods
+    assert set(kept) == {n_smooth, n_impact}
