@@ -17,8 +17,8 @@ def _plant_overrides(params_file: str | None, assignments: tuple[str, ...]) -> d
     from ..paramfile import overrides
 
     values = overrides(params_file, parse_assignments(assignments))
-    SimParams().with_overrides(values)  # names and values checked as --set's are, one line if wrong
-    return {k: float(v) if not isinstance(v, str) else v for k, v in values.items()}
+    checked = SimParams().with_overrides(values)  # names and values checked as --set's are, one line if wrong
+    return {k: getattr(checked, k) for k in values}  # as parsed: a number as a number, an option by its name
 
 
 @click.command()
