@@ -15,6 +15,7 @@ ENV = {**os.environ, "RERUN_ANALYTICS": "0", "MPLBACKEND": "Agg"}
 # what the console script and `python -m bench` do, with a hook that interrupts one import
 INTERRUPTED_AT = """
 import os, signal, sys
+signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal, whatever the test runner inherited
 target = sys.argv.pop(1)
 
 class Interrupt:
