@@ -33,7 +33,10 @@ def test_the_oracle_finds_a_deframer_that_passes_undefined_lengths(monkeypatch):
         def _unpack(self, packet):
             from cobs import cobs
 
-            body = cobs.decode(packet)
+            try:  # damage is refused as the real deframer refuses it: only the length check is left out
+                body = cobs.decode(packet)
+            except cobs.DecodeError:
+                return None
             return (body[0] | body[1] << 8, bytes(body[2:-2])) if len(body) >= 4 else None
 
     monkeypatch.setattr(fuzz, "Deframer", Lenient)

@@ -36,7 +36,7 @@ main()
     "click",  # the CLI's first import
     "numpy",
     "bench.recorder",  # bench run's, imported by the command or with the CLI: either way before anything opens
-    "mcap_protobuf.decoder",
+    "cantools",  # the catalogue's, as bench run builds its codec
 ])
 def test_ctrl_c_during_start_up_is_one_line_and_moves_nothing(tmp_path, module):
     out = tmp_path / "runs"
