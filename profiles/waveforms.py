@@ -35,7 +35,8 @@ LOAD_PARAMS = {
     # opposes motion like aerodynamic damping: the gear changes flank at every reversal
     "damper": ("damping_nms_per_rad",),
 }
-STATE_DEPENDENT_LOADS = (2, 4)  # spring and damper: re-evaluated at every integration substep
+LOAD_SPRING = LOAD_KINDS.index("spring")
+LOAD_DAMPER = LOAD_KINDS.index("damper")  # spring and damper follow the flap: the kernel re-reads them every substep
 MAX_PARAMS = 8
 
 TWO_PI = 2.0 * math.pi

@@ -200,7 +200,7 @@ def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, load
             _log_row(log[:, row], t, ref, d, x, plant.gear_torque(p, x), t_load, ctrl_a, ctrl_b)
             row += 1
         u_d, u_q = plant.limit_voltage(d[dsp.U_D_APPLIED], d[dsp.U_Q_APPLIED], v_max)
-        if load_kind == 2 or load_kind == 4 or load_kind == LOAD_TABLE:
+        if load_kind == waveforms.LOAD_SPRING or load_kind == waveforms.LOAD_DAMPER or load_kind == LOAD_TABLE:
             # spring and damper follow the flap within the period, a table its samples: re-read every substep
             for i in range(n_sub):
                 if i > 0 and load_kind == LOAD_TABLE:

@@ -42,7 +42,7 @@ def reciprocals(p):
 
 
 @njit(cache=True, inline="always")
-def _rhs(p, q, th, w, ths, ws, i_d, i_q, u_d, u_q, t_s_nm, inverter_on):
+def _rhs(p, q, th, w, ths, ws, i_d, i_q, u_d, u_q, t_load_nm, inverter_on):
     """dx/dt of eqs. (1)-(2) on scalars (kept in registers by the compiler); ``q``: :func:`reciprocals`."""
     t_l = _gear_torque(p, th, w, ths, ws)
     we = p.pole_pairs * w
@@ -50,7 +50,7 @@ def _rhs(p, q, th, w, ths, ws, i_d, i_q, u_d, u_q, t_s_nm, inverter_on):
     if p.friction_coulomb_nm != 0.0:  # not in the paper: Coulomb friction of motor and gear, smoothed at rest
         t_m -= p.friction_coulomb_nm * math.tanh(w * q[3])
     dw = t_m * q[1]
-    dws = (p.gear_ratio * t_l - p.b_flap_nms_per_rad * ws - t_s_nm) * q[2]
+    dws = (p.gear_ratio * t_l - p.b_flap_nms_per_rad * ws - t_load_nm) * q[2]
     if inverter_on:
         did = (u_d - p.r_ohm * i_d + we * p.l_h * i_q) * q[0]
         diq = (u_q - p.r_ohm * i_q - we * p.l_h * i_d - we * p.flux_wb) * q[0]
@@ -82,16 +82,16 @@ def _branch(p, th, ths):
 
 
 @njit(cache=True, inline="always")
-def _rk4(p, q, a0, a1, a2, a3, a4, a5, u_d, u_q, t_s_nm, inverter_on, dt):
+def _rk4(p, q, a0, a1, a2, a3, a4, a5, u_d, u_q, t_load_nm, inverter_on, dt):
     """One classical RK4 step on scalars: the new state, and whether every stage saw the start's gear branch."""
     h2 = 0.5 * dt
-    k1 = _rhs(p, q, a0, a1, a2, a3, a4, a5, u_d, u_q, t_s_nm, inverter_on)
+    k1 = _rhs(p, q, a0, a1, a2, a3, a4, a5, u_d, u_q, t_load_nm, inverter_on)
     b2 = (a0 + h2 * k1[0], a1 + h2 * k1[1], a2 + h2 * k1[2], a3 + h2 * k1[3], a4 + h2 * k1[4], a5 + h2 * k1[5])
-    k2 = _rhs(p, q, b2[0], b2[1], b2[2], b2[3], b2[4], b2[5], u_d, u_q, t_s_nm, inverter_on)
+    k2 = _rhs(p, q, b2[0], b2[1], b2[2], b2[3], b2[4], b2[5], u_d, u_q, t_load_nm, inverter_on)
     b3 = (a0 + h2 * k2[0], a1 + h2 * k2[1], a2 + h2 * k2[2], a3 + h2 * k2[3], a4 + h2 * k2[4], a5 + h2 * k2[5])
-    k3 = _rhs(p, q, b3[0], b3[1], b3[2], b3[3], b3[4], b3[5], u_d, u_q, t_s_nm, inverter_on)
+    k3 = _rhs(p, q, b3[0], b3[1], b3[2], b3[3], b3[4], b3[5], u_d, u_q, t_load_nm, inverter_on)
     b4 = (a0 + dt * k3[0], a1 + dt * k3[1], a2 + dt * k3[2], a3 + dt * k3[3], a4 + dt * k3[4], a5 + dt * k3[5])
-    k4 = _rhs(p, q, b4[0], b4[1], b4[2], b4[3], b4[4], b4[5], u_d, u_q, t_s_nm, inverter_on)
+    k4 = _rhs(p, q, b4[0], b4[1], b4[2], b4[3], b4[4], b4[5], u_d, u_q, t_load_nm, inverter_on)
     s = dt / 6.0
     n0 = a0 + s * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
     n1 = a1 + s * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
@@ -116,10 +116,10 @@ def _rk4(p, q, a0, a1, a2, a3, a4, a5, u_d, u_q, t_s_nm, inverter_on, dt):
 
 
 @njit(cache=True)
-def rk4_step(p, x, u_d, u_q, t_s_nm, inverter_on, dt):
+def rk4_step(p, x, u_d, u_q, t_load_nm, inverter_on, dt):
     """Advance x in place by one classical RK4 step of dt (inputs held over the step)."""
     q = reciprocals(p)
-    n0, n1, n2, n3, n4, n5, _ = _rk4(p, q, x[0], x[1], x[2], x[3], x[4], x[5], u_d, u_q, t_s_nm, inverter_on, dt)
+    n0, n1, n2, n3, n4, n5, _ = _rk4(p, q, x[0], x[1], x[2], x[3], x[4], x[5], u_d, u_q, t_load_nm, inverter_on, dt)
     x[0], x[1], x[2], x[3], x[4], x[5] = n0, n1, n2, n3, n4, n5
     if not inverter_on:
         x[I_D] = 0.0
@@ -127,7 +127,7 @@ def rk4_step(p, x, u_d, u_q, t_s_nm, inverter_on, dt):
 
 
 @njit(cache=True, inline="always")
-def advance_period(p, q, x, u_d, u_q, t_s_nm, period_s, n_smooth, n_impact):
+def advance_period(p, q, x, u_d, u_q, t_load_nm, period_s, n_smooth, n_impact):
     """Advance x over one period with its inputs held: in ``n_smooth`` RK4 steps while the gear stays on one
     branch of eq. (3), else (the period holds a contact change) in ``n_impact``; returns the steps kept.
 
@@ -141,7 +141,7 @@ def advance_period(p, q, x, u_d, u_q, t_s_nm, period_s, n_smooth, n_impact):
         h = period_s / n_smooth
         smooth = True
         for _ in range(n_smooth):
-            a0, a1, a2, a3, a4, a5, smooth = _rk4(p, q, a0, a1, a2, a3, a4, a5, u_d, u_q, t_s_nm, True, h)
+            a0, a1, a2, a3, a4, a5, smooth = _rk4(p, q, a0, a1, a2, a3, a4, a5, u_d, u_q, t_load_nm, True, h)
             if not smooth:
                 break
         if smooth:
@@ -149,12 +149,12 @@ def advance_period(p, q, x, u_d, u_q, t_s_nm, period_s, n_smooth, n_impact):
             return n_smooth
     h = period_s / n_impact
     for _ in range(n_impact):
-        step_through_contact(p, q, x, u_d, u_q, t_s_nm, h)
+        step_through_contact(p, q, x, u_d, u_q, t_load_nm, h)
     return n_impact
 
 
 @njit(cache=True)
-def step_through_contact(p, q, x, u_d, u_q, t_s_nm, dt):
+def step_through_contact(p, q, x, u_d, u_q, t_load_nm, dt):
     """One RK4 step of dt, split where the gear changes branch, so that neither part straddles the kink.
 
     The contact instant is where delta = ±alpha; it is found by regula falsi (Illinois) on delta at
@@ -162,7 +162,7 @@ def step_through_contact(p, q, x, u_d, u_q, t_s_nm, dt):
     place it within nanoseconds). A step that only grazes the other branch at a stage is kept whole.
     """
     a0, a1, a2, a3, a4, a5 = x[0], x[1], x[2], x[3], x[4], x[5]
-    n0, n1, n2, n3, n4, n5, smooth = _rk4(p, q, a0, a1, a2, a3, a4, a5, u_d, u_q, t_s_nm, True, dt)
+    n0, n1, n2, n3, n4, n5, smooth = _rk4(p, q, a0, a1, a2, a3, a4, a5, u_d, u_q, t_load_nm, True, dt)
     b_start = _branch(p, a0, a2)
     b_end = _branch(p, n0, n2)
     if not smooth and b_end != b_start and b_end + b_start != 0:
@@ -174,7 +174,7 @@ def step_through_contact(p, q, x, u_d, u_q, t_s_nm, dt):
         c0, c1, c2, c3, c4, c5 = n0, n1, n2, n3, n4, n5
         for _ in range(CONTACT_ITERATIONS):
             tau = t_lo - g_lo * (t_hi - t_lo) / (g_hi - g_lo)
-            c0, c1, c2, c3, c4, c5, _ = _rk4(p, q, a0, a1, a2, a3, a4, a5, u_d, u_q, t_s_nm, True, tau)
+            c0, c1, c2, c3, c4, c5, _ = _rk4(p, q, a0, a1, a2, a3, a4, a5, u_d, u_q, t_load_nm, True, tau)
             g = c0 - p.gear_ratio * c2 - edge
             if g == 0.0:
                 break
@@ -188,7 +188,7 @@ def step_through_contact(p, q, x, u_d, u_q, t_s_nm, dt):
                 if side == -1:
                     g_hi *= 0.5
                 side = -1
-        n0, n1, n2, n3, n4, n5, _ = _rk4(p, q, c0, c1, c2, c3, c4, c5, u_d, u_q, t_s_nm, True, dt - tau)
+        n0, n1, n2, n3, n4, n5, _ = _rk4(p, q, c0, c1, c2, c3, c4, c5, u_d, u_q, t_load_nm, True, dt - tau)
     x[0], x[1], x[2], x[3], x[4], x[5] = n0, n1, n2, n3, n4, n5
 
 
