@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -104,6 +105,24 @@ class Stopped:
         signal.signal(signal.SIGTERM, self._previous)
 
 
+@contextlib.contextmanager
+def stopping_as_abort(progress: Progress, kept: str):
+    """A study's run: Ctrl-C, SIGTERM or a lost worker end it with one line saying what ``kept`` holds and
+    exit 3; the progress bar is closed either way."""
+    from ..study import executors
+
+    try:
+        with Stopped():
+            yield
+    except (KeyboardInterrupt, executors.WorkerLost) as err:
+        progress.close()
+        why = "interrupted" if isinstance(err, KeyboardInterrupt) else str(err)
+        click.echo(f"{why}: {kept}", err=True)
+        sys.exit(EXIT_ABORTED)
+    finally:
+        progress.close()
+
+
 def summary_json(study, tally, out: Path, executor, table) -> dict:
     import pyarrow.compute as pc
 
@@ -136,16 +155,8 @@ def run(study_file: str, out: str | None, resume: bool, force: bool, workers: in
     executor = executors.executor_for(scheduler, workers)
     path = default_out(study_file, out)
     progress = Progress()
-    try:
-        with Stopped():
-            tally = run_sweep(study, path, executor, resume, force, batch, progress)
-    except (KeyboardInterrupt, executors.WorkerLost) as err:
-        progress.close()
-        why = "interrupted" if isinstance(err, KeyboardInterrupt) else str(err)
-        click.echo(f"{why}: the finished points are in {path}; `--resume` runs the rest", err=True)
-        sys.exit(EXIT_ABORTED)
-    finally:
-        progress.close()
+    with stopping_as_abort(progress, f"the finished points are in {path}; `--resume` runs the rest"):
+        tally = run_sweep(study, path, executor, resume, force, batch, progress)
     table = read(path)
     summary = summary_json(study, tally, path, executor, table)
     if as_json:

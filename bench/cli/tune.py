@@ -8,8 +8,8 @@ from pathlib import Path
 
 import click
 
-from . import EXIT_ABORTED, EXIT_FAILED, EXIT_PASSED
-from .sweep import Progress, Stopped, default_out
+from . import EXIT_FAILED, EXIT_PASSED
+from .sweep import Progress, default_out, stopping_as_abort
 
 
 @click.command()
@@ -47,16 +47,8 @@ def tune(study_file: str, out: str | None, best_file: str | None, force: bool, r
     best_path = Path(best_file) if best_file else Path(study_file).with_name(Path(study_file).stem + "_best.toml")
     check_writable(best_path, "--best")  # before the search, not after it
     progress = Progress()
-    try:
-        with Stopped():
-            result = run_tune(study, spec, path, executor, force, resume, progress)
-    except (KeyboardInterrupt, executors.WorkerLost) as err:
-        progress.close()
-        why = "interrupted" if isinstance(err, KeyboardInterrupt) else str(err)
-        click.echo(f"{why}: the finished trials are in {path}", err=True)
-        sys.exit(EXIT_ABORTED)
-    finally:
-        progress.close()
+    with stopping_as_abort(progress, f"the finished trials are in {path}"):
+        result = run_tune(study, spec, path, executor, force, resume, progress)
     best = result.best
     text = None
     if best is not None:
