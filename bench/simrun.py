@@ -71,7 +71,9 @@ def log_every_for(params: SimParams, sample_rate_hz: float) -> int:
 
 # What one `bench sim` may cost: the log it holds in memory and the plant steps it computes.
 MAX_LOG_BYTES = 10**9
-MAX_RK4_STEPS = 10**10  # about a quarter of an hour at the 88 ns per step of docs/PERFORMANCE.md
+# counted as periods x substeps: an upper bound since issue 14's kernel takes 2 long steps where the gear
+# keeps contact; at the 88 ns per short step measured before it, 10**10 was about a quarter of an hour
+MAX_RK4_STEPS = 10**10
 ANNOUNCE_RK4_STEPS = 10**8  # about ten seconds: worth a line saying what is coming
 
 
