@@ -20,6 +20,7 @@ from drivers.catalogue import AbortReason, HostState, State, StopCause
 from drivers.device import abort_all, start_all
 from drivers.dsp_params import DspParams
 from drivers.errors import DriverError
+from drivers.stalls import CLOCK
 from drivers.telemetry import EmaSample, LoadSample
 from profiles import envelope
 from profiles.model import Profile
@@ -62,6 +63,7 @@ SAFE_WAIT_S = 2.0
 LINK_FAILURES = {"io_error", "bus_off"}  # transport events that end a run at once
 ERROR_FRAME_BUDGET = 10  # error frames in a run beyond this: the bus is not fit to run on
 START_GRACE_S = 0.5  # the first sample may take this long after START (a device loading its kernel)
+MONITOR_PERIOD_S = 0.01  # the run monitor checks the devices and the telemetry this often
 
 
 class EnvelopeRefused(BenchError):
@@ -103,6 +105,7 @@ class Runner:
         self._cause: tuple[EndCause, str] | None = None
         self._last_sample = 0.0
         self._last_load_sample = 0.0
+        self._stalls_at_start: tuple[int, float] | None = None  # CLOCK's stalls at START
         self._error_frames = 0
         self._boot: dict[str, int] = {}  # boot counter of each device at connect: a change is a reset
         self.ema_samples = 0
@@ -128,7 +131,7 @@ class Runner:
         self.listeners.on_ema(s)
         self._t_s["ema"] = s.t_s
         self.ema_samples += 1
-        self._last_sample = time.monotonic()
+        self._last_sample = CLOCK.now()
         if abs(s.theta_s_rad) > self._travel:
             self._stop_for(EndCause.SOFT_LIMIT, f"|theta_s| = {abs(s.theta_s_rad):.4g} rad > travel_rad {self._travel:g}"
                            f" at t = {s.t_s:.3f} s")
@@ -140,7 +143,7 @@ class Runner:
         self.listeners.on_load(s)
         self._t_s["load_sim"] = s.t_s
         self.load_samples += 1
-        self._last_load_sample = time.monotonic()
+        self._last_load_sample = CLOCK.now()
         if abs(s.torque_meas_nm) > self._torque:
             self._stop_for(EndCause.SOFT_LIMIT, f"|load torque| = {abs(s.torque_meas_nm):.4g} N·m > load_torque_nm"
                            f" {self._torque:g} at t = {s.t_s:.3f} s")
@@ -242,7 +245,8 @@ class Runner:
         gc.freeze()
         self._collecting = gc.isenabled()
         gc.disable()
-        self._last_sample = self._last_load_sample = time.monotonic() + START_GRACE_S
+        self._last_sample = self._last_load_sample = CLOCK.now() + START_GRACE_S
+        self._stalls_at_start = (CLOCK.count, CLOCK.lost_s)
         self._set_state(RunState.RUNNING)
         self._started = True
         start_all([d.ema, d.load], token)
@@ -282,10 +286,19 @@ class Runner:
         timeout = self.config["run.telemetry_timeout_s"]
         budget = self.config["run.dropped_sample_budget"]
         ended_at = None
+        lost_s = CLOCK.lost_s
         while True:
-            if self._flag.wait(0.01):
+            deadline = CLOCK.deadline(MONITOR_PERIOD_S)
+            if self._flag.wait(MONITOR_PERIOD_S):
                 return self._cause
-            now = time.monotonic()
+            # timeouts count the time this process ran (drivers.stalls): woken late, the bench was not running,
+            # and the devices' silence meanwhile is its own; each stall goes on the timeline
+            CLOCK.woke(deadline)
+            if CLOCK.lost_s > lost_s:
+                self._event("host", "stalled", f"the bench did not run for {CLOCK.lost_s - lost_s:.3f} s"
+                            f" (timeouts do not count it; {CLOCK.count} stall(s) in all)")
+                lost_s = CLOCK.lost_s
+            now = CLOCK.now()
             ema_status = d.ema.status
             if ema_status.state == State.FAULT:
                 return EndCause.DEVICE_FAULT, f"ema fault: {ema_status.fault.name.lower()}"
@@ -337,6 +350,12 @@ class Runner:
                            time.perf_counter() - t0, readback, scope)
         self.listeners.on_end(result.as_end())
         self.recorder.metadata("result", result.as_metadata())
+        if self._stalls_at_start is not None:  # how often the bench itself did not run (drivers.stalls)
+            count, lost_s = self._stalls_at_start
+            self.recorder.metadata("host_stalls", {"stalls": str(CLOCK.count - count),
+                                                   "lost_s": f"{CLOCK.lost_s - lost_s:.6f}",
+                                                   "longest_s_in_process": f"{CLOCK.longest_s:.6f}",
+                                                   "tolerance_s": f"{CLOCK.tolerance_s:g}"})
         return result
 
     def _stop_safely(self, cause: EndCause) -> None:

@@ -17,6 +17,7 @@ from typing import Any, Callable
 from . import catalogue
 from .codec import Codec, MessageCodec
 from .errors import CodecError, TransportError
+from .stalls import CLOCK
 from .transport import Frame, Transport, TransportEvent
 
 FrameHandler = Callable[[tuple, Frame], None]  # (decoded values, raw frame)
@@ -154,7 +155,11 @@ class Link:
         self.heartbeat_priority = _raise_priority(HEARTBEAT_RT_PRIORITY)
         counter = 0
         failing = False
-        while not self._hb_stop.wait(period_s):
+        while True:
+            deadline = CLOCK.deadline(period_s)
+            if self._hb_stop.wait(period_s):
+                return
+            CLOCK.woke(deadline)  # woken late: the process did not run (drivers.stalls), its timeouts discount it
             try:
                 self.send("HOST_HEARTBEAT", (counter, int(self.host_state)))
                 failing = False

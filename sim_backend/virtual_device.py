@@ -21,6 +21,7 @@ from drivers.catalogue import (
 )
 from drivers.errors import TransportError
 from drivers.link import Link
+from drivers.stalls import CLOCK
 from drivers.transport import Frame, Transport
 
 FIRMWARE_VERSION = (1, 0, 0)
@@ -28,6 +29,7 @@ STATUS_PERIOD_S = 0.1
 WATCHDOG_POLL_S = 0.01  # armed: the housekeeping thread's check; running, the run loop checks every sample
 WATCHDOG_BACKSTOP_S = 0.1  # running, and the run loop silent this much past the timeout: trip from housekeeping
 CATCH_UP_S = 0.05  # a watchdog about to trip waits at most this for the frames already on its line to be read
+STALL_LOOK_S = 2 * WATCHDOG_POLL_S  # ... and at least this, for the housekeeping thread to report a stall it woke from
 
 
 class ConfigError(Exception):
@@ -62,7 +64,7 @@ class VirtualDevice:
         self.fault = Fault.NONE
         self.stop_cause = StopCause.NONE
         self.run_token: int | None = None
-        self.last_heartbeat = time.monotonic()
+        self.last_heartbeat = CLOCK.now()
         self.tx_errors = 0
         self.off_bus = False  # a planned fault (bus_off): the node neither sends nor hears
         self._lock = threading.RLock()
@@ -127,25 +129,30 @@ class VirtualDevice:
         return self.params["watchdog_timeout_s"]
 
     def watchdog_expired(self, at: float) -> bool:
-        """No host heartbeat for longer than the timeout at monotonic time ``at`` (a sample's time on the
-        device's clock, in real time: the run loop checks each sample against it)."""
+        """No host heartbeat for longer than the timeout at device time ``at`` (drivers.stalls.CLOCK: a sample's
+        time on the device's clock in real time, which the run loop checks each sample against)."""
         return at - self.last_heartbeat > self.watchdog_timeout_s
 
-    def heartbeat_lost(self, at: float) -> bool:
-        """:meth:`watchdog_expired`, counting the frames already waiting on the device's line: a virtual
-        device's process can be kept off the processor on a loaded machine (and its reader thread can lose
-        the race for the interpreter to the thread asking), a DSP's receive interrupt cannot; a heartbeat that
-        arrived meanwhile was sent in time. Waits at most CATCH_UP_S for the reader to take them."""
-        if not self.watchdog_expired(at):
+    def heartbeat_lost(self, at: float | None = None) -> bool:
+        """:meth:`watchdog_expired` at ``at`` (None: now), counting the frames already waiting on the device's
+        line and the device's own stalls: a virtual device's process can be kept off the processor (the whole
+        machine freezes at times, docs/RELIABILITY.md) and its reader thread can lose the race for the
+        interpreter to the thread asking, where a DSP's receive interrupt and clock cannot; a heartbeat that
+        arrived meanwhile was sent in time, and time the device did not run is not device time. Waits at most
+        CATCH_UP_S for the reader to take what is waiting, and one housekeeping period, so that a stall the
+        asking thread did not sleep through is seen by the housekeeping thread first."""
+        if not self.watchdog_expired(CLOCK.now() if at is None else at):
             return False
         port = getattr(self.link.transport, "port", None)
-        deadline = time.monotonic() + CATCH_UP_S
+        start = time.monotonic()
+        deadline = start + CATCH_UP_S
         try:
-            while getattr(port, "in_waiting", 0) > 0 and time.monotonic() < deadline:
+            while time.monotonic() < deadline and (getattr(port, "in_waiting", 0) > 0
+                                                   or time.monotonic() - start < STALL_LOOK_S):
                 time.sleep(0.001)
         except OSError:  # the port is gone (a planned serial_vanish): nothing more will be heard
             pass
-        return self.watchdog_expired(at)
+        return self.watchdog_expired(CLOCK.now() if at is None else at)
 
     # --- sending
     def _send(self, message: str, values) -> None:
@@ -204,7 +211,7 @@ class VirtualDevice:
             return
         self._ack(command, CommandStatus.OK)
         self.run_token = token
-        self.last_heartbeat = time.monotonic()
+        self.last_heartbeat = CLOCK.now()
         self.set_state(State.ARMED, StopCause.NONE)
 
     def _writable(self) -> bool:
@@ -265,7 +272,7 @@ class VirtualDevice:
         return receive
 
     def _on_heartbeat(self, values: tuple, frame: Frame) -> None:
-        self.last_heartbeat = time.monotonic()
+        self.last_heartbeat = CLOCK.now()
 
     def reset(self) -> None:
         """A reboot (a planned fault): stop at once, forget the run, come back idle with the boot counter + 1."""
@@ -278,8 +285,12 @@ class VirtualDevice:
     # --- housekeeping: periodic status, heartbeat watchdog
     def _keep_house(self) -> None:
         next_status = 0.0
-        while not self._closed.wait(WATCHDOG_POLL_S):
-            now = time.monotonic()
+        while True:
+            deadline = CLOCK.deadline(WATCHDOG_POLL_S)
+            if self._closed.wait(WATCHDOG_POLL_S):
+                return
+            CLOCK.woke(deadline)  # woken late: the device was not running (its clock stops with it)
+            now = CLOCK.now()
             if (self.state == State.ARMED and self.heartbeat_lost(now)) or (
                     self.state == State.RUNNING and self.heartbeat_lost(now - WATCHDOG_BACKSTOP_S)):
                 self.trip(Fault.WATCHDOG)

@@ -21,6 +21,7 @@ from drivers.catalogue import FRAME_D, DeviceType, Fault, ProfileField, State, S
 from drivers.device_params import EMA_DEVICE_PARAMS as DEVICE_PARAMS
 from drivers.errors import TransportError
 from drivers.link import Link
+from drivers.stalls import CLOCK
 from drivers.transport import Transport
 from profiles import waveforms
 from profiles.model import CONTROLLERS
@@ -159,7 +160,7 @@ class VirtualEma(VirtualDevice):
         period_s = 1.0 / self.params["telemetry_hz"]
         trip_a, travel = self.params["overcurrent_trip_a"], self.params["travel_limit_rad"]
         counter = 0
-        t0 = time.monotonic()
+        t0 = CLOCK.now()
         while counter < total and not self._halt.is_set():
             self._t_s = counter * period_s
             for planned in self.injector.due(self._t_s):
@@ -169,8 +170,9 @@ class VirtualEma(VirtualDevice):
                 since_s, rate = self.injector.runaway
                 if load is not None:
                     sim.set_load(1, np.array([rate * (self._t_s - since_s)] + [0.0] * (waveforms.MAX_PARAMS - 1)))
-            # the device's clock: in real time sample k is due at t0 + k T, however late this thread runs
-            now = t0 + counter * period_s if self.realtime else time.monotonic()
+            # the device's clock (drivers.stalls: it stops while the device is not running): in real time sample
+            # k is due at t0 + k T, however late this thread runs; as fast as possible, now
+            now = t0 + counter * period_s if self.realtime else None
             if self.heartbeat_lost(now):  # first: the load simulator's trip would abort the EMA on a shared bus
                 self._watchdog_stop(sim, counter, d_codec, t0, period_s)
                 return
@@ -275,9 +277,12 @@ class VirtualEma(VirtualDevice):
             pass
 
     def _pace(self, due: float) -> None:
-        delay = due - time.monotonic()
+        """Wait for device time ``due``; woken late, the device was not running and its clock stops for it."""
+        delay = due - CLOCK.now()
         if delay > 0:
+            deadline = CLOCK.deadline(delay)
             self._halt.wait(delay)
+            CLOCK.woke(deadline)
 
     def _watchdog_stop(self, sim: Simulation, counter: int, d_codec, t0: float, period_s: float) -> None:
         """The host went quiet: stopping, i_q*'s limit ramped to zero over WATCHDOG_RAMP_S (telemetry on),

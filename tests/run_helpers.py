@@ -25,11 +25,11 @@ from sim_backend.params import SimParams
 ENV = {"RERUN_ANALYTICS": "0", "EMA_BENCH_RUN_TELEMETRY_TIMEOUT_S": "1.0"}
 
 
-def spawn_run(tmp_path, *args, profile="step"):
-    """``python -m bench run`` with this interpreter (and PYTHONPATH: the code under test)."""
+def spawn_run(tmp_path, *args, profile="step", env=None):
+    """``python -m bench run`` with this interpreter (and PYTHONPATH: the code under test); ``env`` over ENV."""
     return subprocess.Popen(
         [sys.executable, "-m", "bench", "run", profile, "--realtime", "--output-dir", str(tmp_path), "--json", *args],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, **ENV},
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, **ENV, **(env or {})},
         start_new_session=True,  # its own process group: the bench and its log writer, as in a terminal
     )
 
@@ -97,3 +97,31 @@ def runner_run(tmp_path, profile="step", duration_s=3.0, realtime=True, override
         recorder.close()
     log = mcaplog.read(tmp_path / "run.mcap")
     return result, runner, states, log
+
+
+def process_tree(pid: int) -> list[int]:
+    """``pid`` and every process under it, whatever session it is in (the devices' process has its own)."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            children.setdefault(ppid, []).append(int(entry))
+    tree, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        tree.append(p)
+        todo += children.get(p, [])
+    return tree
+
+
+def freeze(pids, seconds: float) -> None:
+    """Stop ``pids`` for ``seconds`` and let them go on, as this machine's freezes do (drivers/stalls.py)."""
+    for p in pids:
+        os.kill(p, signal.SIGSTOP)
+    time.sleep(seconds)
+    for p in pids:
+        os.kill(p, signal.SIGCONT)
