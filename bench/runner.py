@@ -105,7 +105,7 @@ class Runner:
         self._cause: tuple[EndCause, str] | None = None
         self._last_sample = 0.0
         self._last_load_sample = 0.0
-        self._stalls_at_start: tuple[int, float] | None = None  # CLOCK's stalls at START
+        self._stalls: list[float] = []  # seconds the bench did not run, per stall seen while monitoring
         self._error_frames = 0
         self._boot: dict[str, int] = {}  # boot counter of each device at connect: a change is a reset
         self.ema_samples = 0
@@ -246,7 +246,6 @@ class Runner:
         self._collecting = gc.isenabled()
         gc.disable()
         self._last_sample = self._last_load_sample = CLOCK.now() + START_GRACE_S
-        self._stalls_at_start = (CLOCK.count, CLOCK.lost_s)
         self._set_state(RunState.RUNNING)
         self._started = True
         start_all([d.ema, d.load], token)
@@ -295,8 +294,9 @@ class Runner:
             # and the devices' silence meanwhile is its own; each stall goes on the timeline
             CLOCK.woke(deadline)
             if CLOCK.lost_s > lost_s:
+                self._stalls.append(CLOCK.lost_s - lost_s)
                 self._event("host", "stalled", f"the bench did not run for {CLOCK.lost_s - lost_s:.3f} s"
-                            f" (timeouts do not count it; {CLOCK.count} stall(s) in all)")
+                            f" (timeouts do not count it; {len(self._stalls)} stall(s) in this run)")
                 lost_s = CLOCK.lost_s
             now = CLOCK.now()
             ema_status = d.ema.status
@@ -350,11 +350,10 @@ class Runner:
                            time.perf_counter() - t0, readback, scope)
         self.listeners.on_end(result.as_end())
         self.recorder.metadata("result", result.as_metadata())
-        if self._stalls_at_start is not None:  # how often the bench itself did not run (drivers.stalls)
-            count, lost_s = self._stalls_at_start
-            self.recorder.metadata("host_stalls", {"stalls": str(CLOCK.count - count),
-                                                   "lost_s": f"{CLOCK.lost_s - lost_s:.6f}",
-                                                   "longest_s_in_process": f"{CLOCK.longest_s:.6f}",
+        if self._started:  # how often the bench itself did not run while the devices ran (drivers.stalls)
+            stalls = self._stalls
+            self.recorder.metadata("host_stalls", {"stalls": str(len(stalls)), "lost_s": f"{sum(stalls):.6f}",
+                                                   "longest_s": f"{max(stalls, default=0.0):.6f}",
                                                    "tolerance_s": f"{CLOCK.tolerance_s:g}"})
         return result
 

@@ -3,6 +3,7 @@ a freeze of the whole machine (host and devices at once, as this virtual machine
 peer that goes quiet while the observer runs is still caught on time."""
 
 import json
+import os
 import re
 
 import pytest
@@ -57,9 +58,13 @@ def _freeze_a_run(tmp_path, which: str, seconds: float):
     devices = [p for p in tree[1:] if _cmdline(p).count("sim-device")]
     assert devices, "the devices run in a process of their own (the default)"
     frozen = {"all": tree, "devices": devices, "bench": [p for p in tree if p not in devices]}[which]
+    device_policy = os.sched_getscheduler(devices[0])
     freeze(frozen, seconds)
     out, err = proc.communicate(timeout=60)
-    return proc.returncode, json.loads(out), err, mcaplog.read(path)
+    log = mcaplog.read(path)
+    # in real time the devices' process is scheduled as the bench is (SCHED_RR where allowed): load cannot starve it
+    assert (device_policy == os.SCHED_RR) == log.metadata["host"]["scheduling"].startswith("SCHED_RR")
+    return proc.returncode, json.loads(out), err, log
 
 
 def _cmdline(pid: int) -> str:

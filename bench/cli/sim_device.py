@@ -99,8 +99,12 @@ def _managed(transports: dict, rig: SimParams, realtime: bool, plan) -> None:
     them safe; this waits for that (at most SAFE_WAIT_S), then ends, so no device process outlives its run."""
     from sim_backend.virtual_bench import VirtualBench
 
-    with VirtualBench(transports["ema"], transports.get("load_sim"), rig, realtime=realtime, faults=plan,
-                      bench_pid=os.getppid()) as bench:
+    from .. import priority
+
+    # in real time the devices stand for computers of their own, which other work on the machine cannot starve:
+    # the bench's scheduling (SCHED_RR, bench/priority.py), raised before their threads start so each inherits it
+    with priority.realtime(realtime), VirtualBench(transports["ema"], transports.get("load_sim"), rig,
+                                                   realtime=realtime, faults=plan, bench_pid=os.getppid()) as bench:
         sys.stdout.write("ready\n")
         sys.stdout.flush()
         if sys.stdin.readline().strip() != "stop":
