@@ -64,6 +64,8 @@ LINK_FAILURES = {"io_error", "bus_off"}  # transport events that end a run at on
 ERROR_FRAME_BUDGET = 10  # error frames in a run beyond this: the bus is not fit to run on
 START_GRACE_S = 0.5  # the first sample may take this long after START (a device loading its kernel)
 MONITOR_PERIOD_S = 0.01  # the run monitor checks the devices and the telemetry this often
+CATCH_UP_S = 0.05  # a telemetry timeout about to end the run waits at most this for what is on the line to be read
+READER_SETTLE_S = 0.005  # ... and at least this, for a batch the reader has taken to reach the runner
 
 
 class EnvelopeRefused(BenchError):
@@ -327,11 +329,19 @@ class Runner:
                 return EndCause.DEVICE_FAULT, f"ema stopped by itself: {ema_status.stop_cause.name.lower()}"
             if self.recorder.holding_back:  # the log holds the link readers back: telemetry waits, not lost
                 self._last_sample = self._last_load_sample = now
-            if now - self._last_sample > timeout:
-                return EndCause.TELEMETRY_TIMEOUT, f"no telemetry for {now - self._last_sample:.3f} s (limit {timeout:g} s)"
-            if d.load.status.state == State.RUNNING and now - self._last_load_sample > timeout:
-                return EndCause.TELEMETRY_TIMEOUT, (f"no load_sim telemetry for {now - self._last_load_sample:.3f} s"
+            if now - self._last_sample > timeout and self._quiet(d.ema, "_last_sample", timeout):
+                return EndCause.TELEMETRY_TIMEOUT, (f"no telemetry for {CLOCK.now() - self._last_sample:.3f} s"
                                                     f" (limit {timeout:g} s)")
+            if (d.load.status.state == State.RUNNING and now - self._last_load_sample > timeout
+                    and self._quiet(d.load, "_last_load_sample", timeout)):
+                return EndCause.TELEMETRY_TIMEOUT, (f"no load_sim telemetry for"
+                                                    f" {CLOCK.now() - self._last_load_sample:.3f} s (limit {timeout:g} s)")
+
+    def _quiet(self, client, last: str, timeout: float) -> bool:
+        """Still no telemetry once what is already waiting on the device's line has been read: a sample sent in time
+        and left unread because this process's reader ran late (GIL, scheduling) is not the device's silence."""
+        client.link.wait_for_reader(CATCH_UP_S, READER_SETTLE_S)
+        return CLOCK.now() - getattr(self, last) > timeout
 
     def _finish(self, cause: EndCause, detail: str, profile: Profile, controller: str, expected: int,
                 t0: float, readback: dict) -> RunResult:

@@ -130,6 +130,12 @@ class CanTransport(Transport):
             return None
         return Frame(msg.arbitration_id, bytes(msg.data), time.time_ns(), True, int(msg.timestamp * 1e9))
 
+    def unread(self) -> int | None:
+        """Frames waiting in python-can's receive queue where the interface has one it shows (``virtual``);
+        an adapter's own buffer cannot be seen from here: None."""
+        queue = getattr(self.bus, "queue", None)
+        return queue.qsize() if hasattr(queue, "qsize") else None
+
     def _poll_state(self, force: bool = False) -> None:
         now = time.monotonic()
         if not force and now < self._next_state_poll:

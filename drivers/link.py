@@ -81,6 +81,19 @@ class Link:
     def name(self) -> str:
         return self.transport.name
 
+    def wait_for_reader(self, max_s: float, min_s: float = 0.0) -> None:
+        """Wait, at most ``max_s``, while the medium holds input this link's reader has not taken yet (and at
+        least ``min_s``): before a timeout calls the far end quiet, what it sent in time and is waiting on the
+        line because this process's reader ran late must be heard (drivers/stalls.py for why it runs late)."""
+        start = time.monotonic()
+        while True:
+            elapsed = time.monotonic() - start
+            if elapsed >= max_s:
+                return
+            if elapsed >= min_s and not self.transport.unread():
+                return
+            time.sleep(0.001)
+
     # --- subscription
     def subscribe(self, message: str, handler: FrameHandler) -> None:
         frame_id = self.codec[message].frame_id

@@ -93,6 +93,12 @@ class SerialTransport(Transport):
             self._report(kind, detail)
         return self._pending.popleft() if self._pending else None
 
+    def unread(self) -> int | None:
+        try:
+            return len(self._pending) + self.port.in_waiting
+        except (serial.SerialException, OSError, TypeError, AttributeError):  # closed, or vanished (a planned fault)
+            return None
+
     def recv_many(self, timeout: float | None = None) -> list[Frame]:
         frame = self.recv(timeout)  # fills the pending queue from one read
         if frame is None:

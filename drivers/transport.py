@@ -103,6 +103,10 @@ class Transport(ABC):
     def closed(self) -> bool:
         return self._closed
 
+    def unread(self) -> int | None:
+        """Input the medium holds that no ``recv`` has taken yet (bytes or frames); None where it cannot tell."""
+        return None
+
     def __enter__(self) -> "Transport":
         return self
 

@@ -143,15 +143,7 @@ class VirtualDevice:
         asking thread did not sleep through is seen by the housekeeping thread first."""
         if not self.watchdog_expired(CLOCK.now() if at is None else at):
             return False
-        port = getattr(self.link.transport, "port", None)
-        start = time.monotonic()
-        deadline = start + CATCH_UP_S
-        try:
-            while time.monotonic() < deadline and (getattr(port, "in_waiting", 0) > 0
-                                                   or time.monotonic() - start < STALL_LOOK_S):
-                time.sleep(0.001)
-        except OSError:  # the port is gone (a planned serial_vanish): nothing more will be heard
-            pass
+        self.link.wait_for_reader(CATCH_UP_S, STALL_LOOK_S)
         return self.watchdog_expired(CLOCK.now() if at is None else at)
 
     # --- sending
