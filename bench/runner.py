@@ -20,7 +20,7 @@ from drivers.catalogue import AbortReason, HostState, State, StopCause
 from drivers.device import abort_all, start_all
 from drivers.dsp_params import DspParams
 from drivers.errors import DriverError
-from drivers.stalls import CLOCK
+from drivers.stalls import CLOCK, WAIT_RUNNING_MAX_S
 from drivers.telemetry import EmaSample, LoadSample
 from profiles import envelope
 from profiles.model import Profile
@@ -290,11 +290,12 @@ class Runner:
         lost_s = CLOCK.lost_s
         while True:
             deadline = CLOCK.deadline(MONITOR_PERIOD_S)
-            if self._flag.wait(MONITOR_PERIOD_S):
-                return self._cause
+            flagged = self._flag.wait(MONITOR_PERIOD_S)
             # timeouts count the time this process ran (drivers.stalls): woken late, the bench was not running,
             # and the devices' silence meanwhile is its own; each stall goes on the timeline
             CLOCK.woke(deadline)
+            if flagged:
+                return self._cause
             if CLOCK.lost_s > lost_s:
                 self._stalls.append(CLOCK.lost_s - lost_s)
                 self._event("host", "stalled", f"the bench did not run for {CLOCK.lost_s - lost_s:.3f} s"
@@ -341,6 +342,7 @@ class Runner:
         """Still no telemetry once what is already waiting on the device's line has been read: a sample sent in time
         and left unread because this process's reader ran late (GIL, scheduling) is not the device's silence."""
         client.link.wait_for_reader(CATCH_UP_S, READER_SETTLE_S)
+        CLOCK.wait_until_running(WAIT_RUNNING_MAX_S)  # a thread of ours still overdue: its stall is not counted yet
         return CLOCK.now() - getattr(self, last) > timeout
 
     def _finish(self, cause: EndCause, detail: str, profile: Profile, controller: str, expected: int,

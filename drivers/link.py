@@ -170,9 +170,10 @@ class Link:
         failing = False
         while True:
             deadline = CLOCK.deadline(period_s)
-            if self._hb_stop.wait(period_s):
-                return
+            stopping = self._hb_stop.wait(period_s)
             CLOCK.woke(deadline)  # woken late: the process did not run (drivers.stalls), its timeouts discount it
+            if stopping:
+                return
             try:
                 self.send("HOST_HEARTBEAT", (counter, int(self.host_state)))
                 failing = False

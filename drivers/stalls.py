@@ -11,7 +11,10 @@ trips on the first sample after it, ending a run nothing was wrong with.
 :class:`RunningClock` is monotonic time minus the spans in which the process's periodic threads woke later
 than they asked by more than a tolerance. Every thread that sleeps until a deadline reports that deadline
 when it wakes (:meth:`RunningClock.woke`); spans reported by several threads for the same freeze are merged,
-so a freeze counts once. A timeout compares two readings of :meth:`RunningClock.now`.
+so a freeze counts once. A timeout compares two readings of :meth:`RunningClock.now`. One processor can stop
+alone too, with the threads whose wake-ups it holds, while the process's other threads run: a timeout about to
+trip first waits (:meth:`RunningClock.wait_until_running`, bounded) until no sleeping thread is overdue, so that
+the late ones have reported their stall.
 
 What this does not excuse: a peer that is quiet while this process runs on time is timed exactly as before,
 and on a real bench the devices' watchdogs run on the DSPs' own clocks, which a host's freeze does not stop
@@ -27,6 +30,7 @@ from collections import deque
 
 TOLERANCE_S = 0.02  # later than this past its deadline, a thread was not running (the run loops' periods are 1-10 ms)
 SPANS_KEPT = 64  # recent spans kept for merging; a freeze's reports arrive within milliseconds of each other
+WAIT_RUNNING_MAX_S = 0.5  # a timeout about to trip waits at most this for the process's overdue threads
 
 
 class RunningClock:
@@ -38,6 +42,7 @@ class RunningClock:
         self._lock = threading.Lock()
         self._spans: deque[list[float]] = deque(maxlen=SPANS_KEPT)  # merged [start, end], monotonic, in order
         self._lost_s = 0.0
+        self._asleep: dict[int, float] = {}  # thread -> the monotonic deadline it sleeps until
         self.count = 0  # stalls seen (merged)
         self.longest_s = 0.0
 
@@ -50,17 +55,38 @@ class RunningClock:
         return self._lost_s
 
     def deadline(self, delay_s: float) -> float:
-        """The monotonic deadline ``delay_s`` from now, to give :meth:`woke` after sleeping."""
-        return self._monotonic() + delay_s
+        """The calling thread is about to sleep ``delay_s``: its monotonic deadline, to give :meth:`woke` when it
+        wakes (however it wakes). Until then the thread counts as asleep, and past its deadline as overdue."""
+        deadline = self._monotonic() + delay_s
+        self._asleep[threading.get_ident()] = deadline
+        return deadline
 
     def woke(self, deadline: float) -> float:
         """A thread that slept until the monotonic ``deadline`` runs again; returns the stall it saw (0.0 if it
         was on time). Lateness beyond the tolerance is a span the process did not run: from the deadline to now."""
+        self._asleep.pop(threading.get_ident(), None)
         now = self._monotonic()
         if now - deadline <= self.tolerance_s:
             return 0.0
         with self._lock:
             return self._add(deadline, now)
+
+    def overdue_s(self) -> float:
+        """How far past its deadline the latest of the process's sleeping threads is (0.0: all on time). A
+        processor of this virtual machine can stop on its own, with the threads whose wake-ups it holds (a
+        timer, a pseudo-terminal's delivery), while the others run: then some threads are overdue, and what the
+        running ones see (a quiet line) is not yet to be believed."""
+        now = self._monotonic()
+        late = max((now - d for d in list(self._asleep.values())), default=0.0)
+        return late if late > self.tolerance_s else 0.0
+
+    def wait_until_running(self, max_s: float, poll_s: float = 0.001) -> float:
+        """Wait, at most ``max_s``, while a thread of this process is overdue (:meth:`overdue_s`); when it wakes
+        it reports its stall, so a timeout read after this discounts it. Returns the seconds waited."""
+        start = self._monotonic()
+        while self.overdue_s() and self._monotonic() - start < max_s:
+            time.sleep(poll_s)
+        return self._monotonic() - start
 
     def _add(self, start: float, end: float) -> float:
         before = self._lost_s

@@ -21,7 +21,7 @@ from drivers.catalogue import (
 )
 from drivers.errors import TransportError
 from drivers.link import Link
-from drivers.stalls import CLOCK
+from drivers.stalls import CLOCK, WAIT_RUNNING_MAX_S
 from drivers.transport import Frame, Transport
 
 FIRMWARE_VERSION = (1, 0, 0)
@@ -143,8 +143,12 @@ class VirtualDevice:
         asking thread did not sleep through is seen by the housekeeping thread first."""
         if not self.watchdog_expired(CLOCK.now() if at is None else at):
             return False
+        lost_s = CLOCK.lost_s
         self.link.wait_for_reader(CATCH_UP_S, STALL_LOOK_S)
-        return self.watchdog_expired(CLOCK.now() if at is None else at)
+        CLOCK.wait_until_running(WAIT_RUNNING_MAX_S)  # a thread of the device's overdue: its stall not counted yet
+        if at is None:
+            return self.watchdog_expired(CLOCK.now())
+        return self.watchdog_expired(at - (CLOCK.lost_s - lost_s))  # a stall seen meanwhile was not device time
 
     # --- sending
     def _send(self, message: str, values) -> None:
@@ -279,9 +283,10 @@ class VirtualDevice:
         next_status = 0.0
         while True:
             deadline = CLOCK.deadline(WATCHDOG_POLL_S)
-            if self._closed.wait(WATCHDOG_POLL_S):
-                return
+            closing = self._closed.wait(WATCHDOG_POLL_S)
             CLOCK.woke(deadline)  # woken late: the device was not running (its clock stops with it)
+            if closing:
+                return
             now = CLOCK.now()
             if (self.state == State.ARMED and self.heartbeat_lost(now)) or (
                     self.state == State.RUNNING and self.heartbeat_lost(now - WATCHDOG_BACKSTOP_S)):

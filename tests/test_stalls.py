@@ -51,6 +51,36 @@ def test_one_freeze_seen_by_several_threads_counts_once():
     assert clock.count == 2 and clock.lost_s == pytest.approx(0.389)
 
 
+def test_a_thread_past_its_deadline_is_overdue_until_it_wakes_and_reports_its_stall():
+    """One processor stopping alone holds the wake-ups of some threads while others run: the running ones
+    must not judge a timeout until the overdue ones have woken and reported."""
+    import threading
+
+    t = FakeTime()
+    clock = RunningClock(tolerance_s=0.02, monotonic=t)
+    deadline = clock.deadline(0.05)  # this thread "sleeps" 50 ms
+    t.t += 0.06
+    assert clock.overdue_s() == 0.0  # 10 ms late: within the tolerance
+    t.t += 0.1
+    assert clock.overdue_s() == pytest.approx(0.11)
+    other = threading.Thread(target=lambda: clock.deadline(10.0))  # another thread, asleep well within its time
+    other.start()
+    other.join()
+    assert clock.overdue_s() == pytest.approx(0.11)  # the latest sleeper decides
+    assert clock.woke(deadline) == pytest.approx(0.11) and clock.overdue_s() == 0.0
+
+
+def test_waiting_for_overdue_threads_is_bounded():
+    clock = RunningClock(tolerance_s=0.0)
+    clock.deadline(-1.0)  # a thread that never woke again (blocked for good): the wait gives up
+    import threading
+    waited = []
+    thread = threading.Thread(target=lambda: waited.append(clock.wait_until_running(0.05)))
+    thread.start()
+    thread.join()
+    assert 0.05 <= waited[0] < 1.0
+
+
 def _freeze_a_run(tmp_path, which: str, seconds: float):
     proc = spawn_run(tmp_path, "--duration", "4", env=DEFAULT_TIMEOUT)
     path = wait_for_file(tmp_path, proc=proc, min_bytes=150_000)
