@@ -31,3 +31,23 @@ def realtime(enabled: bool = True):
         yield f"SCHED_RR {RT_PRIORITY}"
     finally:
         os.sched_setscheduler(0, policy, param)
+
+
+@contextlib.contextmanager
+def normal():
+    """Normal scheduling for what runs as fast as it can (a simulation not paced to the clock): inherited from
+    a real-time parent, a busy process at SCHED_RR would hold a processor from everything below it for a
+    whole time slice (100 ms) at a time. Yields what it got, in words; puts back what was there."""
+    if not hasattr(os, "sched_setscheduler") or os.sched_getscheduler(0) not in (os.SCHED_RR, os.SCHED_FIFO):
+        yield "normal"
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except OSError as err:
+        yield f"unchanged ({err.strerror})"
+        return
+    try:
+        yield "normal (was real-time)"
+    finally:
+        os.sched_setscheduler(0, policy, param)

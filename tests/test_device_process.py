@@ -120,3 +120,21 @@ def test_an_unknown_place_for_the_devices_is_bad_input(tmp_path):
     assert res.exit_code == 2 and res.output.count("\n") == 1
     assert "'backend.devices' expects one of process, thread, but got 'elsewhere'" in res.output
     assert not list(tmp_path.iterdir())  # nothing started, nothing written
+
+
+@pytest.mark.parametrize("realtime", [True, False], ids=["realtime", "fast"])
+def test_the_device_process_is_real_time_only_when_paced_to_the_clock(realtime):
+    """Paced to the clock the devices take the bench's SCHED_RR (other work must not starve them); as fast as
+    possible they are busy all the time and run at normal priority, even under a real-time parent."""
+    from bench import priority
+
+    with priority.realtime() as scheduling:
+        process = DeviceProcess(["ema", "load_sim"], realtime=realtime)
+    try:
+        process.wait_ready(timeout_s=120)
+        policy = os.sched_getscheduler(process.pid)
+    finally:
+        process.close()
+    if not scheduling.startswith("SCHED_RR"):
+        pytest.skip(f"real-time scheduling is not allowed here: {scheduling}")
+    assert policy == (os.SCHED_RR if realtime else os.SCHED_OTHER)

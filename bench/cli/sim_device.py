@@ -102,8 +102,9 @@ def _managed(transports: dict, rig: SimParams, realtime: bool, plan) -> None:
     from .. import priority
 
     # in real time the devices stand for computers of their own, which other work on the machine cannot starve:
-    # the bench's scheduling (SCHED_RR, bench/priority.py), raised before their threads start so each inherits it
-    with priority.realtime(realtime), VirtualBench(transports["ema"], transports.get("load_sim"), rig,
+    # the bench's scheduling (SCHED_RR, bench/priority.py), raised before their threads start so each inherits it;
+    # as fast as possible they are busy all the time, and run at normal priority whatever their parent's
+    with (priority.realtime() if realtime else priority.normal()), VirtualBench(transports["ema"], transports.get("load_sim"), rig,
                                                    realtime=realtime, faults=plan, bench_pid=os.getppid()) as bench:
         sys.stdout.write("ready\n")
         sys.stdout.flush()
