@@ -38,9 +38,11 @@ class Event(NamedTuple):
 
 @dataclass(frozen=True)
 class RunStart:
-    """The devices are connected: each as it identified itself (device -> identity fields)."""
+    """The devices are connected: each as it identified itself (device -> identity fields), and the
+    controller the run will run (what its two terms, ctrl_a and ctrl_b, are: drivers.ema.controller_terms)."""
 
     identities: dict[str, dict] = field(default_factory=dict)
+    controller: str = ""  # a Controllers name (cnftsmc, pid, binv); "" if not known
 
 
 @dataclass(frozen=True)

@@ -25,13 +25,16 @@ from drivers.link import default_codec
 from drivers.telemetry import EmaSample, LoadSample
 from drivers.transport import Frame
 
-from .schemas import message_classes
+from . import schemas
 from .signals import STOP_SIGNALS
 
 FLUSH_S = 0.5  # wall time: events and frames reach the disk this often when no telemetry flows
 FLUSH_DEVICE_S = 0.1  # device time spanned by one chunk of telemetry at most
-TOPICS = {"/frames": "RawFrames", "/ema/telemetry": "EmaTelemetry", "/load_sim/telemetry": "LoadTelemetry",
-          "/commands": "Command", "/events": "Event", "/metrics": "Metrics", "/ema/scope": "ScopeSample"}
+TOPICS = {"/frames": "RawFrames", "/load_sim/telemetry": "LoadTelemetry", "/commands": "Command", "/events": "Event",
+          "/metrics": "Metrics"}
+# the EMA's topics: their message type names the controller's terms (bench/schemas.py), so they are registered
+# when the recorder is told the run's controller (before anything moves), or else generic at their first message
+CONTROLLER_TOPICS = {"/ema/telemetry": schemas.telemetry_type, "/ema/scope": schemas.scope_type}
 QUIET = {"HOST_HEARTBEAT", "EMA_SCOPE_FLOW"}  # the heartbeat every 50 ms, ISO-TP flow control: raw frames only
 EMA_FIELDS, LOAD_FIELDS = EmaSample._fields, LoadSample._fields
 
@@ -82,11 +85,12 @@ class McapSink:
         self._writer = Writer(self._file, chunk_size=4 * 2**20, compression=CompressionType.ZSTD,
                               enable_data_crcs=True)
         self._writer.start(profile="ema-bench", library=library)
-        self._classes = message_classes()
+        self._classes = schemas.message_classes()
         self._channels = {}
         for topic, type_name in TOPICS.items():
             schema_id = register_schema(self._writer, self._classes[type_name])
             self._channels[topic] = self._writer.register_channel(topic, "protobuf", schema_id)
+        self._controller: str | None = None
         self._codec = default_codec()
         self.messages_written = 0
         self.frames_written = 0
@@ -98,16 +102,34 @@ class McapSink:
         """Device time spanned by the telemetry in the chunk not yet flushed."""
         return 0.0 if self._chunk_t0_s is None else self._chunk_t1_s - self._chunk_t0_s
 
+    def _register(self, topic: str) -> None:
+        """The channel of an EMA topic, with the message type of the run's controller (generic if not told)."""
+        name = CONTROLLER_TOPICS[topic](self._controller)
+        schema_id = register_schema(self._writer, self._classes[name])
+        self._channels[topic] = self._writer.register_channel(topic, "protobuf", schema_id)
+
+    def _class(self, topic: str):
+        if topic not in self._channels:
+            self._register(topic)
+        return self._classes[CONTROLLER_TOPICS[topic](self._controller)]
+
     def write_batch(self, batch: dict) -> None:
         """``batch``: {"frames": {bus: [(id, data, host ns, is_rx, interface ns)]}, "ema": [row], "load": [row], "other": [item]}."""
         if self._full_at_s is not None and batch["ema"] and batch["ema"][-1][EMA_FIELDS.index("t_s")] >= self._full_at_s:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        for topic, name, fields, rows in (("/ema/telemetry", "EmaTelemetry", EMA_FIELDS, batch["ema"]),
-                                          ("/load_sim/telemetry", "LoadTelemetry", LOAD_FIELDS, batch["load"])):
-            cls = self._classes[name]
+        for item in batch["other"]:
+            if item[0] == "controller":  # before the telemetry of the same batch, whose type it names
+                self._write(item)
+        for topic, fields, rows in (("/ema/telemetry", EMA_FIELDS, batch["ema"]),
+                                    ("/load_sim/telemetry", LOAD_FIELDS, batch["load"])):
+            if not rows:
+                continue
+            cls = self._class(topic) if topic in CONTROLLER_TOPICS else self._classes[TOPICS[topic]]
+            # by position: the controller's types name ctrl_a, ctrl_b as frame D does, in the same place
+            names = [f.name for f in cls.DESCRIPTOR.fields]
             t_index, host_index = fields.index("t_s"), fields.index("host_time_ns")
             for row in rows:
-                self._add(topic, cls(**dict(zip(fields, row))), row[host_index], int(round(row[t_index] * 1e9)))
+                self._add(topic, cls(**dict(zip(names, row))), row[host_index], int(round(row[t_index] * 1e9)))
             if rows:
                 if self._chunk_t0_s is None:
                     self._chunk_t0_s = rows[0][t_index]
@@ -121,7 +143,12 @@ class McapSink:
     def _write(self, item: tuple) -> None:
         kind = item[0]
         cls = self._classes
-        if kind == "event":
+        if kind == "controller":
+            if self._controller is None and not set(CONTROLLER_TOPICS) & set(self._channels):
+                self._controller = item[1]
+                for topic in CONTROLLER_TOPICS:
+                    self._register(topic)
+        elif kind == "event":
             _, source, ev, detail, state, t_ns, t_s = item
             self._add("/events", cls["Event"](source=source, kind=ev, detail=detail, state=state, host_time_ns=t_ns,
                                               t_s=t_s), t_ns)
@@ -132,7 +159,8 @@ class McapSink:
             self._writer.add_attachment(create_time=t_ns, log_time=t_ns, name=name, media_type=media_type, data=data)
         elif kind == "scope":  # published at the sample's device time, logged at the upload's host time
             _, t_s, channels, t_ns = item
-            cls, nan = self._classes["ScopeSample"], float("nan")
+            cls, nan = self._class("/ema/scope"), float("nan")
+            channels = schemas.logged_names(channels, self._controller)  # ctrl_a: s1_rad, ... as the type has it
             names = [f.name for f in cls.DESCRIPTOR.fields][3:]
             for i, t in enumerate(t_s):
                 values = {name: channels[name][i] if name in channels else nan for name in names}

@@ -21,15 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers import catalogue, scope
+from drivers import catalogue
 from drivers.catalogue import FRAME_D
-from drivers.ema import controller_terms
 
-from . import mcaplog
+from . import mcaplog, schemas
 from .errors import BenchError
 from .scope_data import METADATA as SCOPE_METADATA
 from .scope_data import TOPIC as SCOPE_TOPIC
-from .scope_data import from_log
+from .scope_data import channel_label, from_log
 
 # topic -> (channel group, the messages its fields come from; frame D is the run's controller's)
 TELEMETRY = {"/ema/telemetry": ("EMA telemetry", ("EMA_TLM_A", "EMA_TLM_B", "EMA_TLM_C", "frame D")),
@@ -96,7 +95,7 @@ def _fill(mdf, log: mcaplog.RunLog, frames: list, start_ns: int) -> tuple[dict[s
             samples[label] = int(columns["t_s"].size)
     capture = from_log(log.metadata.get(SCOPE_METADATA, {}), log.telemetry(SCOPE_TOPIC))
     if capture is not None:  # the DSP's capture at its own rate: a channel group of its own
-        mdf.append(scope_signals(capture), acq_name=SCOPE_GROUP,
+        mdf.append(scope_signals(capture, controller), acq_name=SCOPE_GROUP,
                    comment=f"the EMA's scope from {SCOPE_TOPIC}: {capture.samples} samples at {capture.sample_rate_hz:g}"
                            f" Hz, trigger {capture.trigger} at t = {capture.trigger_t_s:.6f} s; time: device time since START")
         samples[SCOPE_GROUP] = capture.samples
@@ -118,25 +117,15 @@ def start_time_ns(frames: list) -> int:
 
 
 def channel_units(messages: tuple[str, ...], controller: str) -> dict[str, tuple[str, str]]:
-    """Telemetry field -> (unit, comment), from the DBC signals that carry the field. Frame D's last two
-    signals are the controller's terms, ctrl_a and ctrl_b; without a known controller they have no unit."""
+    """Telemetry field -> (unit, comment), from the DBC signals that carry the field; frame D is the
+    controller's (its terms: s1_rad, ...). Without a known controller its terms stay ctrl_a, ctrl_b, unitless."""
     db = catalogue.database()
-    units = {}
+    units = {field: ("", "the controller's term (the log does not say which controller ran)") for field in schemas.TERMS}
     for name in messages:
         message = db.get_message_by_name(FRAME_D.get(controller, "EMA_TLM_D_SMC") if name == "frame D" else name)
         for s in message.signals:
             units[s.name] = (s.unit or "", f"{message.name}.{s.name}")
-        if name == "frame D":
-            for field, s in zip(("ctrl_a", "ctrl_b"), message.signals[3:5]):
-                units[field] = units[s.name] if controller in FRAME_D else ("", "the controller's term")
     return units
-
-
-def channel_name(field: str, controller: str) -> str:
-    """ctrl_a and ctrl_b under the names frame D gives them for the run's controller (s1, omega_ref_rad_s, ...)."""
-    if field in ("ctrl_a", "ctrl_b") and controller in FRAME_D:
-        return controller_terms(controller)[field == "ctrl_b"]
-    return field
 
 
 def telemetry_signals(columns: dict[str, np.ndarray], messages: tuple[str, ...], controller: str) -> list:
@@ -145,24 +134,27 @@ def telemetry_signals(columns: dict[str, np.ndarray], messages: tuple[str, ...],
     t = device_time_ns(columns["t_s"]) / 1e9
     units = {**channel_units(messages, controller), **HOST_FIELDS}
     signals = []
-    for field, values in columns.items():
+    for field, values in schemas.logged_names(columns, controller).items():  # a log from before: ctrl_a is s1_rad
         if field == "t_s":
             continue
         unit, comment = units.get(field, ("", ""))
         if field in FLAGS:
             values = values.astype(np.uint8)
-        signals.append(Signal(values, t, name=channel_name(field, controller), unit=unit, comment=comment))
+        signals.append(Signal(values, t, name=field, unit=unit, comment=comment))
     return signals
 
 
-def scope_signals(capture) -> list:
+def scope_signals(capture, controller: str) -> list:
     """Each captured channel in its SI unit on the capture's device time (the int16 LSB in the comment)."""
     from asammdf import Signal
 
     t = device_time_ns(capture.t_s) / 1e9
-    return [Signal(capture.values(name), t, name=f"scope.{name}", unit=scope.UNITS[name],
-                   comment=f"EMA scope channel {name}, int16 LSB {lsb:g}")
-            for name, lsb in zip(capture.channels, capture.scales)]
+    signals = []
+    for name, lsb in zip(capture.channels, capture.scales):
+        label, unit = channel_label(name, controller)
+        signals.append(Signal(capture.values(name), t, name=f"scope.{label}", unit=unit,
+                              comment=f"EMA scope channel {name}, int16 LSB {lsb:g}"))
+    return signals
 
 
 def device_time_ns(t_s: np.ndarray) -> np.ndarray:

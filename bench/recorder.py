@@ -31,7 +31,7 @@ from drivers.telemetry import EmaSample
 
 from . import mcapwriter, start_method
 from .errors import BenchError
-from .listener import Event, Listener, RunEnd
+from .listener import Event, Listener, RunEnd, RunStart
 from .signals import STOP_SIGNALS
 
 BATCH_S = 0.02  # wall time between batches at most
@@ -178,6 +178,11 @@ class Recorder(Listener):
                     finally:
                         self.holding_back -= 1
         return add
+
+    def on_start(self, start: RunStart) -> None:
+        """The run's controller names the EMA's message types (bench/schemas.py); told before START."""
+        if start.controller:
+            self._queue.append(("controller", start.controller))
 
     def on_event(self, event: Event) -> None:
         self._queue.append(("event", event.source, event.kind, event.detail, event.state, event.host_time_ns,

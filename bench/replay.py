@@ -20,7 +20,7 @@ from drivers.telemetry import EmaSample, LoadSample, SampleAssembler
 
 from profiles.model import METRIC_NAMES
 
-from . import mcaplog, rundata
+from . import mcaplog, rundata, schemas
 from .errors import BenchError
 from .listener import Event, Listener, RunEnd, RunStart
 from .metrics import Metrics
@@ -68,7 +68,8 @@ def load(path: str, from_raw: bool = False) -> Recorded:
         ema, load_samples = (_columns(samples, cls) for samples, cls in zip(_from_frames(log, telemetry_hz),
                                                                               (EmaSample, LoadSample)))
     else:
-        ema, load_samples = (log.telemetry(topic) for topic in TELEMETRY)
+        # EmaSample's names, what the listeners take, from a log of either age (bench/schemas.py)
+        ema, load_samples = (schemas.sample_names(log.telemetry(topic)) for topic in TELEMETRY)
     if not ema:
         raise BenchError(f"'{path}' holds no EMA telemetry to replay")
     recorded = log.events()
@@ -165,7 +166,7 @@ def feed(data: Recorded, listener: Listener, speed: float = 0.0, block_s: float 
     """The run's start, samples (as column blocks) and events to ``listener`` in device-time order,
     then its end; ``speed`` > 0 paces them to the wall clock, else everything goes at once."""
     t0 = time.perf_counter()
-    listener.on_start(RunStart(data.identities))
+    listener.on_start(RunStart(data.identities, data.controller))
     events = sorted(data.events, key=lambda ev: ev.t_s)  # stable: same-time events keep the logged order
     t = data.ema["t_s"]
     t_load = data.load["t_s"] if data.load else np.zeros(0)

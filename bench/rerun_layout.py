@@ -20,7 +20,7 @@ LINE_COLOURS = {"target": (120, 200, 120), "limit": (214, 39, 40), "soft": (120,
 
 def series(controller_terms: tuple[str, str]) -> dict[str, tuple[str, tuple]]:
     """Entity path -> (legend name with unit, colour) of every time series."""
-    a, b = controller_terms  # named with their unit (omega_ref_rad_s), or unitless (s1, s2)
+    a, b = controller_terms  # frame D names them with their unit (s1_rad, omega_ref_rad_s); ctrl_a, ctrl_b if unknown
     return {
         "/flap/theta_s": ("θs, rad", BLUE), "/flap/theta_s_ref": ("θs*, rad", (40, 40, 40)),
         "/error/tracking": ("e = θs* − θs, rad", BLUE),

@@ -18,7 +18,7 @@ import numpy as np
 
 from drivers.telemetry import EmaSample, LoadSample
 
-from . import rerun_verdict
+from . import rerun_verdict, schemas
 from .errors import BenchError
 from .listener import Event, Listener, RunEnd, RunStart
 from .rerun_layout import GREEN, RED, TIMELINE, TRAJECTORY, blueprint, log_static
@@ -53,7 +53,7 @@ class RerunSink(Listener):
         self.rr = rr
         self.info = info
         self.plan: ViewPlan = plan(info)
-        self.terms = _terms(info.controller)
+        self.terms = schemas.term_names(info.controller)  # ctrl_a, ctrl_b as frame D names them
         self.warn = warn or (lambda text: None)
         self._warned = False
         self.rec = rr.RecordingStream("ema_bench", send_properties=False)
@@ -304,12 +304,6 @@ class RerunSink(Listener):
             self.rec.disconnect()
         except Exception as err:
             self._warn_once(f"the Rerun stream did not close cleanly: {err}")
-
-
-def _terms(controller: str) -> tuple[str, str]:
-    from drivers.ema import FRAME_D, controller_terms
-
-    return controller_terms(controller) if controller in FRAME_D else ("ctrl_a", "ctrl_b")
 
 
 def _from_rows(samples: list, fields: tuple) -> dict:

@@ -14,7 +14,7 @@ import numpy as np
 from profiles import model
 from profiles.model import Profile
 
-from . import mcaplog
+from . import mcaplog, schemas
 from .columns import TelemetryColumns
 from .errors import BenchError
 from .metrics import Metrics
@@ -69,7 +69,7 @@ def load_run(path: str | Path, keep_raw: bool = False) -> RunData:
     path = Path(path)
     gather = {topic: TelemetryColumns() for topic in TELEMETRY}
     log = mcaplog.read(path, keep_raw=keep_raw, topics=None if keep_raw else TOPICS, handlers=gather)
-    ema = gather["/ema/telemetry"].columns()
+    ema = schemas.sample_names(gather["/ema/telemetry"].columns())  # EmaSample's names, whatever the log's age
     if not ema or ema["t_s"].size < 2:
         raise BenchError(f"'{path}' holds no EMA telemetry; was the run refused before it started?")
     run = log.metadata.get("run", {})

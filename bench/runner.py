@@ -219,7 +219,7 @@ class Runner:
         d.load.add_listener(self._device_event("load_sim"))
         for link in d.links.values():
             self.recorder.attach(link, link.name)
-        self._connect()
+        self._connect(controller)
         self._check_envelope(profile, params)
         self.readback = upload(d.ema, d.load, profile, params, controller)
         self._scope = scope_mod.Session(d.ema.link, scope_mod.spec_of(profile), timeout_s=d.ema.timeout_s,
@@ -247,7 +247,7 @@ class Runner:
         self._started = True
         start_all([d.ema, d.load], token)
 
-    def _connect(self) -> None:
+    def _connect(self, controller: str) -> None:
         d = self.devices
         identities = {}
         for label, client in (("ema", d.ema), ("load_sim", d.load)):
@@ -261,7 +261,7 @@ class Runner:
             }
             self.recorder.metadata(f"{label}_identity", identity)  # each as it answers: the log has what it can
             identities[label] = identity
-        self.listeners.on_start(RunStart(identities))
+        self.listeners.on_start(RunStart(identities, controller))
         self._set_state(RunState.CONNECTED)
 
     def _check_envelope(self, profile: Profile, params: DspParams) -> None:

@@ -15,6 +15,7 @@ import numpy as np
 
 from drivers import scope
 
+from . import schemas
 from .metrics import HF_CUTOFF_HZ, Metrics, hf_rms
 
 TOPIC = "/ema/scope"
@@ -62,11 +63,20 @@ class Capture:
         return self.t0_s + self.trigger_index / self.sample_rate_hz
 
 
+def channel_label(name: str, controller: str | None) -> tuple[str, str]:
+    """A channel's name and unit as the user sees them: the controller's terms as frame D names them
+    and with its units (ctrl_a: ``s1_rad``, rad, while the CNFTSMC runs)."""
+    if name in schemas.TERMS:
+        return schemas.logged_name(name, controller), schemas.term_units(controller)[schemas.TERMS.index(name)]
+    return name, scope.UNITS[name]
+
+
 def from_log(meta: dict[str, str], columns: dict[str, np.ndarray]) -> Capture | None:
     """The capture of a run's log (``scope`` metadata and the ``/ema/scope`` columns), or None if it has none."""
     if not meta or not columns or "samples" not in meta:
         return None
-    channels = tuple(meta["channels"].split(","))
+    channels = tuple(meta["channels"].split(","))  # the DBC's ScopeChannels names (ctrl_a, ...)
+    columns = schemas.sample_names(columns)  # the log's fields name the controller's terms (s1_rad, ...)
     scales = tuple(float(s) for s in meta["scales"].split(","))
     raw = np.column_stack([np.rint(columns[c] / s) for c, s in zip(channels, scales)]).astype(np.int16)
     return Capture(channels, scales, raw, float(meta["sample_rate_hz"]), float(meta["t0_s"]), meta["trigger"],

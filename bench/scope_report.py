@@ -11,11 +11,8 @@ import html
 import numpy as np
 from matplotlib.figure import Figure
 
-from drivers import scope
-from drivers.ema import FRAME_D, controller_terms
-
 from .metrics import HF_CUTOFF_HZ
-from .scope_data import Capture, hf_rms_by_channel
+from .scope_data import Capture, channel_label, hf_rms_by_channel
 
 
 def amplitude_spectrum(x: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
@@ -28,13 +25,6 @@ def amplitude_spectrum(x: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.nd
     return np.fft.rfftfreq(n, 1.0 / rate_hz), amp
 
 
-def label(name: str, controller: str) -> str:
-    """A channel's name, the controller's terms as frame D names them (ctrl_a: s1 for the CNFTSMC)."""
-    if name in ("ctrl_a", "ctrl_b") and controller in FRAME_D:
-        return f"{name} ({controller_terms(controller)[name == 'ctrl_b']})"
-    return name
-
-
 def figure(capture: Capture, controller: str = "") -> Figure:
     """Each channel: its trace over the capture (the trigger marked) beside its spectrum (the 500 Hz cut-off marked)."""
     n = len(capture.channels)
@@ -44,11 +34,11 @@ def figure(capture: Capture, controller: str = "") -> Figure:
     t = capture.t_s
     for row, name in enumerate(capture.channels):
         trace, spectrum = axes[row]
-        unit = scope.UNITS[name]
+        label, unit = channel_label(name, controller)  # ctrl_a as frame D names it: s1_rad, rad
         x = capture.values(name)
         trace.plot(t, x, lw=0.7)
         trace.axvline(capture.trigger_t_s, color="r", lw=0.8, ls="--", label="trigger")
-        trace.set_ylabel(f"{label(name, controller)}{f', {unit}' if unit else ''}")
+        trace.set_ylabel(f"{label}{f', {unit}' if unit else ''}")
         trace.grid(alpha=0.3)
         if x.size >= 4:
             f, amp = amplitude_spectrum(x, capture.sample_rate_hz)
@@ -68,9 +58,9 @@ def section(capture: Capture, controller: str = "") -> str:
     """The HTML of the report's scope section (the figure itself goes with the report's other figures)."""
     hf = hf_rms_by_channel(capture)
     rows = "".join(
-        f"<tr><td>{html.escape(label(name, controller))}</td><td>{html.escape(scope.UNITS[name])}</td><td>{lsb:.3g}</td>"
+        f"<tr><td>{html.escape(label)}</td><td>{html.escape(unit)}</td><td>{lsb:.3g}</td>"
         f"<td>{'n/a' if hf[name] is None else f'{hf[name]:.4g}'}</td></tr>"
-        for name, lsb in zip(capture.channels, capture.scales))
+        for name, lsb in zip(capture.channels, capture.scales) for label, unit in [channel_label(name, controller)])
     return (f"<h2>Scope (the DSP's capture at {capture.sample_rate_hz:g} Hz)</h2>"
             f"<p>{capture.samples} samples from t = {capture.t0_s:.4f} s, trigger <b>{html.escape(capture.trigger)}</b>"
             f" at t = {capture.trigger_t_s:.4f} s (sample {capture.trigger_index}), every {capture.decimation}"
@@ -81,8 +71,10 @@ def section(capture: Capture, controller: str = "") -> str:
             f"{rows}</table>")
 
 
-def summary(capture: Capture) -> dict:
-    """For ``bench report --json``."""
-    return {"channels": list(capture.channels), "samples": capture.samples, "sample_rate_hz": capture.sample_rate_hz,
+def summary(capture: Capture, controller: str = "") -> dict:
+    """For ``bench report --json``: the channels under the names the user sees (s1_rad for ctrl_a, ...)."""
+    names = [channel_label(c, controller)[0] for c in capture.channels]
+    hf = hf_rms_by_channel(capture)
+    return {"channels": names, "samples": capture.samples, "sample_rate_hz": capture.sample_rate_hz,
             "trigger": capture.trigger, "trigger_t_s": capture.trigger_t_s,
-            "hf_rms": hf_rms_by_channel(capture)}
+            "hf_rms": {name: hf[c] for name, c in zip(names, capture.channels)}}

@@ -22,11 +22,16 @@ def ema_sample(counter: int, parts: list, host_time_ns: int, telemetry_hz: float
                      d[1], d[2], d[3], d[4], host_time_ns)
 
 
-def controller_terms(controller: str) -> tuple[str, str]:
-    """The names of the controller's two telemetry terms (ctrl_a, ctrl_b), as frame D calls them."""
+def controller_term_signals(controller: str) -> tuple:
+    """Frame D's two signals that carry the controller's terms (EmaSample's ctrl_a, ctrl_b): name, unit, scaling."""
     from .link import default_codec
 
-    return default_codec()[FRAME_D[controller]].signal_names[3:5]
+    return default_codec()[FRAME_D[controller]].signals[3:5]
+
+
+def controller_terms(controller: str) -> tuple[str, str]:
+    """The names of the controller's two telemetry terms (ctrl_a, ctrl_b), as frame D calls them."""
+    return tuple(s.name for s in controller_term_signals(controller))
 
 
 class EmaClient(DeviceClient):

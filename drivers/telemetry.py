@@ -26,8 +26,13 @@ class EmaSample(NamedTuple):
     current_saturated: int
     u_q_v: float
     u_d_v: float
-    ctrl_a: float  # CNFTSMC: s1; PID: motor-speed demand, rad/s; BINV: load-torque estimate, N·m at the flap
-    ctrl_b: float  # CNFTSMC: s2; PID: speed-PI integrator, A; BINV: flank offset demand, motor rad
+    # The controller's two terms keep generic names here: this is the wire's shape, frame D's two last slots,
+    # whichever frame D (controller) the EMA sends, so one sample type, one assembler and one listener
+    # protocol serve every controller, and a sample's meaning cannot hang on a name picked before the first
+    # frame D arrives. What they are is frame D's signal names (drivers.ema.controller_terms), which the log,
+    # the exports and the views use (bench/schemas.py).
+    ctrl_a: float  # CNFTSMC: s1_rad; PID: omega_ref_rad_s (motor-speed demand); BINV: load_torque_hat_nm (at the flap)
+    ctrl_b: float  # CNFTSMC: s2_rad; PID: speed_int_a (speed-PI integrator); BINV: flank_offset_rad (motor side)
     host_time_ns: int  # when frame A arrived
 
 

@@ -35,6 +35,7 @@ def test_a_run_tells_a_listener_its_start_every_sample_every_event_and_its_end(t
     assert kinds.count("start") == 1 and kinds.count("end") == 1
     (start,) = probe.starts
     assert set(start.identities) == {"ema", "load_sim"} and start.identities["ema"]["device_type"] == "ema"
+    assert start.controller == "pid"  # what the two terms are: the recorder names them in the log by it
     first_sample = kinds.index("ema")
     assert kinds.index("start") < first_sample
     # the host's events before START come before the first sample; the end comes after the host's "end"

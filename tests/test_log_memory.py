@@ -44,16 +44,17 @@ def lengthened(src: str, dst, times: int) -> int:
     """``src``'s log written again with its telemetry repeated ``times`` times, one after the other
     (sample counters, device and host times shifted on), its metadata, attachments and events kept;
     returns the EMA samples written. A long log made in seconds, with the real run's content."""
-    from bench import mcaplog
+    from bench import mcaplog, schemas
     from bench.mcapwriter import EMA_FIELDS, LOAD_FIELDS, McapSink
 
     log = mcaplog.read(src, topics=None)
-    ema, load = log.telemetry("/ema/telemetry"), log.telemetry("/load_sim/telemetry")
+    ema, load = schemas.sample_names(log.telemetry("/ema/telemetry")), log.telemetry("/load_sim/telemetry")
     n, span_s = ema["sample_counter"].size, float(ema["t_s"][-1] + ema["t_s"][1] - ema["t_s"][0])
     host_span = int(ema["host_time_ns"][-1] - ema["host_time_ns"][0]) + 1_000_000
     sink = McapSink(dst, "test")
     run = dict(log.metadata["run"], duration_s=str(span_s * times))
-    other = [("metadata", name, run if name == "run" else data) for name, data in log.metadata.items()]
+    other = [("controller", run["controller"])]  # the EMA's message type, as the recorder tells the writer
+    other += [("metadata", name, run if name == "run" else data) for name, data in log.metadata.items()]
     other += [("attachment", a.name, a.media_type, a.data, a.log_time) for a in log.attachments.values()]
     sink.write_batch({"other": other, "ema": [], "load": [], "frames": {}})
     for k in range(times):

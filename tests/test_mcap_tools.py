@@ -39,6 +39,9 @@ def test_rerun_converts_the_log_and_sees_numbers(run_file, tmp_path):
         assert entity in printed, entity
     # protobuf decoded into typed fields, not an opaque blob
     assert '"theta_s_rad": non-null Float64' in printed and '"sample_counter": non-null UInt64' in printed
+    # the PID's two terms under frame D's names, not the generic ctrl_a, ctrl_b (bench/schemas.py)
+    assert '"omega_ref_rad_s": non-null Float64' in printed and '"speed_int_a": non-null Float64' in printed
+    assert '"ctrl_a"' not in printed
     # one row per telemetry sample, over the chunks the log was flushed in (plus the channel's schema row)
     rows = [int(m) for m in re.findall(r"^Chunk\(\S+\) with (\d+) rows .* - /ema/telemetry - ", printed, re.M)]
     assert sum(rows) == 300 + 1, rows

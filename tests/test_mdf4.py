@@ -11,7 +11,7 @@ from bench import mcaplog
 from bench.cli import cli
 from drivers import catalogue
 from bench.mdf4 import allow_asammdf
-from drivers.ema import FRAME_D, controller_terms
+from drivers.ema import FRAME_D
 
 allow_asammdf()  # importing bench.cli kept python-can from loading it; this test reads MDF4 with it
 asammdf = pytest.importorskip("asammdf")
@@ -66,18 +66,19 @@ def test_every_telemetry_channel_with_its_samples_units_and_device_time(exported
     columns, publish_ns = logged_telemetry(path, topic)
     assert columns["t_s"].size == 300
     index = group_index(mdf, GROUPS[topic])
-    names = {"ctrl_a": controller_terms("cnftsmc")[0], "ctrl_b": controller_terms("cnftsmc")[1]}
     channels = {c.name for c in mdf.groups[index].channels} - {"time"}
-    assert channels == {names.get(f, f) for f in columns} - {"t_s"}
+    assert channels == set(columns) - {"t_s"}  # the log names the controller's terms as frame D does (s1_rad)
     for field, values in columns.items():
         if field == "t_s":
             continue
-        sig = mdf.get(names.get(field, field), group=index)
+        sig = mdf.get(field, group=index)
         np.testing.assert_array_equal(sig.samples, values, err_msg=field)
         np.testing.assert_allclose(sig.timestamps, publish_ns / 1e9, rtol=0, atol=1e-12, err_msg=field)
-        assert sig.unit == dbc_unit(field if field not in names else names[field], topic), field
+        assert sig.unit == dbc_unit(field, topic), field
     assert mdf.get("theta_s_rad", group=group_index(mdf, GROUPS["/ema/telemetry"])).unit == "rad"
-    assert mdf.get("s1", group=group_index(mdf, GROUPS["/ema/telemetry"])).unit == "rad"
+    if topic == "/ema/telemetry":
+        assert {"s1_rad", "s2_rad"} <= channels and not {"ctrl_a", "ctrl_b"} & channels
+        assert mdf.get("s1_rad", group=index).unit == "rad"
 
 
 def test_the_raw_frames_are_a_can_bus_log(exported):
@@ -112,9 +113,8 @@ def test_a_measurement_tool_decodes_the_bus_log_with_the_dbc(exported):
     path, mdf = exported
     decoded = mdf.extract_bus_logging({"CAN": [(str(catalogue.DBC_PATH), 0)]})
     logged = mcaplog.read(path, topics={"/ema/telemetry"}).telemetry("/ema/telemetry")
-    for name in ("theta_s_rad", "i_q_a", "s1"):
-        np.testing.assert_allclose(decoded.get(name).samples, logged[name if name != "s1" else "ctrl_a"],
-                                   rtol=0, atol=1e-9, err_msg=name)
+    for name in ("theta_s_rad", "i_q_a", "s1_rad"):
+        np.testing.assert_allclose(decoded.get(name).samples, logged[name], rtol=0, atol=1e-9, err_msg=name)
     decoded.close()
 
 
@@ -130,14 +130,16 @@ def test_bad_output_names_and_inputs_are_refused(exported, tmp_path):
 
 
 def test_the_controller_terms_take_their_frame_d_units():
-    from bench.mdf4 import TELEMETRY, channel_name, channel_units
+    from bench.mdf4 import TELEMETRY, channel_units
+    from bench.schemas import logged_name
 
     messages = TELEMETRY["/ema/telemetry"][1]
     pid = channel_units(messages, "pid")
-    assert pid["ctrl_a"][0] == "rad/s" and pid["ctrl_b"][0] == "A" and channel_name("ctrl_b", "pid") == "speed_int_a"
-    assert channel_units(messages, "cnftsmc")["ctrl_a"] == ("rad", "EMA_TLM_D_SMC.s1")
+    assert pid["omega_ref_rad_s"][0] == "rad/s" and pid["speed_int_a"][0] == "A" and logged_name("ctrl_b", "pid") == "speed_int_a"
+    assert channel_units(messages, "cnftsmc")["s1_rad"] == ("rad", "EMA_TLM_D_SMC.s1_rad")
+    assert channel_units(messages, "binv")["load_torque_hat_nm"][0] == "N.m"
     unknown = channel_units(messages, "")
-    assert unknown["ctrl_a"][0] == "" and channel_name("ctrl_a", "") == "ctrl_a" and unknown["u_q_v"][0] == "V"
+    assert unknown["ctrl_a"][0] == "" and logged_name("ctrl_a", "") == "ctrl_a" and unknown["u_q_v"][0] == "V"
 
 
 def test_without_asammdf_the_export_says_how_to_get_it(exported, tmp_path, monkeypatch):

@@ -22,7 +22,6 @@ from bench.devices import open_devices
 from bench.metrics import hf_rms
 from bench.recorder import Recorder
 from bench.runner import Runner
-from bench.schemas import SCOPE_CHANNELS
 from bench.scope_data import METADATA, TOPIC, from_log
 from bench.simrun import run_profile
 from bench.upload import upload
@@ -95,6 +94,9 @@ def test_the_capture_equals_bench_sim_at_10_khz(tmp_path, transport):
     assert result.end_cause.value == "complete" and result.passed, result.detail
     capture = capture_of(log)
     assert capture.channels == tuple(CHANNELS) and capture.samples == 4000 and capture.sample_rate_hz == RATE_HZ
+    # the log names the PID's term as frame D does; the capture reads it back as the channel ctrl_a
+    logged = log.telemetry(TOPIC)
+    assert "omega_ref_rad_s" in logged and "ctrl_a" not in logged and not np.isnan(logged["omega_ref_rad_s"]).any()
     assert capture.trigger == "start" and capture.trigger_index == 0 and capture.t0_s == 0.0
     assert result.scope["samples"] == 4000 and result.scope["error"] is None
     expected = sim_10khz(model.load("step"), 0.4)
@@ -235,8 +237,8 @@ def test_the_configuration_is_checked_against_the_buffer():
     assert not c.acceptable(f.CHANNEL_0, 42) and not c.acceptable(f.TRIGGER_LEVEL, float("nan"))
 
 
-def test_the_log_schema_has_every_channel_of_the_catalogue():
-    assert SCOPE_CHANNELS == tuple(scope.channel_codes())
+def test_every_channel_of_the_catalogue_has_a_unit_and_a_simulated_value():
+    # (the log's schema takes its channels from the catalogue itself: bench/schemas.py scope_channels)
     assert set(scope.UNITS) == set(scope.channel_codes())
     assert all(name in COL for name in scope.channel_codes())
 

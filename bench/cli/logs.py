@@ -50,7 +50,21 @@ def read_summary(path: str) -> dict:
         "end_cause": log.end_cause,
         "dropped_samples": int(result["dropped_samples"]) if "dropped_samples" in result else counters.gaps,
         "telemetry_samples": counters.samples,
+        "ema_telemetry": _telemetry_type(log),
     }
+
+
+def _telemetry_type(log: mcaplog.RunLog) -> dict:
+    """The EMA telemetry's message type and what its controller's two terms are, with their units (a log
+    from before they were named in the log holds them as ctrl_a, ctrl_b: bench/schemas.py)."""
+    from .. import schemas
+
+    controller = log.metadata.get("run", {}).get("controller")
+    channel = next((c for c in log.channels.values() if c.topic == "/ema/telemetry"), None)
+    schema = log.schemas.get(channel.schema_id) if channel is not None else None
+    names, units = schemas.term_names(controller), schemas.term_units(controller)
+    return {"type": schema.name if schema is not None else None, "controller": controller,
+            "terms": [{"field": generic, "name": name, "unit": unit} for generic, name, unit in zip(schemas.TERMS, names, units)]}
 
 
 @click.command()
@@ -75,6 +89,12 @@ def inspect(path: str, as_json: bool) -> None:
         click.echo(f"  corrupt: {damage}")
     click.echo(f"  duration {summary['duration_s']:.3f} s, end cause: {summary['end_cause'] or 'unknown (no end event)'}, "
                f"telemetry samples {summary['telemetry_samples']}, dropped {summary['dropped_samples']}")
+    ema = summary["ema_telemetry"]
+    if ema["type"] is not None:
+        terms = ", ".join(f"{t['name']} ({t['unit'] or 'no unit'})" for t in ema["terms"])
+        generic = ema["type"].endswith(".EmaTelemetry") and ema["terms"][0]["name"] != "ctrl_a"
+        click.echo(f"  EMA telemetry: {ema['type']}, controller {ema['controller'] or 'not recorded'}: {terms}"
+                   + (" (logged as ctrl_a, ctrl_b)" if generic else ""))
     click.echo("  topics:")
     for topic, n in summary["messages"].items():
         click.echo(f"    {topic:24s} {n:>9d}")

@@ -58,7 +58,7 @@ def report(path: str, out_dir: str | None, as_json: bool) -> None:
     if run.capture is not None:
         from ..scope_report import summary
 
-        extra["scope"] = summary(run.capture)
+        extra["scope"] = summary(run.capture, run.controller)
     if as_json:
         click.echo(json.dumps({"mcap": path, "html": str(page), "figures": [str(p) for p in pngs],
                                "metrics": rep.metrics.as_dict(), "passed": rep.passed, **extra,
@@ -133,12 +133,16 @@ def export(path: str, fmt: str, output: str | None) -> None:
         _export_mf4(path, out)
         return
     if fmt == "csv":
+        from .. import schemas
         from ..columns import TelemetryColumns
 
         gather = {topic: TelemetryColumns() for topic in ("/ema/telemetry", "/load_sim/telemetry")}
-        mcaplog.read(path, topics=set(), handlers=gather)  # streamed into columns: memory is the columns
+        log = mcaplog.read(path, topics=set(), handlers=gather)  # streamed into columns: memory is the columns
+        # the controller's terms as frame D names them (s1_rad, ...), also in a log from before they were
+        controller = log.metadata.get("run", {}).get("controller")
+        ema = schemas.logged_names(gather["/ema/telemetry"].columns(), controller)
         try:
-            n = _export_csv(path, gather["/ema/telemetry"].columns(), gather["/load_sim/telemetry"].columns(), out)
+            n = _export_csv(path, ema, gather["/load_sim/telemetry"].columns(), out)
         except OSError as err:
             raise _cannot_write(err, out, "-o") from err
         click.echo(f"{out}: {n} samples")
