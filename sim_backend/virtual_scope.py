@@ -10,8 +10,7 @@ from __future__ import annotations
 import threading
 
 from drivers import scope
-from drivers.catalogue import AccessStatus, State
-from drivers.device import f32
+from drivers.catalogue import AccessStatus, State, f32
 from drivers.scope_transfer import BlockTransferError, IsoTpEndpoint
 from drivers.transport import Frame
 
