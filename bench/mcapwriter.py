@@ -91,6 +91,7 @@ class McapSink:
             schema_id = register_schema(self._writer, self._classes[type_name])
             self._channels[topic] = self._writer.register_channel(topic, "protobuf", schema_id)
         self._controller: str | None = None
+        self._types = {"/load_sim/telemetry": (self._classes["LoadTelemetry"], list(LOAD_FIELDS))}
         self._codec = default_codec()
         self.messages_written = 0
         self.frames_written = 0
@@ -104,14 +105,16 @@ class McapSink:
 
     def _register(self, topic: str) -> None:
         """The channel of an EMA topic, with the message type of the run's controller (generic if not told)."""
-        name = CONTROLLER_TOPICS[topic](self._controller)
-        schema_id = register_schema(self._writer, self._classes[name])
+        cls = self._classes[CONTROLLER_TOPICS[topic](self._controller)]
+        schema_id = register_schema(self._writer, cls)
         self._channels[topic] = self._writer.register_channel(topic, "protobuf", schema_id)
+        # its fields in EmaSample's (the scope's) order: the controller's terms where ctrl_a, ctrl_b stand
+        self._types[topic] = cls, [f.name for f in cls.DESCRIPTOR.fields]
 
-    def _class(self, topic: str):
-        if topic not in self._channels:
+    def _type(self, topic: str) -> tuple[type, list[str]]:
+        if topic not in self._types:
             self._register(topic)
-        return self._classes[CONTROLLER_TOPICS[topic](self._controller)]
+        return self._types[topic]
 
     def write_batch(self, batch: dict) -> None:
         """``batch``: {"frames": {bus: [(id, data, host ns, is_rx, interface ns)]}, "ema": [row], "load": [row], "other": [item]}."""
@@ -124,16 +127,13 @@ class McapSink:
                                     ("/load_sim/telemetry", LOAD_FIELDS, batch["load"])):
             if not rows:
                 continue
-            cls = self._class(topic) if topic in CONTROLLER_TOPICS else self._classes[TOPICS[topic]]
-            # by position: the controller's types name ctrl_a, ctrl_b as frame D does, in the same place
-            names = [f.name for f in cls.DESCRIPTOR.fields]
+            cls, names = self._type(topic)
             t_index, host_index = fields.index("t_s"), fields.index("host_time_ns")
             for row in rows:
                 self._add(topic, cls(**dict(zip(names, row))), row[host_index], int(round(row[t_index] * 1e9)))
-            if rows:
-                if self._chunk_t0_s is None:
-                    self._chunk_t0_s = rows[0][t_index]
-                self._chunk_t1_s = max(self._chunk_t1_s, rows[-1][t_index])
+            if self._chunk_t0_s is None:
+                self._chunk_t0_s = rows[0][t_index]
+            self._chunk_t1_s = max(self._chunk_t1_s, rows[-1][t_index])
         for item in batch["other"]:
             self._write(item)
         for bus, frames in batch["frames"].items():
@@ -159,9 +159,9 @@ class McapSink:
             self._writer.add_attachment(create_time=t_ns, log_time=t_ns, name=name, media_type=media_type, data=data)
         elif kind == "scope":  # published at the sample's device time, logged at the upload's host time
             _, t_s, channels, t_ns = item
-            cls, nan = self._class("/ema/scope"), float("nan")
+            (cls, names), nan = self._type("/ema/scope"), float("nan")
             channels = schemas.logged_names(channels, self._controller)  # ctrl_a: s1_rad, ... as the type has it
-            names = [f.name for f in cls.DESCRIPTOR.fields][3:]
+            names = names[3:]
             for i, t in enumerate(t_s):
                 values = {name: channels[name][i] if name in channels else nan for name in names}
                 self._add("/ema/scope", cls(sample_counter=i, t_s=t, host_time_ns=t_ns, **values), t_ns,
