@@ -111,6 +111,7 @@ class Runner:
         self._scope: scope_mod.Session | None = None  # the capture buffer's session, from upload to collection
         self._started = False  # START was sent: a capture may exist
         self.capture = None
+        self._controller = ""  # the run's, once it starts: it names the scope's controller terms
         self._collecting = False  # the garbage collector was on before the run (it is off while running)
         self.expected = 0  # samples the profile should yield, known once the telemetry rate is read back
         limits = config.limits
@@ -213,6 +214,7 @@ class Runner:
     def _start(self, profile: Profile, params: DspParams, controller: str) -> None:
         """Everything before the monitor: listeners, connect, envelope, upload with readback, arm, START."""
         d = self.devices
+        self._controller = controller
         d.ema.add_sample_listener(self._on_ema)
         d.load.add_sample_listener(self._on_load)
         d.ema.add_listener(self._device_event("ema"))
@@ -368,7 +370,7 @@ class Runner:
             session.close()
         if outcome.capture is not None:
             c = self.capture = outcome.capture
-            self.recorder.scope(c.describe(), c.t_s, c.signals())
+            self.recorder.scope(c.describe(self._controller), c.t_s, c.signals())
             self._event("host", "scope", f"{c.samples} samples of {'+'.join(c.channels)} at {c.sample_rate_hz:g} Hz,"
                                          f" trigger {c.trigger} at t = {c.trigger_t_s:.4f} s, {outcome.attempts} block"
                                          f" request(s)")

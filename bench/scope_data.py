@@ -50,10 +50,11 @@ class Capture:
     def signals(self) -> dict[str, np.ndarray]:
         return {name: self.values(name) for name in self.channels}
 
-    def describe(self) -> dict[str, str]:
-        """The ``scope`` metadata of the run's log: what reading ``/ema/scope`` back needs."""
+    def describe(self, controller: str = "") -> dict[str, str]:
+        """The ``scope`` metadata of the run's log: what reading ``/ema/scope`` back needs (the channels
+        as the DBC's ScopeChannels names them; their units, the controller's terms' from frame D)."""
         return {"channels": ",".join(self.channels), "scales": ",".join(repr(s) for s in self.scales),
-                "units": ",".join(scope.UNITS[c] for c in self.channels), "samples": str(self.samples),
+                "units": ",".join(channel_label(c, controller)[1] for c in self.channels), "samples": str(self.samples),
                 "sample_rate_hz": repr(self.sample_rate_hz), "t0_s": repr(self.t0_s), "trigger": self.trigger,
                 "trigger_index": str(self.trigger_index), "trigger_t_s": repr(self.trigger_t_s),
                 "decimation": str(self.decimation), "attempts": str(self.attempts)}

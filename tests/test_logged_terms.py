@@ -71,6 +71,9 @@ def test_a_new_log_names_the_terms_and_the_old_one_numbers_them_alike(new):
     new_type, new_fields = fields_of(new, "/ema/telemetry")
     old_type, old_fields = fields_of(OLD, "/ema/telemetry")
     assert new_type == "ema_bench.EmaTelemetrySmc" and fields_of(new, "/ema/scope")[0] == "ema_bench.ScopeSampleSmc"
+    # the capture's description keeps the DBC's channel names (what --scope takes), with the terms' units
+    scope_meta = mcaplog.read(new, topics=set()).metadata["scope"]
+    assert (scope_meta["channels"], scope_meta["units"]) == ("i_q_a,ctrl_a,ctrl_b", "A,rad,rad")
     changed = {n for n in old_fields if old_fields[n] != new_fields[n]}
     assert [(old_fields[n], new_fields[n]) for n in sorted(changed)] == [("ctrl_a", "s1_rad"), ("ctrl_b", "s2_rad")]
     # the compiled decoder (by number) and the message path (by name) agree on the new log
