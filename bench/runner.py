@@ -116,6 +116,7 @@ class Runner:
         self._scope: scope_mod.Session | None = None  # the capture buffer's session, from upload to collection
         self._started = False  # START was sent: a capture may exist
         self.capture = None
+        self._controller = ""  # the run's, once it starts: it names the scope's controller terms
         self._collecting = False  # the garbage collector was on before the run (it is off while running)
         self.expected = 0  # samples the profile should yield, known once the telemetry rate is read back
         limits = config.limits
@@ -218,13 +219,14 @@ class Runner:
     def _start(self, profile: Profile, params: DspParams, controller: str) -> None:
         """Everything before the monitor: listeners, connect, envelope, upload with readback, arm, START."""
         d = self.devices
+        self._controller = controller
         d.ema.add_sample_listener(self._on_ema)
         d.load.add_sample_listener(self._on_load)
         d.ema.add_listener(self._device_event("ema"))
         d.load.add_listener(self._device_event("load_sim"))
         for link in d.links.values():
             self.recorder.attach(link, link.name)
-        self._connect()
+        self._connect(controller)
         self._check_envelope(profile, params)
         self.readback = upload(d.ema, d.load, profile, params, controller)
         self._scope = scope_mod.Session(d.ema.link, scope_mod.spec_of(profile), timeout_s=d.ema.timeout_s,
@@ -252,7 +254,7 @@ class Runner:
         self._started = True
         start_all([d.ema, d.load], token)
 
-    def _connect(self) -> None:
+    def _connect(self, controller: str) -> None:
         d = self.devices
         identities = {}
         for label, client in (("ema", d.ema), ("load_sim", d.load)):
@@ -266,7 +268,7 @@ class Runner:
             }
             self.recorder.metadata(f"{label}_identity", identity)  # each as it answers: the log has what it can
             identities[label] = identity
-        self.listeners.on_start(RunStart(identities))
+        self.listeners.on_start(RunStart(identities, controller))
         self._set_state(RunState.CONNECTED)
 
     def _check_envelope(self, profile: Profile, params: DspParams) -> None:
@@ -398,7 +400,7 @@ class Runner:
             session.close()
         if outcome.capture is not None:
             c = self.capture = outcome.capture
-            self.recorder.scope(c.describe(), c.t_s, c.signals())
+            self.recorder.scope(c.describe(self._controller), c.t_s, c.signals())
             self._event("host", "scope", f"{c.samples} samples of {'+'.join(c.channels)} at {c.sample_rate_hz:g} Hz,"
                                          f" trigger {c.trigger} at t = {c.trigger_t_s:.4f} s, {outcome.attempts} block"
                                          f" request(s)")
