@@ -70,7 +70,7 @@ class DeviceProcess:
         finally:
             for pty in ptys.values():  # the child holds the device ends now; the bench keeps none
                 pty.close()
-        self._closed = False
+        self._stopped = self._closed = False
         self._ready = False
         self.cpu_s: float | None = None  # the child's CPU time (user + system), once it has ended
 
@@ -118,11 +118,12 @@ class DeviceProcess:
         raise BenchError(f"the virtual devices' process ended before it was ready (exit {self.proc.returncode},"
                          " its reason above); backend.devices = \"thread\" runs them in this process")
 
-    def close(self) -> None:
-        """Stop the child and wait for it (killed if it does not end in time); twice is harmless."""
-        if self._closed:
+    def stop(self) -> None:
+        """Tell the child to close its devices and end, without waiting for it (:meth:`close` waits); twice is
+        harmless. A run's devices are safe by then: the bench stopped them over the wire."""
+        if self._stopped:
             return
-        self._closed = True
+        self._stopped = True
         if not self._ready:  # still loading (the run refused, say, its profile): no device answered, none moved
             self.proc.kill()
         try:
@@ -130,6 +131,13 @@ class DeviceProcess:
             self.proc.stdin.close()
         except (OSError, ValueError):  # it is gone already
             pass
+
+    def close(self) -> None:
+        """Stop the child and wait for it (killed if it does not end in time); twice is harmless."""
+        if self._closed:
+            return
+        self._closed = True
+        self.stop()
         try:
             self.proc.wait(EXIT_TIMEOUT_S)
         except subprocess.TimeoutExpired:

@@ -47,8 +47,9 @@ class Devices:
             where["devices"] = "virtual, on threads of the bench's process"
         return where
 
-    def close(self) -> None:
-        """Clients, links, virtual devices, pseudo-terminals; each once."""
+    def close(self, wait: bool = True) -> None:
+        """Clients, links, virtual devices, pseudo-terminals; each once. ``wait=False``: the devices' process
+        (if any) is told to stop but not waited for: its :meth:`DeviceProcess.close` is then the caller's."""
         self.ema.close()
         self.load.close()
         for link in self.links.values():
@@ -56,7 +57,7 @@ class Devices:
         if self.virtual is not None:
             self.virtual.close()
         if self.process is not None:
-            self.process.close()
+            (self.process.close if wait else self.process.stop)()
         for pty in self._ptys:
             pty.close()
 

@@ -120,3 +120,23 @@ def test_an_unknown_place_for_the_devices_is_bad_input(tmp_path):
     assert res.exit_code == 2 and res.output.count("\n") == 1
     assert "'backend.devices' expects one of process, thread, but got 'elsewhere'" in res.output
     assert not list(tmp_path.iterdir())  # nothing started, nothing written
+
+
+def test_told_to_stop_the_device_process_ends_by_itself_and_close_reaps_it(tmp_path):
+    """bench run tells its devices' process to stop when the run ends and reaps it after the report
+    (Devices.close(wait=False)): stopped, it ends without anyone waiting; close then collects its CPU time."""
+    from bench.config import load_config
+    from bench.device_process import start
+
+    process = start(load_config(None, env={}, overrides={"run.output_dir": str(tmp_path)}), SimParams())
+    try:
+        process.wait_ready()
+        process.stop()
+        process.stop()  # twice is harmless
+        deadline = time.monotonic() + 30
+        while process.proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert process.proc.returncode == 0
+    finally:
+        process.close()
+    assert process.cpu_s is not None and process.cpu_s > 0

@@ -71,3 +71,27 @@ def test_a_command_that_cannot_load_is_one_line_and_exit_2(monkeypatch):
 def test_an_unknown_command_is_one_line_and_exit_2():
     res = CliRunner().invoke(cli, ["nosuch"])
     assert res.exit_code == 2 and res.output.count("\n") == 1 and "No such command" in res.output
+
+
+def test_loading_a_kernel_under_the_cli_answers_numbas_blas_probe_without_scipy_linalg():
+    """bench/blas_probe.py: numba's target set-up asks whether scipy's BLAS is there; under the CLI the answer
+    comes from the file system, the same as numba's own import of scipy.linalg would give, and numba's probe is
+    back in place afterwards for the compilation of a BLAS call."""
+    code = ("import sys, numpy as np\nimport bench.cli\nfrom profiles import waveforms\n"
+            "waveforms.reference_trace(0, np.zeros(waveforms.MAX_PARAMS), np.zeros(2))\n"
+            "from numba.np import arraymath, linalg\nfrom bench import blas_probe\n"
+            "assert 'scipy.linalg' not in sys.modules\n"
+            "assert arraymath._HAVE_BLAS is blas_probe.scipy_blas_installed() is True\n"
+            "assert arraymath.ensure_blas is linalg.ensure_blas is not blas_probe._probe\n"
+            "assert not [f for f in sys.meta_path if isinstance(f, blas_probe._Finder)]\n"
+            "import scipy.linalg.cython_blas  # what numba's own probe imports: there\n")
+    imported_after(code)
+
+
+def test_blas_probe_says_no_without_scipy(monkeypatch):
+    from bench import blas_probe
+
+    monkeypatch.setattr(blas_probe.importlib.util, "find_spec", lambda name: None)
+    assert not blas_probe.scipy_blas_installed()
+    with pytest.raises(ImportError):
+        blas_probe._probe()

@@ -7,12 +7,14 @@ that command runs or shows its own help (tests/test_imports.py keeps it so).
 
 from __future__ import annotations
 
+import gc
 import importlib
 import sys
 
 import click
 from click.utils import make_default_short_help
 
+from .. import blas_probe
 from ..errors import BenchError, user_errors
 
 EXIT_PASSED, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_ABORTED = 0, 1, 2, 3
@@ -153,7 +155,14 @@ def _defer_asammdf() -> None:
 
 
 _defer_asammdf()
+blas_probe.install()  # numba's BLAS probe without scipy.linalg, for every command that loads a kernel
 
 
 def main() -> None:
-    sys.exit(cli.main(standalone_mode=True))
+    try:
+        cli.main(standalone_mode=True)
+    finally:
+        # The interpreter's last collection walks every object the command made (numba's types and compiled
+        # kernels above all): 0.25-0.3 s of a `bench run`'s exit (benchmarks/startup_phases.py). Frozen, they
+        # are skipped; reference counting still frees them, and the atexit handlers still run.
+        gc.freeze()

@@ -102,6 +102,17 @@ def stop_signals(command):
     return wrapper
 
 
+def reaping(command):
+    """``command`` gets ``reap``: an ExitStack closed once the command has returned or raised (its SystemExit
+    too), for what may end while the run is indexed and reported (the devices' process)."""
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        with contextlib.ExitStack() as reap:
+            return command(*args, reap=reap, **kwargs)
+    return wrapper
+
+
 def _say_aborted(text: str) -> None:
     """The one line of an abort, on stderr; a hung-up terminal (SIGHUP) must not turn it into a traceback."""
     try:
@@ -148,11 +159,12 @@ def _silence_output() -> None:
                    " Keys: channels, length_samples, pretrigger_samples, decimation, trigger (start|time|rising|"
                    "falling|fault), trigger_channel, trigger_level, trigger_time_s.")
 @stop_signals
+@reaping
 def run(profile: str, controller: str | None, assignments: tuple[str, ...], params_file: str | None,
         rig_assignments: tuple[str, ...], duration: float | None,
         config_path, backend, ema_transport, load_transport, realtime, output_dir, operator, unit_fields,
         force_envelope: bool, rerun_spec: str, as_json: bool, inject_path: str | None, scope_spec: str | None,
-        signals: StopSignals) -> None:
+        signals: StopSignals, reap: contextlib.ExitStack) -> None:
     """Run PROFILE (a built-in name or a TOML file): connect, configure with readback, arm, start,
     monitor, stop safe; record everything to one MCAP file and judge the metrics.
 
@@ -171,6 +183,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     # the simulation's devices start loading now, on the other core, while this process imports and prepares the
     # run (a fault plan may need them on threads here instead: then open_devices decides)
     early = start_devices(config, rig) if inject_path is None else None
+    if early is not None:
+        reap.callback(early.close)
     try:
         from ..devices import await_process, open_devices
         from ..recorder import Recorder
@@ -203,8 +217,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
         raise
     # paced to the wall clock: real-time scheduling for every thread of the run, from the log writer on
     scheduled = contextlib.ExitStack()
-    if early is not None:  # the devices own it once opened; until then it ends with the run (twice is harmless)
-        scheduled.callback(early.close)
+    if early is not None:  # the devices own it once opened; until then it is told to stop with the run
+        scheduled.callback(early.stop)
     scheduling = scheduled.enter_context(priority.realtime(config["backend.realtime"] or not config.simulation))
     try:
         with signals.deferred():  # a fork and a handshake: not to be cut in two
@@ -226,6 +240,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
         if rerun_mode != "off":
             outputs.append(_rerun_sink(rerun_mode, rerun_target, prof, controller, params, config, unit))
         devices = open_devices(config, rig=rig if config.simulation else None, faults=plan, process=early)
+        if devices.process is not None:
+            reap.callback(devices.process.close)
         recorder.metadata("devices", devices.describe())
         console = _console(as_json)
         if console is not None:
@@ -242,8 +258,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     finally:
         signals.hold()
         try:
-            if devices is not None:
-                devices.close()
+            if devices is not None:  # the devices' process ends while the run is indexed and reported
+                devices.close(wait=False)
             for output in reversed(outputs):
                 output.close()
         finally:
@@ -329,6 +345,8 @@ def _fault_plan(path: str | None, config: BenchConfig):
 def _console(as_json: bool):
     """The live progress line, on stderr when it is a terminal: with --json too, whose object goes to stdout
     (bench plan reads it there and shows each step's progress through a pseudo-terminal)."""
+    if not sys.stderr.isatty() and "FORCE_COLOR" not in os.environ and os.environ.get("TTY_COMPATIBLE") != "1":
+        return None  # what rich's is_terminal would say, without importing rich (30 ms of the run's start)
     from rich.console import Console
 
     console = Console(stderr=True)
