@@ -11,7 +11,6 @@ import os
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from drivers.can_transport import CanTransport
 from drivers.ema import EmaClient
 from drivers.link import Link
 from drivers.loadsim import LoadSimClient
@@ -101,6 +100,8 @@ def _simulation(config, specs, shared, rig, timeout_s, opened, faults=None) -> D
         if name == "load_sim" and shared:
             continue
         if spec.kind == "can":
+            from drivers.can_transport import CanTransport  # python-can: for a CAN bus only
+
             device_side[name] = CanTransport("virtual", spec.channel)
             host_side[name] = CanTransport("virtual", spec.channel, rx_queue_size=HOST_QUEUE_FRAMES)
         else:

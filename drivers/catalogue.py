@@ -5,6 +5,12 @@ it). Enumerations are built from the DBC's value descriptions and value tables (
 the load kind and the controller code), and parameter indices from its parameter tables, so that no
 second copy of a number lives in Python (profiles/ keeps the kinds' names, which it may not import from
 here; tests/test_codec.py holds them equal to the DBC's tables). Each is built when first used.
+
+What a running bench or device needs of the DBC (messages, signals, value descriptions and tables) is
+:func:`summary`: cantools parses the file once, and the summary is kept beside it in ``__pycache__``
+(drivers/dbc_summary.py), so that a process on the wire does not import cantools (and python-can,
+which cantools imports) to start: a tenth of a second of every ``bench run`` and of its devices'
+process. :func:`database` is the full cantools database, for the tools that want it.
 """
 
 from __future__ import annotations
@@ -14,6 +20,8 @@ import functools
 import math
 import struct
 from pathlib import Path
+
+from . import dbc_summary
 
 DBC_PATH = Path(__file__).resolve().parent / "ema_bench.dbc"
 
@@ -45,20 +53,27 @@ def database() -> "cantools.database.can.Database":
     return cantools.database.load_file(str(DBC_PATH), strict=True)
 
 
+@functools.cache
+def summary() -> dbc_summary.Summary:
+    """The DBC's messages, signals and tables, from its summary in ``__pycache__`` when that matches the file."""
+    return dbc_summary.load(DBC_PATH, database)
+
+
 def protocol_version() -> tuple[int, int]:
     """(major, minor) from the DBC's VERSION line, e.g. ``VERSION "ema-bench 1.0"``."""
-    text = database().version or ""
+    text = summary().version or ""
     major, _, minor = text.rpartition(" ")[2].partition(".")
     return int(major), int(minor)
 
 
-def _choices(message: str, signal: str) -> dict[int, str]:
-    sig = database().get_message_by_name(message).get_signal_by_name(signal)
-    return {int(k): str(v) for k, v in (sig.choices or {}).items()}
+def choices(message: str, signal: str) -> dict[int, str]:
+    """A signal's value descriptions: code -> name."""
+    return dict(summary().get_message_by_name(message).get_signal_by_name(signal).choices or {})
 
 
-def _table(name: str) -> dict[int, str]:
-    return {int(k): str(v) for k, v in database().dbc.value_tables[name].items()}
+def table(name: str) -> dict[int, str]:
+    """One of the DBC's value tables: code -> name."""
+    return dict(summary().value_tables[name])
 
 
 # Enumeration -> where the DBC defines it: a signal's value descriptions (message, signal), or a value
@@ -81,7 +96,7 @@ TABLE_ENUMS = {"ReferenceKind": "ReferenceKinds", "LoadKind": "LoadKinds", "Cont
 
 @functools.cache
 def _enum(name: str) -> type[enum.IntEnum]:
-    codes = _table(TABLE_ENUMS[name]) if name in TABLE_ENUMS else _choices(*SIGNAL_ENUMS[name])
+    codes = table(TABLE_ENUMS[name]) if name in TABLE_ENUMS else choices(*SIGNAL_ENUMS[name])
     return enum.IntEnum(name, {v.upper(): k for k, v in codes.items()}, module=__name__)
 
 
@@ -108,8 +123,8 @@ def _profile_param_fields() -> tuple:
 @functools.cache
 def parameter_table(node: int) -> dict[str, int]:
     """Parameter name -> index for a device (the DBC's EmaParameters / LoadSimParameters tables)."""
-    table = {NODE_EMA: "EmaParameters", NODE_LOAD_SIM: "LoadSimParameters"}[node]
-    return {str(name): int(index) for index, name in database().dbc.value_tables[table].items()}
+    which = {NODE_EMA: "EmaParameters", NODE_LOAD_SIM: "LoadSimParameters"}[node]
+    return {name: index for index, name in summary().value_tables[which].items()}
 
 
 def message_name(node: int, suffix: str) -> str:
@@ -118,16 +133,16 @@ def message_name(node: int, suffix: str) -> str:
 
 
 def frame_id(name: str) -> int:
-    return database().get_message_by_name(name).frame_id
+    return summary().get_message_by_name(name).frame_id
 
 
 @functools.cache
 def frame_lengths() -> dict[int, int]:
     """11-bit frame ID -> the data length its message defines: what a receiver accepts, and nothing else."""
-    return {m.frame_id: m.length for m in database().messages if not m.is_extended_frame}
+    return {m.frame_id: m.length for m in summary().messages if not m.is_extended_frame}
 
 
 @functools.cache
 def extended_ids() -> frozenset[int]:
     """The 29-bit frame IDs the catalogue defines (none today): a CAN receiver ignores every other one."""
-    return frozenset(m.frame_id for m in database().messages if m.is_extended_frame)
+    return frozenset(m.frame_id for m in summary().messages if m.is_extended_frame)

@@ -14,11 +14,14 @@ import math
 import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable
-
-import cantools
+from typing import TYPE_CHECKING, Any, Callable
 
 from .errors import CodecError
+
+if TYPE_CHECKING:  # a cantools message, or the DBC's summary of one (drivers/dbc_summary.py): the same attributes
+    import cantools
+
+    from . import dbc_summary
 
 _F32 = struct.Struct("<f")
 _F64 = struct.Struct("<d")
@@ -50,7 +53,7 @@ class SignalSpec:
 class MessageCodec:
     """Encode and decode one message; values are in the DBC's signal order."""
 
-    def __init__(self, message: cantools.database.can.Message):
+    def __init__(self, message: cantools.database.can.Message | dbc_summary.Message):
         if message.is_multiplexed():
             raise CodecError(f"message '{message.name}' is multiplexed; this codec supports plain messages")
         self.name: str = message.name
@@ -82,7 +85,7 @@ class MessageCodec:
 class Codec:
     """All messages of a database, by frame ID and by name."""
 
-    def __init__(self, db: cantools.database.can.Database):
+    def __init__(self, db: cantools.database.can.Database | dbc_summary.Summary):
         self.messages = tuple(MessageCodec(m) for m in db.messages)
         self.by_id: dict[int, MessageCodec] = {m.frame_id: m for m in self.messages}
         self.by_name: dict[str, MessageCodec] = {m.name: m for m in self.messages}

@@ -41,7 +41,7 @@ def default_codec() -> Codec:
     """The codec of drivers/ema_bench.dbc, built once per process."""
     global _CODEC
     if _CODEC is None:
-        _CODEC = Codec(catalogue.database())
+        _CODEC = Codec(catalogue.summary())
     return _CODEC
 
 

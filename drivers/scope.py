@@ -44,43 +44,34 @@ UNITS = {"i_q_a": "A", "i_d_a": "A", "i_q_ref_a": "A", "u_q_v": "V", "u_d_v": "V
          "theta_s_rad": "rad", "omega_rad_s": "rad/s", "ctrl_a": "", "ctrl_b": ""}
 
 
-def _choices(message: str, signal: str) -> dict[int, str]:
-    sig = catalogue.database().get_message_by_name(message).get_signal_by_name(signal)
-    return {int(k): str(v) for k, v in (sig.choices or {}).items()}
-
-
-def _table(name: str) -> dict[int, str]:
-    return {int(k): str(v) for k, v in catalogue.database().dbc.value_tables[name].items()}
-
-
 @functools.cache
 def field_enum() -> type[enum.IntEnum]:
     """EMA_SCOPE_SET.scope_field: CHANNEL_0 .. CHANNEL_3, LENGTH_SAMPLES, ..., TRIGGER_TIME_S."""
-    return enum.IntEnum("ScopeField", {v.upper(): k for k, v in _choices("EMA_SCOPE_SET", "scope_field").items()})
+    return enum.IntEnum("ScopeField", {v.upper(): k for k, v in catalogue.choices("EMA_SCOPE_SET", "scope_field").items()})
 
 
 @functools.cache
 def state_enum() -> type[enum.IntEnum]:
     """EMA_SCOPE_STATUS.scope_state: OFF, CONFIGURED, ARMED, TRIGGERED, COMPLETE, UNTRIGGERED."""
-    return enum.IntEnum("ScopeState", {v.upper(): k for k, v in _choices("EMA_SCOPE_STATUS", "scope_state").items()})
+    return enum.IntEnum("ScopeState", {v.upper(): k for k, v in catalogue.choices("EMA_SCOPE_STATUS", "scope_state").items()})
 
 
 @functools.cache
 def command_enum() -> type[enum.IntEnum]:
     """EMA_SCOPE_REQUEST.scope_command: STATUS, UPLOAD, CLEAR."""
-    return enum.IntEnum("ScopeCommand", {v.upper(): k for k, v in _choices("EMA_SCOPE_REQUEST", "scope_command").items()})
+    return enum.IntEnum("ScopeCommand", {v.upper(): k for k, v in catalogue.choices("EMA_SCOPE_REQUEST", "scope_command").items()})
 
 
 @functools.cache
 def channel_codes() -> dict[str, int]:
     """Channel name -> code (the DBC's ScopeChannels, without 'none')."""
-    return {name: code for code, name in _table("ScopeChannels").items() if code != NO_CHANNEL}
+    return {name: code for code, name in catalogue.table("ScopeChannels").items() if code != NO_CHANNEL}
 
 
 @functools.cache
 def trigger_codes() -> dict[str, int]:
     """Trigger kind -> code (the DBC's ScopeTriggers): start, time, rising, falling, fault."""
-    return {name: code for code, name in _table("ScopeTriggers").items()}
+    return {name: code for code, name in catalogue.table("ScopeTriggers").items()}
 
 
 def channel_name(code: int) -> str:

@@ -9,16 +9,17 @@ ordinary envelope frames, on the serial line. Every frame is padded to 8 bytes, 
 catalogue defines for both.
 
 can-isotp's state machine (``TransportLayerLogic``) is driven here by the calling thread, so a
-transfer starts no thread of its own and leaves none behind.
+transfer starts no thread of its own and leaves none behind. It is made at the first transfer: can-isotp
+imports python-can, which a run on serial lines (and its devices' process) otherwise never needs to start.
 """
 
 from __future__ import annotations
 
+import functools
 import queue
 import threading
 import time
-
-import isotp
+from typing import TYPE_CHECKING
 
 from .errors import DriverError
 from .link import Link
@@ -28,7 +29,17 @@ PADDING = 0x00
 RX_BLOCKSIZE = 16  # consecutive frames between two flow-control frames: the receiver paces the sender
 FRAME_TIMEOUT_MS = 1000  # N_Bs / N_Cr: a missing flow-control or consecutive frame (ISO 15765-2: 1 s)
 POLL_S = 0.005
-_STALE = (isotp.errors.UnexpectedConsecutiveFrameError, isotp.errors.UnexpectedFlowControlError)
+
+if TYPE_CHECKING:
+    import isotp
+
+
+@functools.cache
+def _stale() -> tuple[type[Exception], ...]:
+    """can-isotp's errors for frames of an older, abandoned transfer arriving late."""
+    import isotp
+
+    return isotp.errors.UnexpectedConsecutiveFrameError, isotp.errors.UnexpectedFlowControlError
 
 
 class BlockTransferError(DriverError):
@@ -49,24 +60,35 @@ class IsoTpEndpoint:
         self.drop = drop
         self.frames_sent = 0
         self.frames_dropped = 0
-        address = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=self._tx_id,
-                                rxid=link.codec[rx_message].frame_id)
-        params = {"tx_padding": PADDING, "tx_data_length": 8, "tx_data_min_length": 8, "blocksize": RX_BLOCKSIZE,
-                  "stmin": 0, "rx_flowcontrol_timeout": FRAME_TIMEOUT_MS,
-                  "rx_consecutive_frame_timeout": FRAME_TIMEOUT_MS, "max_frame_size": 4095}
-        self._stack = isotp.TransportLayerLogic(self._recv_frame, self._send_frame, address,
-                                                error_handler=self._on_error, params=params)
+        self._rx_id = link.codec[rx_message].frame_id
+        self._logic: isotp.TransportLayerLogic | None = None
         link.subscribe(rx_message, self._on_frame)
+
+    @property
+    def _stack(self) -> isotp.TransportLayerLogic:
+        if self._logic is None:
+            import isotp
+
+            address = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=self._tx_id, rxid=self._rx_id)
+            params = {"tx_padding": PADDING, "tx_data_length": 8, "tx_data_min_length": 8, "blocksize": RX_BLOCKSIZE,
+                      "stmin": 0, "rx_flowcontrol_timeout": FRAME_TIMEOUT_MS,
+                      "rx_consecutive_frame_timeout": FRAME_TIMEOUT_MS, "max_frame_size": 4095}
+            self._logic = isotp.TransportLayerLogic(self._recv_frame, self._send_frame, address,
+                                                    error_handler=self._on_error, params=params)
+        return self._logic
 
     # --- the medium
     def _on_frame(self, values: tuple, frame: Frame) -> None:  # the link's reader thread
-        self._rx.put(isotp.CanMessage(arbitration_id=frame.arbitration_id, data=frame.data, dlc=len(frame.data)))
+        self._rx.put(frame)
 
-    def _recv_frame(self, timeout: float) -> isotp.CanMessage | None:
+    def _recv_frame(self, timeout: float) -> isotp.CanMessage | None:  # the stack's, on the calling thread
         try:
-            return self._rx.get(timeout=timeout) if timeout > 0 else self._rx.get_nowait()
+            frame = self._rx.get(timeout=timeout) if timeout > 0 else self._rx.get_nowait()
         except queue.Empty:
             return None
+        import isotp  # loaded with the stack that calls this
+
+        return isotp.CanMessage(arbitration_id=frame.arbitration_id, data=frame.data, dlc=len(frame.data))
 
     def _send_frame(self, msg: isotp.CanMessage) -> None:
         n = self.frames_sent
@@ -78,7 +100,7 @@ class IsoTpEndpoint:
 
     def _on_error(self, error: Exception) -> None:
         # frames of an older, abandoned transfer arriving late: ISO 15765-2 says to ignore them
-        if not isinstance(error, _STALE):
+        if not isinstance(error, _stale()):
             self._errors.append(f"{type(error).__name__}: {error}")
 
     def _failure(self) -> str | None:
@@ -129,7 +151,8 @@ class IsoTpEndpoint:
                 self._rx.get_nowait()
             except queue.Empty:
                 break
-        self._stack.reset()
+        if self._logic is not None:  # none yet: nothing to forget
+            self._logic.reset()
         self._errors.clear()
 
     def close(self) -> None:

@@ -12,11 +12,12 @@ import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from .errors import ProfileError
+
+if TYPE_CHECKING:  # numpy only in annotations: bench run's options, and its devices' early start, need no numpy
+    import numpy as np
 
 BUILTIN_DIR = Path(__file__).resolve().parent / "builtin"
 MAX_FILE_BYTES = 1 << 20  # a profile is a few hundred bytes; anything this large is not one

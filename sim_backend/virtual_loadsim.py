@@ -8,7 +8,6 @@ as its own telemetry and checks against its torque limit.
 
 from __future__ import annotations
 
-import can
 import numpy as np
 
 from drivers import catalogue
@@ -72,6 +71,8 @@ class VirtualLoadSim(VirtualDevice):
         bus = getattr(self.link.transport, "bus", None)
         if bus is None:
             return
+        import can  # only on a CAN bus, which python-can is loaded for already: not with every device's start
+
         for _ in range(count):
             bus.send(can.Message(arbitration_id=0x20000080, is_error_frame=True, is_extended_id=True,
                                  data=bytes(8)))
