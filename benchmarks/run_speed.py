@@ -1,6 +1,6 @@
 """The whole of ``bench run`` on the simulation backend: speed, start-up, the recorder's CPU share, memory.
 
-    python benchmarks/run_speed.py [--repeat 5] [--burners 0 2] [--detail] [--long-s 600]
+    python benchmarks/run_speed.py [--repeat 5] [--burners 0 2] [--against DIR] [--whole-only] [--detail] [--long-s 600]
 
 Prints, in one run:
 - whole ``bench run step --fast --json`` processes of 2 s and 12 s simulated, the virtual devices in a
@@ -10,6 +10,8 @@ Prints, in one run:
   2 s at that speed), the same marginal from the runner's own ``wall_time_s`` (connect to safe: no
   start-up in it), the CPU time of the process and its children (the devices' process, the log writer)
   and its marginal per simulated second (what a run costs, whatever the load), and the ratio of the modes;
+  with ``--against DIR`` (another checkout, e.g. ``git archive BASE | tar -x -C DIR``) the same runs of that
+  code interleaved with this tree's, each row twice, and the ratios of the start-up and the marginal speed;
 - through ``Runner`` in this process, the CPU time per simulated second of each process (the host, the
   devices' own process, the log writer), whatever the machine's load: the busiest bounds the speed;
 - with ``--detail``, through ``Runner`` in this process: a 10 s ``step`` as fast as possible, side by side
@@ -57,11 +59,13 @@ def children_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def whole_run(duration_s: float, mode: str) -> tuple[float, float, float] | str:
+def whole_run(duration_s: float, mode: str, tree: Path = ROOT) -> tuple[float, float, float] | str:
     """Wall time of a whole ``bench run step`` process, its own ``wall_time_s`` (connect to safe) and the CPU
-    time of it and its children (the devices' process, the log writer); or how it ended, if not complete."""
+    time of it and its children (the devices' process, the log writer); or how it ended, if not complete.
+    ``tree``: the source tree whose code runs (run from a folder outside it, so that no checkout's own code
+    comes first on the path)."""
     # speed, not the monitors: a loaded machine must not end a run by the 100 ms telemetry timeout
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "RERUN_ANALYTICS": "0", "EMA_BENCH_BACKEND_DEVICES": mode,
+    env = {**os.environ, "PYTHONPATH": str(tree), "RERUN_ANALYTICS": "0", "EMA_BENCH_BACKEND_DEVICES": mode,
            "EMA_BENCH_RUN_TELEMETRY_TIMEOUT_S": "2"}
     with tempfile.TemporaryDirectory() as tmp:
         t, cpu = time.perf_counter(), children_cpu_s()
@@ -74,17 +78,19 @@ def whole_run(duration_s: float, mode: str) -> tuple[float, float, float] | str:
     return wall, result["wall_time_s"], cpu
 
 
-def whole_runs(repeat: int, burners: int) -> None:
+def whole_runs(repeat: int, burners: int, trees: dict[str, Path] | None = None) -> None:
+    trees = trees or {"": ROOT}
     procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(burners)]
-    walls = {(m, d): [] for m in MODES for d in (SHORT_S, LONG_S)}
+    walls = {(t, m, d): [] for t in trees for m in MODES for d in (SHORT_S, LONG_S)}
     ended = []
     try:
         load0 = os.getloadavg()[0]
         for _ in range(repeat):  # interleaved, so that a change in the machine's load hits every case alike
             for mode in MODES:
                 for d in (SHORT_S, LONG_S):
-                    got = whole_run(d, mode)
-                    (ended.append if isinstance(got, str) else walls[mode, d].append)(got)
+                    for name, tree in trees.items():
+                        got = whole_run(d, mode, tree)
+                        (ended.append if isinstance(got, str) else walls[name, mode, d].append)(got)
         load1 = os.getloadavg()[0]
     finally:
         for b in procs:
@@ -92,24 +98,34 @@ def whole_runs(repeat: int, burners: int) -> None:
             b.wait()
     print(f"{burners} busy processes beside (load average {load0:.1f} -> {load1:.1f}); median of {repeat},"
           f" whole processes (wall) and the runner's own time (Runner.run, connect to safe):")
-    print(f"  {'devices':8s} {'2 s run':>8s} {'12 s run':>9s} {'marginal':>9s} {'start-up':>9s}"
+    print(f"  {'devices':8s}{'tree':>9s} {'2 s run':>8s} {'12 s run':>9s} {'marginal':>9s} {'start-up':>9s}"
           f" {'Runner.run 2 s':>15s} {'12 s':>6s} {'marginal':>9s} {'CPU 2 s':>8s} {'12 s':>6s} {'CPU/sim s':>10s}")
-    speed = {}
+    speed, startups = {}, {}
     for mode in MODES:
-        if not (walls[mode, SHORT_S] and walls[mode, LONG_S]):
-            continue
-        short, long = (statistics.median(w[0] for w in walls[mode, d]) for d in (SHORT_S, LONG_S))
-        in_short, in_long = (statistics.median(w[1] for w in walls[mode, d]) for d in (SHORT_S, LONG_S))
-        cpu_short, cpu_long = (statistics.median(w[2] for w in walls[mode, d]) for d in (SHORT_S, LONG_S))
-        speed[mode] = (LONG_S - SHORT_S) / (long - short)
-        inner = (LONG_S - SHORT_S) / (in_long - in_short)
-        startup = short - SHORT_S / speed[mode]
-        per_s = (cpu_long - cpu_short) / (LONG_S - SHORT_S)
-        print(f"  {mode:8s} {short:7.2f}s {long:8.2f}s {speed[mode]:8.1f}x {startup:8.2f}s"
-              f" {in_short:14.2f}s {in_long:5.2f}s {inner:8.1f}x {cpu_short:7.2f}s {cpu_long:5.2f}s"
-              f" {per_s:9.3f}s", flush=True)
-    if len(speed) == 2:
-        print(f"  marginal speed (whole processes), process / thread: {speed['process'] / speed['thread']:.2f}")
+        for name in trees:
+            if not (walls[name, mode, SHORT_S] and walls[name, mode, LONG_S]):
+                continue
+            runs = {d: walls[name, mode, d] for d in (SHORT_S, LONG_S)}
+            short, long = (statistics.median(w[0] for w in runs[d]) for d in (SHORT_S, LONG_S))
+            in_short, in_long = (statistics.median(w[1] for w in runs[d]) for d in (SHORT_S, LONG_S))
+            cpu_short, cpu_long = (statistics.median(w[2] for w in runs[d]) for d in (SHORT_S, LONG_S))
+            speed[name, mode] = (LONG_S - SHORT_S) / (long - short)
+            inner = (LONG_S - SHORT_S) / (in_long - in_short)
+            startups[name, mode] = startup = short - SHORT_S / speed[name, mode]
+            per_s = (cpu_long - cpu_short) / (LONG_S - SHORT_S)
+            print(f"  {mode:8s}{name:>9s} {short:7.2f}s {long:8.2f}s {speed[name, mode]:8.1f}x {startup:8.2f}s"
+                  f" {in_short:14.2f}s {in_long:5.2f}s {inner:8.1f}x {cpu_short:7.2f}s {cpu_long:5.2f}s"
+                  f" {per_s:9.3f}s", flush=True)
+    for name in trees:
+        if (name, "process") in speed and (name, "thread") in speed:
+            print(f"  {name or 'this tree'}: marginal speed (whole processes), process / thread:"
+                  f" {speed[name, 'process'] / speed[name, 'thread']:.2f}")
+    if len(trees) == 2:
+        this, other = trees
+        for mode in MODES:
+            if (this, mode) in speed and (other, mode) in speed:
+                print(f"  {mode}: start-up {this} / {other} {startups[this, mode] / startups[other, mode]:.2f},"
+                      f" marginal speed {this} / {other} {speed[this, mode] / speed[other, mode]:.2f}")
     for text in ended:
         print(f"  not complete, left out: {text}")
 
@@ -206,11 +222,16 @@ def main() -> None:
     ap.add_argument("--burners", type=int, nargs="+", default=[0, 2], help="busy processes beside, per row")
     ap.add_argument("--detail", action="store_true", help="also the in-process figures, recorder and memory")
     ap.add_argument("--long-s", type=float, default=600.0, help="--detail: simulated seconds of the memory run")
+    ap.add_argument("--against", type=Path, default=None, help="another source tree, run beside this one")
+    ap.add_argument("--whole-only", action="store_true", help="only the whole processes' table")
     args = ap.parse_args()
-    whole_run(0.2, "process")  # kernels compiled and cached, files in the page cache
-    cpu_shares(args.repeat)
+    trees = {"this": ROOT, "against": args.against.resolve()} if args.against is not None else None
+    for tree in (trees or {"": ROOT}).values():
+        whole_run(0.2, "process", tree)  # kernels compiled and cached, files in the page cache
+    if not args.whole_only:
+        cpu_shares(args.repeat)
     for burners in args.burners:
-        whole_runs(args.repeat, burners)
+        whole_runs(args.repeat, burners, trees)
     if args.detail:
         detail(args.long_s)
 
