@@ -4,13 +4,18 @@ Runs `python -m bench run PROFILE --duration S --json` (this checkout's code) wi
 path that stamps, on one clock shared by every process (CLOCK_MONOTONIC), the interpreter's start, the
 first import of the heavy packages and the start and end of the functions named in PHASES, in the bench,
 its devices' process and its log writer. It prints one merged timeline per run, times from the command's
-start. Usage: python benchmarks/startup_phases.py [--repeat 3] [--devices process|thread] [--duration 2]
+start, and a summary of the marks that bound the start-up (the devices' process started and ready, the run
+begun and ended, the command's return), median of ``--repeat``; ``--against DIR`` runs another tree's code
+(``git archive BASE | tar -x -C DIR``) interleaved with this one's.
+
+    python benchmarks/startup_phases.py [--repeat 3] [--devices process|thread] [--duration 2] [--against DIR] [--quiet]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -57,7 +62,9 @@ if _OUT:
     sys.addaudithook(_audit)
     def _wrap(owner, name, label):
         import functools
-        fn = owner.__dict__[name]
+        fn = owner.__dict__.get(name)
+        if fn is None:  # not in this tree's code
+            return
         @functools.wraps(fn)
         def wrapper(*a, **k):
             _stamp("begin " + label)
@@ -84,8 +91,9 @@ if _OUT:
                 exec_module(module)
                 for item in _PHASES[fullname]:
                     owner, _, name = item.rpartition(".")
-                    obj = getattr(module, owner) if owner else module
-                    _wrap(obj, name, item)
+                    obj = getattr(module, owner, None) if owner else module
+                    if obj is not None:
+                        _wrap(obj, name, item)
             loader.exec_module = exec_and_wrap
             return spec
     sys.meta_path.insert(0, _Finder())
@@ -94,10 +102,15 @@ if _OUT:
 '''
 
 
-def one_run(args, trace_dir: str, out_dir: str) -> list[tuple[float, int, str]]:
+# the marks of the summary: (what, the first stamp that says it)
+MARKS = (("devices started", "end DeviceProcess.__init__"), ("devices ready", "end DeviceProcess.wait_ready"),
+         ("run begun", "begin Runner.run"), ("run ended", "end Runner.run"), ("returned", "command returned"))
+
+
+def one_run(args, trace_dir: str, out_dir: str, tree: Path = ROOT) -> list[tuple[float, int, str]]:
     stamps = Path(trace_dir) / "stamps.txt"
     stamps.unlink(missing_ok=True)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([trace_dir, str(ROOT)]), "BENCH_PHASES_OUT": str(stamps),
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([trace_dir, str(tree)]), "BENCH_PHASES_OUT": str(stamps),
            "EMA_BENCH_BACKEND_DEVICES": args.devices, "RERUN_ANALYTICS": "0"}
     t0 = time.monotonic()
     proc = subprocess.run([sys.executable, "-m", "bench", "run", args.profile, "--duration", str(args.duration),
@@ -136,13 +149,32 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=2.0)
     parser.add_argument("--devices", choices=["process", "thread"], default="process")
     parser.add_argument("--repeat", type=int, default=1)
+    parser.add_argument("--against", type=Path, default=None, help="another source tree, run beside this one")
+    parser.add_argument("--quiet", action="store_true", help="the summary only, not each run's timeline")
     args = parser.parse_args()
+    trees = {"this": ROOT, **({"against": args.against.resolve()} if args.against is not None else {})}
+    marks: dict[str, dict[str, list[float]]] = {name: {m: [] for m, _ in MARKS} for name in trees}
+    loads = [os.getloadavg()[0]]
     with tempfile.TemporaryDirectory() as trace_dir, tempfile.TemporaryDirectory() as out_dir:
         Path(trace_dir, "sitecustomize.py").write_text(SITECUSTOMIZE % {"phases": PHASES, "heavy": HEAVY})
         for i in range(args.repeat):
-            print(f"== run {i + 1}: bench run {args.profile} --duration {args.duration:g} --json,"
-                  f" devices {args.devices}, load average {os.getloadavg()[0]:.2f}")
-            show(one_run(args, trace_dir, out_dir))
+            for name, tree in trees.items():
+                rows = one_run(args, trace_dir, out_dir, tree)
+                for mark, stamp in MARKS:
+                    t = next((t for t, _, what in rows if what == stamp), None)
+                    if t is not None:
+                        marks[name][mark].append(t)
+                if not args.quiet:
+                    print(f"== {name}, run {i + 1}: bench run {args.profile} --duration {args.duration:g} --json,"
+                          f" devices {args.devices}, load average {os.getloadavg()[0]:.2f}")
+                    show(rows)
+        loads.append(os.getloadavg()[0])
+    print(f"bench run {args.profile} --duration {args.duration:g} --json, devices {args.devices}: median of"
+          f" {args.repeat}, s from the command's start (load average {loads[0]:.1f} -> {loads[1]:.1f})")
+    print(f"  {'tree':8s}" + "".join(f"{m:>16s}" for m, _ in MARKS))
+    for name in trees:
+        print(f"  {name:8s}" + "".join(f"{statistics.median(v):16.3f}" if v else f"{'-':>16s}"
+                                       for v in marks[name].values()))
 
 
 if __name__ == "__main__":
