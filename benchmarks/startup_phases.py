@@ -27,15 +27,16 @@ ROOT = Path(__file__).resolve().parent.parent
 # module: the functions and methods whose start and end are stamped
 PHASES = {
     "bench.cli.run": ["resolve_config", "run_parameters", "_describe_run", "git_commit", "_index", "_report"],
-    "bench.device_process": ["DeviceProcess.__init__", "DeviceProcess.wait_ready", "DeviceProcess.close"],
-    "bench.devices": ["open_devices", "_load_waveform_kernels"],
+    "bench.device_process": ["DeviceProcess.__init__", "DeviceProcess.wait_ready", "DeviceProcess.stop",
+                             "DeviceProcess.close"],
+    "bench.devices": ["open_devices", "_load_waveform_kernels", "Devices.close"],
     "bench.recorder": ["Recorder.__init__", "Recorder.close"],
     "bench.runner": ["Runner.run", "Runner._connect", "Runner._check_envelope", "Runner._start", "Runner._monitor",
                      "Runner._stop_safely", "Runner._finish", "Runner._metrics"],
     "profiles.model": ["load"],
     "bench.simrun": ["check_load_step"],
     "bench.cli.sim_device": ["_managed", "_handed_over"],
-    "sim_backend.virtual_bench": ["VirtualBench.__init__"],
+    "sim_backend.virtual_bench": ["VirtualBench.__init__", "VirtualBench.close"],
     "sim_backend.jit_cache": ["ensure_fresh"],
 }
 # packages whose first import is stamped (the audit hook's "import" event: the start of the import)
