@@ -56,7 +56,10 @@ class _Finder(importlib.abc.MetaPathFinder):
         def exec_with_probe(module) -> None:
             from numba.np import linalg  # imported before arraymath, which takes ensure_blas from it
 
-            ensure_blas = linalg.ensure_blas
+            ensure_blas = getattr(linalg, "ensure_blas", None)
+            if ensure_blas is None:  # a numba that probes otherwise: left to itself
+                exec_module(module)
+                return
             linalg.ensure_blas = _probe
             try:
                 exec_module(module)
