@@ -11,7 +11,6 @@ import os
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from drivers.can_transport import CanTransport
 from drivers.ema import EmaClient
 from drivers.link import Link
 from drivers.loadsim import LoadSimClient
@@ -47,8 +46,9 @@ class Devices:
             where["devices"] = "virtual, on threads of the bench's process"
         return where
 
-    def close(self) -> None:
-        """Clients, links, virtual devices, pseudo-terminals; each once."""
+    def close(self, wait: bool = True) -> None:
+        """Clients, links, virtual devices, pseudo-terminals; each once. ``wait=False``: the devices' process
+        (if any) is told to stop but not waited for: its :meth:`DeviceProcess.close` is then the caller's."""
         self.ema.close()
         self.load.close()
         for link in self.links.values():
@@ -56,7 +56,7 @@ class Devices:
         if self.virtual is not None:
             self.virtual.close()
         if self.process is not None:
-            self.process.close()
+            (self.process.close if wait else self.process.stop)()
         for pty in self._ptys:
             pty.close()
 
@@ -100,6 +100,8 @@ def _simulation(config, specs, shared, rig, timeout_s, opened, faults=None) -> D
         if name == "load_sim" and shared:
             continue
         if spec.kind == "can":
+            from drivers.can_transport import CanTransport  # python-can: for a CAN bus only
+
             device_side[name] = CanTransport("virtual", spec.channel)
             host_side[name] = CanTransport("virtual", spec.channel, rx_queue_size=HOST_QUEUE_FRAMES)
         else:
