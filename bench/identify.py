@@ -289,6 +289,6 @@ def write_toml(result: Identification, path, software: str = "") -> None:
             lines.append(f"# {e.name}: not identifiable from these runs (needs {NEEDS[e.name]})")
             continue
         lines.append(f"{e.name} = {e.value!r}  # ± {e.ci95:.3g} (95 %), {e.status}; start {e.start:g}")
-    from pathlib import Path
+    from .outfiles import write_text
 
-    Path(path).write_text("\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n", "--out")  # whole or absent: a full disk leaves no half a file

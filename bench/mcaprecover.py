@@ -12,11 +12,12 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 
 from . import mcaplog
+from .outfiles import replacing
 
 
 def recover(src: str | Path, dst: str | Path) -> mcaplog.RunLog:
     """Copy every intact record of ``src`` into the new, complete MCAP file ``dst``; returns what was read."""
-    with open(dst, "wb") as out:
+    with replacing(dst, "-o") as out:  # whole or absent: a disk that fills leaves no half a copy
         writer = Writer(out, compression=CompressionType.ZSTD, enable_data_crcs=True)
         writer.start(profile="ema-bench", library="ema-bench recover")
         copier = _Copier(writer)

@@ -27,6 +27,7 @@ from drivers.ema import controller_terms
 
 from . import mcaplog
 from .errors import BenchError
+from .outfiles import scratch_path
 from .scope_data import METADATA as SCOPE_METADATA
 from .scope_data import TOPIC as SCOPE_TOPIC
 from .scope_data import from_log
@@ -77,9 +78,8 @@ def export(src: str | Path, dst: str | Path) -> Mdf4Export:
         mdf.header.comment = f"EMA Bench run {Path(src).name}; t = 0 s is the synchronous START"
         mdf.header.abs_time = start_ns  # ns since the epoch, UTC (start_time's setter keeps microseconds only)
         mdf.header.tz_offset = mdf.header.daylight_save_time = 0
-        mdf.save(dst, overwrite=True)
-    except OSError as err:
-        raise BenchError(f"cannot write '{dst}': {err.strerror or err}") from err
+        with scratch_path(dst, "-o", suffix=".mf4") as scratch:  # whole or absent on a full disk
+            mdf.save(scratch, overwrite=True)
     finally:
         mdf.close()
     return Mdf4Export(dst, samples, counts, start_ns)

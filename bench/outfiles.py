@@ -1,8 +1,10 @@
-"""Output files a command writes after long work (a search's best point): checked writable before the
-work starts, written whole or not at all, and a failure said in one line with the option to change."""
+"""Output files a command writes (reports, exports, copies, a search's best point): written whole or
+not at all, under a scratch name in the same folder renamed over the target at the end, and a failure
+said in one line naming the file and the option that places it."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 from pathlib import Path
@@ -10,7 +12,7 @@ from pathlib import Path
 from .errors import BenchError
 
 
-def _cannot(path: Path, err: OSError, option: str) -> BenchError:
+def cannot(path: Path, err: OSError, option: str) -> BenchError:
     return BenchError(f"cannot write '{path}': {err.strerror or err}; give a writable place with {option}")
 
 
@@ -20,25 +22,54 @@ def check_writable(path: Path, option: str) -> None:
     try:
         fd, scratch = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     except OSError as err:
-        raise _cannot(path, err, option) from err
+        raise cannot(path, err, option) from err
     os.close(fd)
     os.unlink(scratch)
 
 
-def write_text(path: Path, text: str, option: str) -> None:
-    """``text`` into ``path`` whole (a scratch file renamed over it), or nothing left behind and a BenchError."""
+def _remove(scratch: str | None) -> None:
+    if scratch is not None:
+        try:
+            os.unlink(scratch)
+        except OSError:
+            pass
+
+
+@contextlib.contextmanager
+def scratch_path(path: str | Path, option: str, suffix: str = ""):
+    """A scratch file's name beside ``path`` for a writer that wants a name (asammdf, matplotlib):
+    renamed over ``path`` when the block ends, removed if it raises. ``suffix``: the ending the
+    writer needs to see. An OSError becomes a BenchError naming ``path`` and ``option``."""
+    path = Path(path)
     scratch = None
     try:
-        fd, scratch = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        fd, scratch = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or ".part", dir=path.parent)
+        os.close(fd)
+        yield Path(scratch)
         os.replace(scratch, path)
         scratch = None
     except OSError as err:
-        raise _cannot(path, err, option) from err
+        raise cannot(path, err, option) from err
     finally:
-        if scratch is not None:
-            try:
-                os.unlink(scratch)
-            except OSError:
-                pass
+        _remove(scratch)
+
+
+@contextlib.contextmanager
+def replacing(path: str | Path, option: str, mode: str = "wb", **open_kwargs):
+    """A file object whose contents become ``path`` when the block ends (flushed, then renamed over it);
+    if the block raises, nothing is left behind. An OSError becomes a BenchError naming ``path``."""
+    with scratch_path(path, option) as scratch:
+        with open(scratch, mode, **open_kwargs) as f:
+            yield f
+
+
+def write_bytes(path: str | Path, data: bytes, option: str) -> None:
+    """``data`` into ``path`` whole, or nothing left behind and a BenchError."""
+    with replacing(path, option) as f:
+        f.write(data)
+
+
+def write_text(path: str | Path, text: str, option: str) -> None:
+    """``text`` into ``path`` whole (a scratch file renamed over it), or nothing left behind and a BenchError."""
+    with replacing(path, option, "w") as f:
+        f.write(text)

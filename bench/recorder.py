@@ -22,6 +22,7 @@ import os
 import pickle
 import signal
 import socket
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -53,9 +54,11 @@ class Recorder(Listener):
         """``quota_bytes``, ``full_at_s``: the log's disk fills after that many bytes, or at that device
         time, and writes fail as on a full disk (fault injection)."""
         self.path = Path(path)
-        try:
+        try:  # a scratch file tried beside it, not the log's own name: a refused run leaves no empty log
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self.path.touch()
+            fd, scratch = tempfile.mkstemp(prefix=f".{self.path.name}.", dir=self.path.parent)
+            os.close(fd)
+            os.unlink(scratch)
         except OSError as err:
             raise BenchError(f"cannot write the run log '{self.path}': {err.strerror or err}; check run.output_dir") from err
         self.error: str | None = None  # why the log could not be written, once it could not
@@ -78,7 +81,13 @@ class Recorder(Listener):
         finally:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         child_conn.close()
-        self._status = self._expect("ready")
+        try:
+            self._status = self._expect("ready")
+        except BenchError:  # not even the header could be written: no run, and no half a log
+            self._process.join(timeout=SYNC_TIMEOUT_S)
+            self._conn.close()
+            self.discard()
+            raise
         # one queue per kind, appended to by bound methods: the acquisition path pays one append
         self._queue: collections.deque = collections.deque()  # events, metadata, attachments, metrics
         self._frames: dict[str, collections.deque] = {}
@@ -270,6 +279,17 @@ class Recorder(Listener):
         finally:
             self._process.join(timeout=SYNC_TIMEOUT_S)
             self._conn.close()
+
+
+    def discard(self) -> None:
+        """Remove the log of a run refused because it could not be written (nothing moved): a file is
+        whole or absent. Only then: a log that was written, even cut short, is kept."""
+        try:
+            self.path.unlink()
+        except FileNotFoundError:
+            pass
+        except OSError as err:  # the refusal's own line says more than this would
+            self.error = f"{self.error}; and its remains could not be removed: {err.strerror or err}"
 
 
 def _take(queue: collections.deque) -> list:

@@ -9,7 +9,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import derived, figures, scope_report
+from . import derived, figures, outfiles, scope_report
 from .analysis import Backlash, FrequencyResponse
 from .metrics import Metrics
 from .rundata import RunData
@@ -61,6 +61,13 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
+def _folder(out_dir: Path) -> None:
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise outfiles.cannot(out_dir, err, "--out") from err
+
+
 def _fmt(v) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "n/a"
@@ -68,13 +75,14 @@ def _fmt(v) -> str:
 
 
 def write_pngs(figures: dict[str, object], out_dir: Path, stem: str) -> tuple[list[Path], list[tuple[str, bytes]]]:
-    """Each figure as ``out_dir/stem_name.png``; returns the paths and (name, PNG bytes) for the page."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    """Each figure as ``out_dir/stem_name.png``, each whole or absent (bench/outfiles.py); returns the
+    paths and (name, PNG bytes) for the page."""
+    _folder(out_dir)
     pngs, images = [], []
     for name, fig in figures.items():
         data = _png(fig)
         path = out_dir / f"{stem}_{name}.png"
-        path.write_bytes(data)
+        outfiles.write_bytes(path, data, "--out")
         pngs.append(path)
         images.append((name, data))
     return pngs, images
@@ -84,7 +92,7 @@ def write_report(rep: Report, out_dir: Path) -> tuple[list[Path], Path]:
     stem = rep.run.path.stem
     pngs, images = write_pngs(rep.figures, out_dir, stem)
     page = out_dir / f"{stem}.html"
-    page.write_text(_html(rep, images))
+    outfiles.write_text(page, _html(rep, images), "--out")
     return pngs, page
 
 
@@ -173,7 +181,7 @@ def build_comparison(runs: list[RunData]) -> Comparison:
 
 
 def write_comparison(cmp: Comparison, out_dir: Path) -> tuple[list[Path], Path]:
-    out_dir.mkdir(parents=True, exist_ok=True)
+    _folder(out_dir)
     figs = {"tracking": figures.tracking(cmp.runs), "error": figures.error(cmp.runs),
             "currents": figures.currents(cmp.runs), "phase_plane": figures.phase_plane(cmp.runs)}
     stem = "compare_" + "_vs_".join(r.path.stem.split("_", 1)[-1] for r in cmp.runs)[:120]
@@ -188,5 +196,5 @@ def write_comparison(cmp: Comparison, out_dir: Path) -> tuple[list[Path], Path]:
                     f"{base64.b64encode(data).decode()}'>")
     body.append("</body></html>")
     page = out_dir / f"{stem}.html"
-    page.write_text("\n".join(body))
+    outfiles.write_text(page, "\n".join(body), "--out")
     return pngs, page

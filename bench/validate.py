@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import resim
+from . import outfiles, resim
 from .metrics import Metrics
 from .rundata import RunData
 from .judge import metrics_for_signals
@@ -158,5 +158,5 @@ def write_validation(v: Validation, out_dir) -> tuple[list, object]:
         parts.append(f"<h2>{name}</h2><img alt='{name}' src='data:image/png;base64,{base64.b64encode(data).decode()}'>")
     parts.append("</body></html>")
     page = out_dir / f"{stem}.html"
-    page.write_text("\n".join(parts))
+    outfiles.write_text(page, "\n".join(parts), "--out")
     return pngs, page

@@ -53,6 +53,7 @@ def test_a_dead_writer_aborts_the_run(tmp_path):
 def test_a_log_that_cannot_be_written_refuses_the_run_before_anything_moves(tmp_path):
     with pytest.raises(BenchError, match=r"No space left on device \(ENOSPC\)"):
         Recorder(tmp_path / "run.mcap", quota_bytes=20)  # not even the header fits: refused at once
+    assert list(tmp_path.iterdir()) == [], "no log left that holds nothing (a file is whole or absent)"
     # the header fits, the first chunk does not: refused at the check before arming, nothing moved
     config = load_config(None, env={}, overrides={"run.output_dir": str(tmp_path), "backend.devices": "thread"})
     recorder = Recorder(tmp_path / "run.mcap", quota_bytes=2_000)

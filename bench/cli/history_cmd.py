@@ -132,8 +132,8 @@ def _plot(runs: list[dict], metric: str, path: Path) -> Path:
     spread.plot([1] * len(latest), latest, "k.", ms=6)
     spread.set(title="latest value, across units", xticks=[])
     spread.grid(alpha=0.3)
-    try:
-        fig.savefig(path, dpi=100)
-    except OSError as err:
-        raise BenchError(f"cannot write '{path}': {err.strerror or err}") from err
+    from ..outfiles import scratch_path
+
+    with scratch_path(path, "--plot", suffix=Path(path).suffix) as scratch:  # whole or absent
+        fig.savefig(scratch, dpi=100)
     return path

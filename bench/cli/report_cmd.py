@@ -155,17 +155,20 @@ def export(path: str, fmt: str, output: str | None) -> None:
 def _export_frames(log, out: Path, fmt: str) -> tuple[int, dict[str, int]]:
     import can
 
+    from ..outfiles import replacing
+
     buses: dict[str, int] = {}
-    writer = can.BLFWriter(str(out)) if fmt == "blf" else can.ASCWriter(str(out))
     n = 0
-    try:
-        for bus, is_rx, fid, data, t_ns in sorted(log.frames(), key=lambda f: f[4]):
-            channel = buses.setdefault(bus, len(buses) + 1)
-            writer.on_message_received(can.Message(timestamp=t_ns / 1e9, arbitration_id=fid, data=data,
-                                                   is_extended_id=False, is_rx=is_rx, channel=channel))
-            n += 1
-    finally:
-        writer.stop()
+    with replacing(out, "-o", "wb" if fmt == "blf" else "w") as f:  # whole or absent on a full disk
+        writer = can.BLFWriter(f) if fmt == "blf" else can.ASCWriter(f)
+        try:
+            for bus, is_rx, fid, data, t_ns in sorted(log.frames(), key=lambda f: f[4]):
+                channel = buses.setdefault(bus, len(buses) + 1)
+                writer.on_message_received(can.Message(timestamp=t_ns / 1e9, arbitration_id=fid, data=data,
+                                                       is_extended_id=False, is_rx=is_rx, channel=channel))
+                n += 1
+        finally:
+            writer.stop()
     return n, buses
 
 
@@ -184,7 +187,9 @@ def _export_csv(path: str, ema: dict, load: dict, out: Path) -> int:
     if load:  # both are in counter order: the load's sample of each EMA counter by a binary search
         at = np.searchsorted(load["sample_counter"], counters, side="right") - 1
         matched = (at >= 0) & (load["sample_counter"][np.maximum(at, 0)] == counters)
-    with open(out, "w", newline="") as f:
+    from ..outfiles import replacing
+
+    with replacing(out, "-o", "w", newline="") as f:  # whole or absent on a full disk
         w = csv.writer(f)
         w.writerow(list(ema) + [f"load_{n}" for n in names])
         for a in range(0, counters.size, CSV_ROWS):

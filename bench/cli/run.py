@@ -174,7 +174,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     try:
         from ..devices import await_process, open_devices
         from ..recorder import Recorder
-        from ..runner import Runner
+        from ..runner import LogUnwritable, Runner
 
         prof = model.load(profile)
         if duration is not None:
@@ -215,6 +215,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
         raise
     devices = None
     outputs = []  # the run's listeners beside the recorder (bench/listener.py): a new output is one line here
+    unwritten = False  # refused because the log could not be written before anything moved
     try:
         _describe_run(recorder, config, prof, controller)
         if unit:
@@ -239,6 +240,9 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
 
         recorder.on_event(Event.now(0.0, "host", "end", "operator" if err.by_operator else "terminated", err.describe()))
         raise
+    except LogUnwritable:
+        unwritten = True
+        raise
     finally:
         signals.hold()
         try:
@@ -248,6 +252,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
                 output.close()
         finally:
             recorder.close()
+            if unwritten:  # nothing moved and the log is not whole: none is left (exit 2)
+                recorder.discard()
             scheduled.close()
     if recorder.error is not None and result.end_cause.value != "log_failed":  # it failed as the run ended
         result = dataclasses.replace(result, end_cause=type(result.end_cause)("log_failed"),
