@@ -1,21 +1,21 @@
 """The report's figures, each a matplotlib Figure drawn from a run's logged telemetry (and nothing else).
 
 Figures are made with ``matplotlib.figure.Figure`` directly, not through pyplot: nothing global
-holds them, and no display is needed. A time series longer than :data:`MAX_LINE_POINTS` is drawn
-from its min/max envelope (:func:`envelope`): the same pixels, in memory bounded whatever the run's
-length (a Line2D keeps several copies of its data; a 600 s run has 600 000 samples a line).
+holds them, and no display is needed. The time series and the phase plane are drawn from what
+bench/plotdata.py keeps of a run as its log streams past (a run's ``plots``): a series longer than
+:data:`MAX_LINE_POINTS` from its min/max envelope (:func:`envelope` here, built block by block there),
+the same pixels in memory bounded whatever the run's length; a long phase plane from the grid cells
+its line passes through.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 
 from .analysis import Backlash, FrequencyResponse
-from .rundata import RunData
-
-
-MAX_LINE_POINTS = 20_000  # 10 000 buckets: ten or more a pixel column of a 9-inch figure at 110 dpi
+from .plotdata import MAX_LINE_POINTS
 
 
 def envelope(x: np.ndarray, y: np.ndarray, max_points: int = MAX_LINE_POINTS) -> tuple[np.ndarray, np.ndarray]:
@@ -39,8 +39,8 @@ def envelope(x: np.ndarray, y: np.ndarray, max_points: int = MAX_LINE_POINTS) ->
     return x[idx], y[idx]
 
 
-def _series(ax, t: np.ndarray, y: np.ndarray, *args, **kwargs):
-    return ax.plot(*envelope(t, y), *args, **kwargs)
+def _series(ax, run, name: str, *args, **kwargs):
+    return ax.plot(*run.plots.trace(name), *args, **kwargs)
 
 
 def _fig(title: str, rows: int = 1):
@@ -64,30 +64,29 @@ def _finish(ax, ylabel: str) -> None:
     ax.grid(alpha=0.3)
 
 
-def tracking(runs: list[RunData]):
+def tracking(runs: list):
     fig, (ax,) = _fig("flap angle and its reference")
-    _series(ax, runs[0].ema["t_s"], runs[0].ema["theta_s_ref_rad"], "k--", lw=1, label="θs* (reference)")
+    _series(ax, runs[0], "theta_s_ref_rad", "k--", lw=1, label="θs* (reference)")
     for run in runs:
-        _series(ax, run.ema["t_s"], run.ema["theta_s_rad"], lw=1.2, label=f"θs {run.label}")
+        _series(ax, run, "theta_s_rad", lw=1.2, label=f"θs {run.label}")
     _finish(ax, "rad")
     return fig
 
 
-def error(runs: list[RunData]):
+def error(runs: list):
     fig, (ax,) = _fig("tracking error θs* − θs")
     for run in runs:
-        _series(ax, run.ema["t_s"], run.ema["theta_s_ref_rad"] - run.ema["theta_s_rad"], lw=1, label=run.label)
+        _series(ax, run, "error_rad", lw=1, label=run.label)
     _finish(ax, "rad")
     return fig
 
 
-def currents(runs: list[RunData]):
+def currents(runs: list):
     fig, (ax_q, ax_d) = _fig("currents", rows=2)
     for run in runs:
-        e = run.ema
-        _series(ax_q, e["t_s"], e["i_q_a"], lw=1, label=f"i_q {run.label}")
-        _series(ax_q, e["t_s"], e["i_q_ref_a"], lw=1, ls="--", label=f"i_q* {run.label}")
-        _series(ax_d, e["t_s"], e["i_d_a"], lw=1, label=f"i_d {run.label}")
+        _series(ax_q, run, "i_q_a", lw=1, label=f"i_q {run.label}")
+        _series(ax_q, run, "i_q_ref_a", lw=1, ls="--", label=f"i_q* {run.label}")
+        _series(ax_d, run, "i_d_a", lw=1, label=f"i_d {run.label}")
     ax_q.set_ylabel("A")
     ax_d.set_ylabel("A")
     ax_d.set_xlabel("device time, s")
@@ -97,12 +96,21 @@ def currents(runs: list[RunData]):
     return fig
 
 
-def phase_plane(runs: list[RunData]):
-    """Error against error rate, as the paper's Figs. 4-5 (the rate by central differences)."""
+def phase_plane(runs: list):
+    """Error against error rate, as the paper's Figs. 4-5 (the rate by central differences): the curve,
+    or for a long run the grid cells it passes through, in the colour its line would have."""
     fig, ax = _single("phase plane: e = θs* − θs against ė", (6, 5))
     for run in runs:
-        e = run.ema["theta_s_ref_rad"] - run.ema["theta_s_rad"]
-        ax.plot(e, np.gradient(e, run.ema["t_s"]), lw=0.8, label=run.label)
+        trail = run.plots.phase
+        if trail.whole:
+            ax.plot(*trail.points(), lw=0.8, label=run.label)
+            continue
+        (line,) = ax.plot([], [], lw=0.8, label=run.label)  # the legend's entry and the colour cycle's next
+        cells = np.ma.masked_where(~trail.grid, trail.grid.astype(float))
+        ax.imshow(cells, extent=trail.image_extent, origin="lower", aspect="auto", interpolation="nearest",
+                  cmap=ListedColormap([line.get_color()]), vmin=0, vmax=1)
+        ax.use_sticky_edges = False  # the margins a line gets, not an image's tight limits
+        ax.autoscale_view()
     ax.set_xlabel("e, rad")
     ax.set_ylabel("ė, rad/s")
     ax.legend(fontsize=8)
@@ -110,7 +118,7 @@ def phase_plane(runs: list[RunData]):
     return fig
 
 
-def hysteresis(run: RunData, estimate: Backlash):
+def hysteresis(run, estimate: Backlash):
     """Motor angle referred to the flap, minus the flap angle, against the flap angle: the gap's loop."""
     fig, ax = _single("backlash loop", (7, 5))
     e = run.ema

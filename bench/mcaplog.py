@@ -45,7 +45,7 @@ class _Stop(Exception):
 
 
 def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = None, handlers=None,
-         on_raw=None, columns: set[str] = frozenset()) -> RunLog:
+         on_raw=None, columns: set[str] = frozenset(), blocks=None) -> RunLog:
     """Every intact record of the file; a truncated tail or a damaged record is reported in the RunLog
     (``truncated``, ``corruption``, ``error``), not raised.
     ``topics``: decode and keep only these (the others are still counted in ``skipped``).
@@ -55,6 +55,9 @@ def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = Non
     ``columns``: topics decoded a chunk at a time straight into arrays (``log.columns``, and
     ``log.telemetry``), not kept as messages; one whose schema bench/pbcolumns.py cannot read is
     kept as messages instead (``log.telemetry`` gives the same arrays either way).
+    ``blocks``: topic -> ``deliver(columns)``: the topic decoded as ``columns`` are, but each block of
+    rows (a chunk's, in the order logged) handed over and not kept: a pass over a long log in
+    bounded memory (bench/runsummary.py).
 
     The file is walked record by record over a memory map: chunks are decompressed and their
     records parsed here; indexes and the summary are skipped (they only repeat what the chunks hold).
@@ -70,9 +73,10 @@ def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = Non
         if size < len(MAGIC) or f.read(len(MAGIC)) != MAGIC:
             raise BenchError(f"'{path}' is not an MCAP file (no MCAP magic at its start)")
         buf = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    blocks = blocks or {}
     if topics is not None:
-        topics = set(topics) | set(columns)
-    state = _ChunkState(log, DecoderFactory(), topics, keep_raw, handlers or {}, on_raw, set(columns))
+        topics = set(topics) | set(columns) | set(blocks)
+    state = _ChunkState(log, DecoderFactory(), topics, keep_raw, handlers or {}, on_raw, set(columns), blocks)
     collecting = gc.isenabled()
     gc.disable()  # a million decoded messages: the collector's passes over them would cost more than the read
     try:
@@ -208,14 +212,17 @@ class _ChunkState:
     about 20 µs a message, this loop about 1 µs (a 10-minute run holds 1.2 million messages)."""
 
     def __init__(self, log: RunLog, factory, topics, keep_raw: bool, handlers: dict, on_raw,
-                 columns: set[str] = frozenset()):
+                 columns: set[str] = frozenset(), blocks: dict | None = None):
         self.log, self.factory, self.topics, self.keep_raw = log, factory, topics, keep_raw
-        self.handlers, self.on_raw = handlers, on_raw
+        self.blocks = blocks or {}
+        # a block topic the compiled walk cannot take goes message by message, packed into blocks
+        self.handlers = {**{t: _Blocks(deliver) for t, deliver in self.blocks.items()}, **handlers}
+        self.on_raw = on_raw
         self.wanted: dict[int, tuple] = {}  # channel id -> (topic, decode, deliver) for channels to decode
         self.skipped: dict[int, int] = {}  # channel id -> messages not decoded
         self.zstd = zstandard.ZstdDecompressor()
         # columns need the compiled walk, which sees no single message: not with keep_raw or on_raw
-        self.columns = columns if not keep_raw and on_raw is None else frozenset()
+        self.columns = columns | set(self.blocks) if not keep_raw and on_raw is None else frozenset()
         self.gathers: dict[int, tuple] = {}  # channel id -> (topic, pbcolumns.Gather)
         self.data_crc = 0  # CRC of the file before the current record
 
@@ -294,8 +301,16 @@ class _ChunkState:
             raise ValueError(f"a record inside the chunk runs past its end (at byte {stop} of {len(buf)})")
 
     def finish(self) -> None:
+        from .pbcolumns import Stream
+
         for topic, gather in self.gathers.values():
-            self.log.columns[topic] = gather.columns()
+            if isinstance(gather, Stream):
+                self.log.streamed[topic] += gather.rows
+            else:
+                self.log.columns[topic] = gather.columns()
+        for handler in self.handlers.values():
+            if isinstance(handler, _Blocks):
+                handler.flush()
         for channel_id, n in self.skipped.items():
             channel = self.log.channels.get(channel_id)
             if channel is not None:
@@ -324,12 +339,14 @@ class _ChunkState:
                 handler is None and self.topics is not None and topic not in self.topics):
             return  # known already (every chunk repeats its channels), or not wanted
         schema = self.log.schemas.get(channel.schema_id)
-        if topic in self.columns and handler is None and channel.message_encoding == "protobuf" and schema is not None:
+        compiled = handler is None or topic in self.blocks
+        if topic in self.columns and compiled and channel.message_encoding == "protobuf" and schema is not None:
             from . import pbcolumns
 
             lay = pbcolumns.layout(schema.name, schema.data)
             if lay is not None:
-                self.gathers[channel.id] = (topic, pbcolumns.Gather(lay))
+                self.gathers[channel.id] = (topic, pbcolumns.Stream(lay, self.blocks[topic]) if topic in self.blocks
+                                            else pbcolumns.Gather(lay))
                 return
         decode = self.factory.decoder_for(channel.message_encoding, self.log.schemas.get(channel.schema_id))
         if decode is None:
@@ -343,6 +360,26 @@ class _ChunkState:
                 streamed[topic] += 1
                 handler(*item)
         self.wanted[channel.id] = (topic, decode, deliver)
+
+
+class _Blocks:
+    """``handler(log_time, message)`` that hands the messages on as blocks of columns (bench/columns.py)."""
+
+    def __init__(self, deliver):
+        self.deliver = deliver
+        self._rows = TelemetryColumns()
+        self._n = 0
+
+    def __call__(self, log_time: int, message) -> None:
+        self._rows(log_time, message)
+        self._n += 1
+        if self._n >= TelemetryColumns.BLOCK:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._n:
+            block, self._rows, self._n = self._rows.columns(), TelemetryColumns(), 0
+            self.deliver(block)
 
 
 def _string(buf: bytes, pos: int) -> tuple[str, int]:

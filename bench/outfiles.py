@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from pathlib import Path
 
@@ -38,20 +39,33 @@ def _remove(scratch: str | None) -> None:
 @contextlib.contextmanager
 def scratch_path(path: str | Path, option: str, suffix: str = ""):
     """A scratch file's name beside ``path`` for a writer that wants a name (asammdf, matplotlib):
-    renamed over ``path`` when the block ends, removed if it raises. ``suffix``: the ending the
+    renamed over ``path`` when the block ends, removed if it raises (a device or a pipe such as
+    /dev/null is written to directly: it cannot be half a file, and must never be replaced). ``suffix``: the ending the
     writer needs to see. An OSError becomes a BenchError naming ``path`` and ``option``."""
     path = Path(path)
+    target = Path(os.path.realpath(path))  # through a symlink: the file it names is the one replaced
     scratch = None
     try:
-        fd, scratch = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or ".part", dir=path.parent)
+        if _special(target):  # /dev/null, /dev/full, a pipe: written to itself, never replaced
+            yield target
+            return
+        fd, scratch = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix or ".part", dir=target.parent)
         os.close(fd)
         yield Path(scratch)
-        os.replace(scratch, path)
+        os.replace(scratch, target)
         scratch = None
     except OSError as err:
         raise cannot(path, err, option) from err
     finally:
         _remove(scratch)
+
+
+def _special(path: Path) -> bool:
+    """Something that exists and is no regular file (a device, a FIFO, a socket)."""
+    try:
+        return not stat.S_ISREG(os.stat(path).st_mode) and not stat.S_ISDIR(os.stat(path).st_mode)
+    except OSError:
+        return False
 
 
 @contextlib.contextmanager

@@ -204,15 +204,25 @@ class Gather:
         self.rows = 0
 
     def add(self, data: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> None:
+        out_f, out_i = self._decode(data, starts, ends)
+        self._f.append(out_f)
+        self._i.append(out_i)
+        self.rows += starts.size
+
+    def _decode(self, data: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         lay = self.layout
         out_f = np.zeros((starts.size, len(lay.floats)))
         out_i = np.zeros((starts.size, len(lay.ints)), np.int64)
         bad = decode(data, starts, ends, lay.slot, lay.kind, lay.to_int, out_f, out_i)
         if bad >= 0:
             raise ValueError(f"message at byte {int(starts[bad])} of the chunk is not well formed protobuf")
-        self._f.append(out_f)
-        self._i.append(out_i)
-        self.rows += starts.size
+        return out_f, out_i
+
+    def _named(self, floats: np.ndarray, ints: np.ndarray) -> dict[str, np.ndarray]:
+        lay = self.layout
+        data = {n: floats[:, k] for k, n in enumerate(lay.floats)}
+        data.update({n: ints[:, k] for k, n in enumerate(lay.ints)})
+        return {n: data[n] for n in lay.names}
 
     def columns(self) -> dict[str, np.ndarray]:
         lay = self.layout
@@ -225,6 +235,21 @@ class Gather:
             order = np.argsort(ints[:, lay.ints.index("sample_counter")], kind="stable")
             if np.any(order != np.arange(order.size)):
                 floats, ints = floats[order], ints[order]
-        data = {n: floats[:, k] for k, n in enumerate(lay.floats)}
-        data.update({n: ints[:, k] for k, n in enumerate(lay.ints)})
-        return {n: data[n] for n in lay.names}
+        return self._named(floats, ints)
+
+
+class Stream(Gather):
+    """Gather's decoding with nothing kept: each chunk's columns (in the order logged) are handed to
+    ``deliver(columns)`` as they are decoded; ``rows`` counts them."""
+
+    def __init__(self, lay: Layout, deliver):
+        super().__init__(lay)
+        self.deliver = deliver
+
+    def add(self, data: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> None:
+        out_f, out_i = self._decode(data, starts, ends)
+        self.rows += starts.size
+        self.deliver(self._named(out_f, out_i))
+
+    def columns(self) -> dict[str, np.ndarray]:
+        return {}

@@ -13,12 +13,13 @@ from . import derived, figures, outfiles, scope_report
 from .analysis import Backlash, FrequencyResponse
 from .metrics import Metrics
 from .rundata import RunData
+from .runsummary import RunSummary
 from .judge import Verdict
 
 
 @dataclass
 class Report:
-    run: RunData
+    run: RunSummary | RunData
     metrics: Metrics
     verdicts: list[Verdict]
     figures: dict[str, object] = field(default_factory=dict)  # name -> matplotlib Figure
@@ -35,13 +36,16 @@ class Report:
         return self.response.bandwidth_hz() if self.response is not None else None
 
 
-def build_report(run: RunData) -> Report:
+def build_report(run: RunSummary | RunData) -> Report:
     metrics, verdicts = run.metrics()
     rep = Report(run, metrics, verdicts)
     rep.figures = {"tracking": figures.tracking([run]), "error": figures.error([run]),
                    "currents": figures.currents([run]), "phase_plane": figures.phase_plane([run])}
     if run.capture is not None:
         rep.figures["scope"] = scope_report.figure(run.capture, run.controller)
+    if isinstance(run, RunSummary) and run.late_samples:
+        rep.notes.append(f"{run.late_samples} samples were logged too far out of order to be put back in place"
+                         " (bench/ordered.py): the metrics took them where they were logged")
     kind, p = run.profile.reference.kind, run.profile.reference.params
     if kind == "triangle":
         rep.backlash = derived.backlash(run)
@@ -127,7 +131,7 @@ def _html(rep: Report, images: list[tuple[str, bytes]]) -> str:
              f"<style>{STYLE}</style></head><body>",
              f"<h1>{html.escape(run.profile.name)} · {html.escape(run.controller)}</h1>",
              f"<p>{html.escape(run.profile.description)}<br>log: <code>{html.escape(str(run.path))}</code><br>"
-             f"end cause: <b>{html.escape(str(run.log.end_cause))}</b> · samples {run.ema['t_s'].size}"
+             f"end cause: <b>{html.escape(str(run.log.end_cause))}</b> · samples {run.samples}"
              f" · dropped {html.escape(result.get('dropped_samples', '?'))} · verdict "
              f"<span class='{'PASS' if rep.passed else 'FAIL'}'>{'PASS' if rep.passed else 'FAIL'}</span></p>",
              "<h2>Metrics (recomputed from the log)</h2>",
@@ -159,7 +163,7 @@ def _html(rep: Report, images: list[tuple[str, bytes]]) -> str:
 
 @dataclass
 class Comparison:
-    runs: list[RunData]
+    runs: list[RunSummary | RunData]
     metrics: list[Metrics]
 
     def rows(self) -> list[tuple[str, list[float | None], list[float | None]]]:
@@ -176,7 +180,7 @@ class Comparison:
         return out
 
 
-def build_comparison(runs: list[RunData]) -> Comparison:
+def build_comparison(runs: list[RunSummary | RunData]) -> Comparison:
     return Comparison(runs, [run.metrics()[0] for run in runs])
 
 

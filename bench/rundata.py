@@ -6,6 +6,7 @@ the ``parameters`` metadata), so a report needs nothing but the file.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +42,17 @@ class RunData:
     @property
     def label(self) -> str:
         return f"{self.profile.name} · {self.controller} · {self.path.stem}"
+
+    @property
+    def samples(self) -> int:
+        return int(self.ema["t_s"].size)
+
+    @functools.cached_property
+    def plots(self):
+        """What the report's figures draw of it (bench/plotdata.py), as a streamed run's."""
+        from .plotdata import of_columns
+
+        return of_columns(self.ema)
 
     @property
     def sample_rate_hz(self) -> float:

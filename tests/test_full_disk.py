@@ -9,6 +9,7 @@ one the recorder's tests use), which runs anywhere.
 import io
 import json
 import os
+import stat
 import subprocess
 
 import pytest
@@ -99,6 +100,14 @@ def test_the_mf4_export_on_a_full_disk_leaves_nothing(run_log, full_disk):
     res = bench("export", run_log, "--format", "mf4", "-o", str(full_disk / "run.mf4"))
     assert res.exit_code == 2 and "\n" not in res.stderr.strip(), res.output
     assert _left(full_disk) == []
+
+
+def test_a_device_named_as_the_output_is_written_to_never_replaced(run_log):
+    # /dev/full answers every write with ENOSPC; a scratch file renamed over it would replace the device
+    one_line_exit_2(bench("export", run_log, "--format", "csv", "-o", "/dev/full"), "cannot write '/dev/full'")
+    assert stat.S_ISCHR(os.stat("/dev/full").st_mode), "/dev/full is still the device"
+    assert bench("export", run_log, "--format", "csv", "-o", "/dev/null").exit_code == 0
+    assert stat.S_ISCHR(os.stat("/dev/null").st_mode)
 
 
 class _Quota:

@@ -40,9 +40,9 @@ def report(path: str, out_dir: str | None, as_json: bool) -> None:
     and one self-contained HTML file. Exit 1 if a limit fails."""
     _need_matplotlib()
     from ..report import build_report, write_report
-    from ..rundata import load_run
+    from ..runsummary import summarize
 
-    run = load_run(path)
+    run = summarize(path)  # two streaming passes: memory bounded whatever the log's length
     rep = build_report(run)
     folder = Path(out_dir) if out_dir else Path(path).parent
     try:
@@ -90,11 +90,11 @@ def compare(paths: tuple[str, ...], out_dir: str, as_json: bool) -> None:
     """Overlaid figures and a metrics table with deltas against the first run (e.g. PID against CNFTSMC)."""
     _need_matplotlib()
     from ..report import build_comparison, write_comparison
-    from ..rundata import load_run
+    from ..runsummary import summarize
 
     if len(paths) < 2:
         raise BenchError("expected at least two run logs to compare")
-    cmp = build_comparison([load_run(p) for p in paths])
+    cmp = build_comparison([summarize(p) for p in paths])
     try:
         pngs, page = write_comparison(cmp, Path(out_dir))
     except OSError as err:
