@@ -301,10 +301,8 @@ class _ChunkState:
             raise ValueError(f"a record inside the chunk runs past its end (at byte {stop} of {len(buf)})")
 
     def finish(self) -> None:
-        from .pbcolumns import Stream
-
         for topic, gather in self.gathers.values():
-            if isinstance(gather, Stream):
+            if topic in self.blocks:  # a pbcolumns.Stream: its rows were handed on
                 self.log.streamed[topic] += gather.rows
             else:
                 self.log.columns[topic] = gather.columns()

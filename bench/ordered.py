@@ -20,8 +20,9 @@ class Ordered:
     """``add(columns)`` blocks in log order; ``deliver(columns)`` gets them in counter order.
     :meth:`finish` hands on the rest."""
 
-    def __init__(self, deliver, hold: int = HOLD, block: int = BLOCK):
-        self.deliver, self.hold, self.block = deliver, hold, block
+    def __init__(self, deliver, hold: int | None = None, block: int | None = None):
+        self.deliver = deliver
+        self.hold, self.block = HOLD if hold is None else hold, BLOCK if block is None else block
         self._pending: list[dict[str, np.ndarray]] = []
         self._rows = 0
         self.rows = 0  # handed on

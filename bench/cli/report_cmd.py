@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 from pathlib import Path
 
@@ -133,15 +132,15 @@ def export(path: str, fmt: str, output: str | None) -> None:
         _export_mf4(path, out)
         return
     if fmt == "csv":
-        from ..columns import TelemetryColumns
+        from ..csvexport import export as export_csv
+        from ..outfiles import replacing
 
-        gather = {topic: TelemetryColumns() for topic in ("/ema/telemetry", "/load_sim/telemetry")}
-        mcaplog.read(path, topics=set(), handlers=gather)  # streamed into columns: memory is the columns
-        try:
-            n = _export_csv(path, gather["/ema/telemetry"].columns(), gather["/load_sim/telemetry"].columns(), out)
-        except OSError as err:
-            raise _cannot_write(err, out, "-o") from err
-        click.echo(f"{out}: {n} samples")
+        with replacing(out, "-o", "w", newline="") as f:  # whole or absent on a full disk
+            join = export_csv(path, f)  # streamed: memory bounded whatever the log's length
+            if not join.rows:
+                raise BenchError(f"'{path}' holds no EMA telemetry to export")
+        late = f"; {join.late} load simulator samples logged too late to join their rows" if join.late else ""
+        click.echo(f"{out}: {join.rows} samples{late}")
         return
     log = mcaplog.read(path, topics={"/frames"})
     try:
@@ -170,37 +169,6 @@ def _export_frames(log, out: Path, fmt: str) -> tuple[int, dict[str, int]]:
         finally:
             writer.stop()
     return n, buses
-
-
-CSV_ROWS = 8192  # rows formatted at a time: the columns are the only thing held whole
-
-
-def _export_csv(path: str, ema: dict, load: dict, out: Path) -> int:
-    """One row per EMA sample, with the load simulator's sample of the same counter (the last one
-    logged, if several) or empty cells."""
-    import numpy as np
-
-    if not ema:
-        raise BenchError(f"'{path}' holds no EMA telemetry to export")
-    names = [n for n in load if n not in ("sample_counter", "t_s")]
-    counters = ema["sample_counter"]
-    if load:  # both are in counter order: the load's sample of each EMA counter by a binary search
-        at = np.searchsorted(load["sample_counter"], counters, side="right") - 1
-        matched = (at >= 0) & (load["sample_counter"][np.maximum(at, 0)] == counters)
-    from ..outfiles import replacing
-
-    with replacing(out, "-o", "w", newline="") as f:  # whole or absent on a full disk
-        w = csv.writer(f)
-        w.writerow(list(ema) + [f"load_{n}" for n in names])
-        for a in range(0, counters.size, CSV_ROWS):
-            b = min(a + CSV_ROWS, counters.size)
-            cells = [ema[n][a:b].tolist() for n in ema]
-            if names:
-                hit, rows = matched[a:b].tolist(), np.maximum(at[a:b], 0)
-                for n in names:
-                    cells.append([v if m else "" for v, m in zip(load[n][rows].tolist(), hit)])
-            w.writerows(zip(*cells))
-    return int(counters.size)
 
 
 def _export_mf4(path: str, out: Path) -> None:
