@@ -55,9 +55,10 @@ def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = Non
     ``columns``: topics decoded a chunk at a time straight into arrays (``log.columns``, and
     ``log.telemetry``), not kept as messages; one whose schema bench/pbcolumns.py cannot read is
     kept as messages instead (``log.telemetry`` gives the same arrays either way).
-    ``blocks``: topic -> ``deliver(columns)``: the topic decoded as ``columns`` are, but each block of
-    rows (a chunk's, in the order logged) handed over and not kept: a pass over a long log in
-    bounded memory (bench/runsummary.py).
+    ``blocks``: topic -> ``deliver(columns)``: the topic's messages packed into blocks of columns (a few
+    thousand rows, in the order logged) handed over and not kept: a pass over a long log in bounded
+    memory (bench/runsummary.py). A block topic also in ``columns`` is decoded by the compiled walk
+    (a chunk a block): five times faster, for numba's 150 MB or so.
 
     The file is walked record by record over a memory map: chunks are decompressed and their
     records parsed here; indexes and the summary are skipped (they only repeat what the chunks hold).
@@ -222,7 +223,7 @@ class _ChunkState:
         self.skipped: dict[int, int] = {}  # channel id -> messages not decoded
         self.zstd = zstandard.ZstdDecompressor()
         # columns need the compiled walk, which sees no single message: not with keep_raw or on_raw
-        self.columns = columns | set(self.blocks) if not keep_raw and on_raw is None else frozenset()
+        self.columns = columns if not keep_raw and on_raw is None else frozenset()
         self.gathers: dict[int, tuple] = {}  # channel id -> (topic, pbcolumns.Gather)
         self.data_crc = 0  # CRC of the file before the current record
 

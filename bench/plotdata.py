@@ -22,7 +22,8 @@ SERIES = ("theta_s_ref_rad", "theta_s_rad", "error_rad", "i_q_a", "i_q_ref_a", "
 class Envelope:
     """The points bench.figures.envelope keeps of an ``n``-sample series, from blocks in order."""
 
-    def __init__(self, n: int, max_points: int = MAX_LINE_POINTS):
+    def __init__(self, n: int, max_points: int | None = None):
+        max_points = MAX_LINE_POINTS if max_points is None else max_points
         self.whole = n <= max_points
         self.per = 1 if self.whole else -(-n // (max_points // 2))
         self._x: list[np.ndarray] = []
@@ -158,9 +159,9 @@ class Trail:
 
     SEGMENTS = 512  # segments drawn into the grid at a time: bounded work arrays
 
-    def __init__(self, n: int, extent: tuple[float, float, float, float] | None, max_points: int = MAX_LINE_POINTS,
+    def __init__(self, n: int, extent: tuple[float, float, float, float] | None, max_points: int | None = None,
                  cells: int = RASTER):
-        self.whole = n <= max_points or extent is None
+        self.whole = n <= (MAX_LINE_POINTS if max_points is None else max_points) or extent is None
         self.extent = extent
         self.cells = cells
         self._x: list[np.ndarray] = []

@@ -34,6 +34,7 @@ EMA, LOAD = "/ema/telemetry", "/load_sim/telemetry"
 KEPT = {"triangle": ("t_s", "sample_counter", "theta_rad", "theta_s_rad", "theta_s_ref_rad"),
         "chirp": ("t_s", "theta_s_rad", "theta_s_ref_rad")}  # what bench/derived.py measures from
 KEPT_LOAD = {"triangle": ("sample_counter", "torque_meas_nm")}
+COMPILED = {EMA, LOAD}  # the compiled decode: 3x faster than message by message, for numba's constant ~60 MB more
 
 
 @dataclass
@@ -90,7 +91,7 @@ def _pass(path: Path, ema_consumers, load_consumers=(), **read) -> tuple[mcaplog
 
     ema = Ordered(each(ema_consumers))
     load = Ordered(each(load_consumers))
-    log = mcaplog.read(path, blocks={EMA: ema.add, LOAD: load.add}, **read)
+    log = mcaplog.read(path, blocks={EMA: ema.add, LOAD: load.add}, columns=COMPILED, **read)
     ema.finish()
     load.finish()
     return log, ema

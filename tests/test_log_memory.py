@@ -1,10 +1,12 @@
-"""`bench inspect`, `report` and `export --format csv` hold what a log's length needs and no more.
+"""`bench inspect`, `report`, `compare` and `export --format csv` read a log in memory that does not
+grow with its length.
 
 A count, not a time: the peak resident memory (the kernel's ru_maxrss of a child process) of each
-command on a run's log and on the same log ten times as long, turned into bytes per telemetry
-sample. Inspect streams (a bit a sample); report and csv export hold the telemetry as columns, 8
-bytes a field a sample (the EMA has 17 fields, the load simulator 6: 184 bytes). Keeping a decoded
-message a sample, as they did before, cost about 2.5 KB a sample.
+command on a run's log made 3 and 12 times as long, turned into bytes per telemetry sample. Inspect
+streams (a bit a sample); report and compare summarise the run in two streaming passes
+(bench/runsummary.py), csv export joins the two telemetry streams as they pass (bench/csvexport.py).
+Holding the telemetry as columns, as they did before, cost 184 bytes a sample (262 measured for
+report), a decoded message a sample about 2.5 KB.
 """
 
 import json
@@ -95,7 +97,9 @@ def _bytes_per_sample(logs, tmp_path, *command) -> float:
         assert res.returncode in (0, 1), (args, res.stderr[-500:])
         peaks.append(peak)
         samples.append(n)
-    return (peaks[1] - peaks[0]) / (samples[1] - samples[0])
+    slope = (peaks[1] - peaks[0]) / (samples[1] - samples[0])
+    print(f"{command[0]}: {peaks} bytes at {samples} samples: {slope:.1f} bytes a sample")
+    return slope
 
 
 def test_inspect_streams_in_memory_that_does_not_grow_with_the_log(logs, tmp_path):
@@ -103,12 +107,19 @@ def test_inspect_streams_in_memory_that_does_not_grow_with_the_log(logs, tmp_pat
     assert _bytes_per_sample(logs, tmp_path, "inspect", "{log}", "--json") < 30
 
 
-def test_report_holds_the_telemetry_as_columns(logs, tmp_path):
-    assert _bytes_per_sample(logs, tmp_path, "report", "{log}", "--out", "{out}", "--json") < 600
+STREAMED = 30  # bytes a sample: what the page cache's and the allocator's noise leaves of a slope of zero
 
 
-def test_csv_export_holds_the_telemetry_as_columns(logs, tmp_path):
-    assert _bytes_per_sample(logs, tmp_path, "export", "{log}", "--format", "csv", "-o", "{out}.csv") < 600
+def test_report_streams_in_memory_that_does_not_grow_with_the_log(logs, tmp_path):
+    assert _bytes_per_sample(logs, tmp_path, "report", "{log}", "--out", "{out}", "--json") < STREAMED
+
+
+def test_compare_streams_in_memory_that_does_not_grow_with_the_logs(logs, tmp_path):
+    assert _bytes_per_sample(logs, tmp_path, "compare", "{log}", "{log}", "--out", "{out}", "--json") < STREAMED
+
+
+def test_csv_export_streams_in_memory_that_does_not_grow_with_the_log(logs, tmp_path):
+    assert _bytes_per_sample(logs, tmp_path, "export", "{log}", "--format", "csv", "-o", "{out}.csv") < STREAMED
 
 
 def test_columns_are_the_messages_fields_in_sample_order_across_blocks():
