@@ -17,8 +17,9 @@ import numpy as np
 from . import mcaplog
 from .ordered import Ordered
 
-LAG_ROWS = 65536  # EMA rows held at most while the load simulator's stream catches up
+LAG_ROWS = 32768  # EMA rows held at most while the load simulator's stream catches up
 CSV_ROWS = 8192  # rows formatted at a time
+HOLD, BLOCK = 2048, 4096  # each stream's reordering (bench/ordered.py): smaller than a report's, as rows are cheap
 
 
 class CsvJoin:
@@ -98,7 +99,7 @@ class CsvJoin:
 def export(path: str, f) -> CsvJoin:
     """``path``'s telemetry as CSV into the text file ``f``; returns the join (its ``rows``, ``late``)."""
     join = CsvJoin(csv.writer(f))
-    ema, load = Ordered(join.add_ema), Ordered(join.add_load)
+    ema, load = Ordered(join.add_ema, HOLD, BLOCK), Ordered(join.add_load, HOLD, BLOCK)
     mcaplog.read(path, topics=set(), blocks={"/ema/telemetry": ema.add, "/load_sim/telemetry": load.add})
     load.finish()
     ema.finish()

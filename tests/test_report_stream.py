@@ -171,3 +171,28 @@ def test_every_block_boundary_gives_the_envelope_and_the_gradient(block):
     for got, want in zip(env.points(), envelope(t, y, max_points=300)):
         np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(np.concatenate(rates), np.gradient(y, t))
+
+
+@pytest.mark.parametrize("kind", ["triangle", "step"])
+def test_the_streamed_csv_is_the_whole_runs_rows(logs, kind, tmp_path, monkeypatch):
+    import csv
+
+    from bench import csvexport
+
+    monkeypatch.setattr(csvexport, "HOLD", 5)
+    monkeypatch.setattr(csvexport, "BLOCK", 17)
+    monkeypatch.setattr(csvexport, "CSV_ROWS", 29)
+    out = tmp_path / "run.csv"
+    res = CliRunner().invoke(cli, ["export", logs[kind], "--format", "csv", "-o", str(out)], env=ENV)
+    assert res.exit_code == 0 and "late" not in res.output, res.output
+    run = load_run(logs[kind])
+    ema, load = run.ema, run.load
+    rows = list(csv.reader(open(out)))
+    names = [n for n in load if n not in ("sample_counter", "t_s")]
+    assert rows[0] == list(ema) + [f"load_{n}" for n in names] and len(rows) == ema["t_s"].size + 1
+    by_counter = {int(c): i for i, c in enumerate(load["sample_counter"])}  # the last one logged wins
+    for k in range(0, ema["t_s"].size, 97):
+        row = rows[k + 1]
+        assert row[:len(ema)] == [str(ema[n][k].item()) for n in ema]
+        j = by_counter.get(int(ema["sample_counter"][k]))
+        assert row[len(ema):] == ([str(load[n][j].item()) for n in names] if j is not None else [""] * len(names))
