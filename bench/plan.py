@@ -22,6 +22,7 @@ from profiles import model
 
 from . import history
 from .errors import BenchError
+from .outfiles import write_text
 from .planfile import Plan, Step
 
 EXIT_PASSED, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_ABORTED = 0, 1, 2, 3
@@ -149,7 +150,7 @@ def execute(plan: Plan, output_dir: str | Path, operator: str, run_args: list[st
 
 def _run_step(pr: PlanRun, index: int, step: Step, run_args: list[str], signals: _Signals) -> StepResult:
     profile_path = pr.folder / f"{index:02d}_{model.file_stem(step.name)}.toml"
-    profile_path.write_text(model.to_toml(step.profile))
+    write_text(profile_path, model.to_toml(step.profile), "--output-dir")  # whole or absent
     cmd = step_command(pr, step, profile_path, run_args)
     # a session of its own: a terminal's Ctrl-C reaches the plan, which passes it on exactly once
     relay = _StderrRelay(live=sys.stderr.isatty())

@@ -63,7 +63,9 @@ def unit_drift(pr: PlanRun, store_file: Path) -> list[history.Drift]:
 
 
 def write(pr: PlanRun, data: dict) -> Path:
-    (pr.folder / "plan.json").write_text(json.dumps(data, indent=1))
+    from .outfiles import write_text
+
+    write_text(pr.folder / "plan.json", json.dumps(data, indent=1), "--output-dir")  # whole or absent
     verdict = "PASS" if pr.passed else "FAIL"
     rows = []
     for s in data["steps"]:
@@ -98,14 +100,14 @@ def write(pr: PlanRun, data: dict) -> Path:
     parts += _figures(pr)
     parts.append("</body></html>")
     page = pr.folder / "plan.html"
-    page.write_text("\n".join(parts))
+    write_text(page, "\n".join(parts), "--output-dir")
     return page
 
 
 def _figures(pr: PlanRun) -> list[str]:
     try:
         from . import figures
-        from .rundata import load_run
+        from .runsummary import summarize
     except ImportError:  # matplotlib absent: the page has its tables
         return []
     out = []
@@ -113,7 +115,7 @@ def _figures(pr: PlanRun) -> list[str]:
         if not s.mcap or not Path(s.mcap).is_file():
             continue
         try:
-            fig = figures.tracking([load_run(s.mcap)])
+            fig = figures.tracking([summarize(s.mcap)])  # streamed: a long step's log in bounded memory
         except Exception:  # an unreadable log gets no figure; its row says what happened
             continue
         out.append(f"<h2>{s.index}. {html.escape(s.step.name)}</h2><img alt='{html.escape(s.step.name)}' "

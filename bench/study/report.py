@@ -197,11 +197,13 @@ def write(rep: SweepReport, out_dir: Path, stem: str) -> tuple[list[Path], Path]
 
     rep.figures = plots.all_figures(rep)
     pngs, images = write_pngs(rep.figures, out_dir, stem)
+    from ..outfiles import write_text
+
     for path, text in rep.point_files.items():
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text)
+        write_text(path, text, "--out")  # whole or absent
     page = out_dir / f"{stem}.html"
-    page.write_text(_html(rep, images))
+    write_text(page, _html(rep, images), "--out")
     return pngs, page
 
 
