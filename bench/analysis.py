@@ -10,7 +10,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .metrics import fit_sine
 
 
 @dataclass(frozen=True)
@@ -81,22 +80,48 @@ class FrequencyResponse:
         return float(f0 + (level_db - d0) * (f1 - f0) / (d1 - d0))
 
 
+class ChirpResponse:
+    """Gain and phase along a linear chirp, from the telemetry added block by block (in time order):
+    at each of ``points`` frequencies, sine fits at the instantaneous frequency over a window of a few
+    cycles around the time the chirp passes it (bench.metrics_stream.SineFits: fit_sine's least squares
+    updated a block at a time). Memory: three numbers a window, whatever the run's length."""
+
+    def __init__(self, f0_hz: float, f1_hz: float, sweep_s: float, cycles_per_window: float = 4.0, points: int = 40):
+        from .metrics_stream import SineFits
+
+        self.windows = []
+        for f in np.geomspace(max(f0_hz, 1e-3), f1_hz, points):
+            tc = (f - f0_hz) / (f1_hz - f0_hz) * sweep_s
+            half = 0.5 * cycles_per_window / f
+            # the chirp's phase within the window is close to 2·pi·f·t: fit at f in local time
+            self.windows.append((f, tc, half, SineFits(f, 2, t_shift=tc)))
+
+    def add(self, t: np.ndarray, y: np.ndarray, ref: np.ndarray) -> None:
+        if not t.size:
+            return
+        for _, tc, half, fits in self.windows:
+            if tc + half < t[0] or tc - half > t[-1]:
+                continue
+            window = (t >= tc - half) & (t <= tc + half)
+            fits.add(t[window], y[window], ref[window])
+
+    def result(self, t_first: float, t_last: float) -> FrequencyResponse:
+        """The windows the run covered whole (from ``t_first`` to ``t_last``) with 16 samples or more."""
+        freqs, gains, phases = [], [], []
+        for f, tc, half, fits in self.windows:
+            if fits.n < 16 or tc - half < t_first or tc + half > t_last:
+                continue
+            fy, fr = fits.fits()
+            lag = math.degrees(fy.phase_rad - fr.phase_rad)
+            freqs.append(f)
+            gains.append(fy.amplitude / fr.amplitude)
+            phases.append((lag + 180.0) % 360.0 - 180.0)
+        return FrequencyResponse(np.array(freqs), np.array(gains), np.array(phases))
+
+
 def chirp_response(t: np.ndarray, y: np.ndarray, ref: np.ndarray, f0_hz: float, f1_hz: float, sweep_s: float,
                    cycles_per_window: float = 4.0, points: int = 40) -> FrequencyResponse:
-    """Gain and phase along a linear chirp: at each of ``points`` frequencies, sine fits at the
-    instantaneous frequency over a window of a few cycles around the time the chirp passes it."""
-    freqs, gains, phases = [], [], []
-    for f in np.geomspace(max(f0_hz, 1e-3), f1_hz, points):
-        tc = (f - f0_hz) / (f1_hz - f0_hz) * sweep_s
-        half = 0.5 * cycles_per_window / f
-        window = (t >= tc - half) & (t <= tc + half)
-        if window.sum() < 16 or tc - half < t[0] or tc + half > t[-1]:
-            continue
-        # the chirp's phase within the window is close to 2·pi·f·t: fit at f in local time
-        tw = t[window] - tc
-        fy, fr = fit_sine(tw, y[window], f), fit_sine(tw, ref[window], f)
-        lag = math.degrees(fy.phase_rad - fr.phase_rad)
-        freqs.append(f)
-        gains.append(fy.amplitude / fr.amplitude)
-        phases.append((lag + 180.0) % 360.0 - 180.0)
-    return FrequencyResponse(np.array(freqs), np.array(gains), np.array(phases))
+    """:class:`ChirpResponse` of series held whole."""
+    response = ChirpResponse(f0_hz, f1_hz, sweep_s, cycles_per_window, points)
+    response.add(t, y, ref)
+    return response.result(float(t[0]), float(t[-1]))

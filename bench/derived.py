@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .analysis import Backlash, FrequencyResponse, backlash_width, chirp_response
+from .analysis import Backlash, ChirpResponse, FrequencyResponse, backlash_width
 from .rundata import RunData
 
 
@@ -27,12 +27,21 @@ def backlash(run: RunData) -> Backlash | None:
         return None
 
 
+def chirp_of(profile) -> ChirpResponse:
+    """The frequency response a chirp profile's run is measured for, to be fed its telemetry."""
+    p = profile.reference.params
+    return ChirpResponse(p["f0_hz"], p["f1_hz"], min(p["sweep_s"], profile.duration_s))
+
+
 def frequency_response(run: RunData) -> FrequencyResponse | None:
     if run.profile.reference.kind != "chirp":
         return None
-    e, p = run.ema, run.profile.reference.params
-    return chirp_response(e["t_s"], e["theta_s_rad"], e["theta_s_ref_rad"], p["f0_hz"], p["f1_hz"],
-                          min(p["sweep_s"], run.profile.duration_s))
+    if getattr(run, "response", None) is not None:  # a streamed run's (bench/runsummary.py), measured as it passed
+        return run.response
+    e = run.ema
+    response = chirp_of(run.profile)
+    response.add(e["t_s"], e["theta_s_rad"], e["theta_s_ref_rad"])
+    return response.result(float(e["t_s"][0]), float(e["t_s"][-1]))
 
 
 def derived_metrics(run: RunData) -> dict[str, float]:

@@ -4,10 +4,10 @@ figures draw (bench/plotdata.py), with the profile, parameters, events and scope
 bench/rundata.py reads them.
 
 The first pass counts the samples and finds the run's first and last time and the phase plane's
-ranges (a window such as the step's last quarter needs them); the second computes. Neither keeps
-the telemetry, except for a triangle or a chirp: their backlash and frequency-response estimates
-(bench/derived.py) take the series they need whole (5 or 3 of the EMA's 17 fields), the one part that
-still grows with the run.
+ranges (a window such as the step's last quarter needs them); the second computes, a chirp's
+frequency response too. Neither keeps the telemetry, except for a triangle: its backlash estimate
+(bench/derived.py, medians of bins of the whole sweeps) takes the series it needs whole (5 of the
+EMA's 17 fields and the load's torque), the one part that still grows with the run.
 """
 
 from __future__ import annotations
@@ -18,7 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from . import mcaplog
+from .analysis import FrequencyResponse
 from .columns import TelemetryColumns
+from .derived import chirp_of
 from .errors import BenchError
 from .judge import Verdict, judge
 from .metrics import Metrics
@@ -31,8 +33,7 @@ from .scope_data import TOPIC as SCOPE_TOPIC
 from .scope_data import Capture, from_log, with_hf
 
 EMA, LOAD = "/ema/telemetry", "/load_sim/telemetry"
-KEPT = {"triangle": ("t_s", "sample_counter", "theta_rad", "theta_s_rad", "theta_s_ref_rad"),
-        "chirp": ("t_s", "theta_s_rad", "theta_s_ref_rad")}  # what bench/derived.py measures from
+KEPT = {"triangle": ("t_s", "sample_counter", "theta_rad", "theta_s_rad", "theta_s_ref_rad")}  # bench/derived.py's
 KEPT_LOAD = {"triangle": ("sample_counter", "torque_meas_nm")}
 COMPILED = {EMA, LOAD}  # the compiled decode: 3x faster than message by message, for numba's constant ~60 MB more
 
@@ -50,7 +51,8 @@ class RunSummary:
     plots: Plots
     measured: Metrics
     late_samples: int = 0  # logged too far out of order to be put back in place (bench/ordered.py)
-    ema: dict[str, np.ndarray] = field(default_factory=dict)  # only what a triangle or chirp keeps (KEPT)
+    response: FrequencyResponse | None = None  # a chirp's, measured as the log passed (bench/analysis.py)
+    ema: dict[str, np.ndarray] = field(default_factory=dict)  # only what a triangle keeps (KEPT)
     load: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
@@ -118,7 +120,13 @@ def summarize(path: str | Path) -> RunSummary:
                             params.get("alpha_rad", 0.02))
     plots = Plots(survey.n, survey.uniform, (*phase.e.extent(), *phase.de.extent()))
     keep, keep_load = _Keep(KEPT.get(kind, ())), _Keep(KEPT_LOAD.get(kind, ()))
-    _, second = _pass(path, [metrics.add, plots.add, keep.add], [keep_load.add], topics=set())
+    consumers = [metrics.add, plots.add, keep.add]
+    chirp = chirp_of(profile) if kind == "chirp" else None
+    if chirp is not None:
+        consumers.append(lambda b: chirp.add(b["t_s"], b["theta_s_rad"], b["theta_s_ref_rad"]))
+    _, second = _pass(path, consumers, [keep_load.add], topics=set())
     capture = from_log(log.metadata.get(SCOPE_METADATA, {}), scope.columns())
     return RunSummary(path, log, profile, run.get("controller", "?"), params, capture, survey.n, sum(load_count),
-                      plots.finish(), metrics.result(), second.late, keep.columns(), keep_load.columns())
+                      plots.finish(), metrics.result(), second.late,
+                      chirp.result(survey.t_first, survey.t_last) if chirp is not None else None,
+                      keep.columns(), keep_load.columns())

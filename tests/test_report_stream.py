@@ -196,3 +196,25 @@ def test_the_streamed_csv_is_the_whole_runs_rows(logs, kind, tmp_path, monkeypat
         assert row[:len(ema)] == [str(ema[n][k].item()) for n in ema]
         j = by_counter.get(int(ema["sample_counter"][k]))
         assert row[len(ema):] == ([str(load[n][j].item()) for n in names] if j is not None else [""] * len(names))
+
+
+def test_a_streamed_chirps_response_is_the_sine_fits_of_its_windows(logs, small_blocks):
+    from bench.metrics import fit_sine
+
+    whole, streamed = load_run(logs["chirp"]), summarize(logs["chirp"])
+    e, p = whole.ema, whole.profile.reference.params
+    t, y, ref = e["t_s"], e["theta_s_rad"], e["theta_s_ref_rad"]
+    sweep = min(p["sweep_s"], whole.profile.duration_s)
+    want = []  # the windows' fits as lstsq finds them on the whole series
+    for f in np.geomspace(max(p["f0_hz"], 1e-3), p["f1_hz"], 40):
+        tc, half = (f - p["f0_hz"]) / (p["f1_hz"] - p["f0_hz"]) * sweep, 2.0 / f
+        w = (t >= tc - half) & (t <= tc + half)
+        if w.sum() < 16 or tc - half < t[0] or tc + half > t[-1]:
+            continue
+        fy, fr = fit_sine(t[w] - tc, y[w], f), fit_sine(t[w] - tc, ref[w], f)
+        want.append((f, fy.amplitude / fr.amplitude, (np.degrees(fy.phase_rad - fr.phase_rad) + 180) % 360 - 180))
+    got = streamed.response
+    assert len(want) > 20 and got.frequency_hz.size == len(want) and streamed.ema == {}
+    np.testing.assert_allclose(got.frequency_hz, [w[0] for w in want], rtol=0)
+    np.testing.assert_allclose(got.gain, [w[1] for w in want], rtol=1e-9)
+    np.testing.assert_allclose(got.phase_deg, [w[2] for w in want], rtol=0, atol=1e-7)
