@@ -72,15 +72,17 @@ def record_of(path: str | Path, measured: tuple[dict, bool] | None = None) -> Ru
 
     ``measured``: the metrics and verdict the runner has just computed from the same telemetry, so that
     indexing a run as it ends reads only the log's metadata (a 60 s log's telemetry takes 0.5 s to read
-    again); a triangle or a chirp is still read whole, for the backlash width or the bandwidth.
+    again); a triangle or a chirp is still read (streamed, bench/runsummary.py), for the backlash width or
+    the bandwidth.
     """
     from .derived import derived_metrics
     from .mcaplog import read
-    from .rundata import load_run, profile_of
+    from .rundata import profile_of
+    from .runsummary import summarize  # streamed: a long log indexed in bounded memory
 
     path = Path(path).resolve()
     if measured is None:
-        run = load_run(path)
+        run = summarize(path)
         log, profile, controller = run.log, run.profile, run.controller
         metrics, verdicts = run.metrics()
         numbers = metrics.as_dict()
@@ -90,7 +92,7 @@ def record_of(path: str | Path, measured: tuple[dict, bool] | None = None) -> Ru
         profile = profile_of(log, log.metadata.get("run", {}).get("profile", ""), path)
         controller = log.metadata.get("run", {}).get("controller", "?")
         numbers, passed = measured
-        run = load_run(path) if profile.reference.kind in DERIVING_KINDS else None
+        run = summarize(path) if profile.reference.kind in DERIVING_KINDS else None
     meta = log.metadata
     info, unit = meta.get("run", {}), meta.get("unit", {})
     values = {
