@@ -295,7 +295,7 @@ class _HfRms:
         self.size = min(n, HF_WHOLE_SAMPLES)
         self.buf = np.empty(self.size)
         self.fill = 0
-        self.energy, self.samples = 0.0, 0
+        self.windows: list[tuple[float, int]] = []  # (RMS above the cut-off, samples) of each window
 
     def add(self, x: np.ndarray) -> None:
         while x.size:
@@ -307,13 +307,14 @@ class _HfRms:
                 self._window(self.buf)
 
     def _window(self, x: np.ndarray) -> None:
-        value = m.hf_rms(x, self.rate)
-        if math.isfinite(value):
-            self.energy += value * value * x.size
-            self.samples += x.size
+        self.windows.append((m.hf_rms(x, self.rate), x.size))
         self.fill = 0
 
     def result(self) -> float:
         if self.fill:  # the tail of a long series: a window of its own
             self._window(self.buf[:self.fill])
-        return math.sqrt(self.energy / self.samples) if self.samples else math.nan
+        if len(self.windows) == 1:  # the whole series: hf_rms's own value
+            return self.windows[0][0]
+        whole = [(v, k) for v, k in self.windows if math.isfinite(v)]
+        samples = sum(k for _, k in whole)
+        return math.sqrt(sum(v * v * k for v, k in whole) / samples) if samples else math.nan

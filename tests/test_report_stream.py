@@ -122,10 +122,10 @@ def test_the_median_interval_is_numpys():
     assert math.isnan(Survey().median_interval_s)
 
 
-def _signals(kind: str, n: int = 700) -> dict:
+def _signals(kind: str, n: int = 700, dt: float = 1e-3) -> dict:
     """Synthetic telemetry with a step response's crossings and settling, noise and saturation flags."""
     rng = np.random.default_rng(7)
-    t = np.arange(n) * 1e-3
+    t = np.arange(n) * dt
     y = 1.0 - np.exp(-t / 0.05) * np.cos(40 * t) + rng.normal(scale=0.004, size=n)
     ref = np.ones(n) if kind == "step" else np.sin(2 * np.pi * 5 * t)
     return {"t_s": t, "theta_s_rad": y, "theta_s_ref_rad": ref, "i_q_a": rng.normal(size=n),
@@ -137,7 +137,7 @@ def _signals(kind: str, n: int = 700) -> dict:
 @pytest.mark.parametrize("kind,params", [("step", {"amplitude_rad": 1.0}), ("sinusoid", {"frequency_hz": 5.0}),
                                          ("multistep", {})])
 @pytest.mark.parametrize("block", [1, 2, 3, 37, 700])
-def test_every_block_boundary_gives_computes_metrics(kind, params, block):
+def test_every_block_boundary_gives_the_metrics_of_compute(kind, params, block):
     from bench.metrics import compute
     from bench.metrics_stream import MetricsStream, Survey
 
@@ -218,3 +218,27 @@ def test_a_streamed_chirps_response_is_the_sine_fits_of_its_windows(logs, small_
     np.testing.assert_allclose(got.frequency_hz, [w[0] for w in want], rtol=0)
     np.testing.assert_allclose(got.gain, [w[1] for w in want], rtol=1e-9)
     np.testing.assert_allclose(got.phase_deg, [w[2] for w in want], rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize("whole", [True, False])
+def test_the_high_frequency_rms_is_hf_rms_whole_or_its_windows_mean_square(whole, monkeypatch):
+    from bench import metrics_stream
+    from bench.metrics import compute, hf_rms
+    from bench.metrics_stream import MetricsStream, Survey
+
+    sig = _signals("multistep", 1000, dt=2.5e-4)  # 4 kHz: the band above 500 Hz is seen
+    if not whole:
+        monkeypatch.setattr(metrics_stream, "HF_WHOLE_SAMPLES", 300)
+    survey, blocks = Survey(), [{k: v[a:a + 37] for k, v in sig.items()} for a in range(0, 1000, 37)]
+    for b in blocks:
+        survey.add(b)
+    stream = MetricsStream(survey, "multistep", {}, 30.0, 0.02)
+    for b in blocks:
+        stream.add(b)
+    got = stream.result().hf_current_rms_a
+    if whole:
+        assert got == compute(sig, "multistep", {}, 30.0, 0.02, survey.sample_rate_hz).hf_current_rms_a
+    else:
+        parts = [sig["i_q_a"][a:a + 300] for a in range(0, 1000, 300)]
+        values = [hf_rms(p, survey.sample_rate_hz) for p in parts]
+        assert got == pytest.approx(math.sqrt(sum(v * v * p.size for v, p in zip(values, parts)) / 1000), rel=1e-12)
