@@ -74,7 +74,7 @@ class RunSummary:
 
 
 class _Keep:
-    """Chosen columns of blocks, kept (a triangle's or a chirp's)."""
+    """Chosen columns of blocks, kept (a triangle's)."""
 
     def __init__(self, names):
         self.names, self.parts = names, {n: [] for n in names}
@@ -88,14 +88,18 @@ class _Keep:
 
 
 def _pass(path: Path, ema_consumers, load_consumers=(), **read) -> tuple[mcaplog.RunLog, Ordered]:
+    """One pass over the file: the EMA's blocks (and the load simulator's, if anything consumes them; else
+    its messages are only counted) in counter order to each consumer."""
     def each(consumers):
         return lambda b: [c(b) for c in consumers]
 
     ema = Ordered(each(ema_consumers))
-    load = Ordered(each(load_consumers))
-    log = mcaplog.read(path, blocks={EMA: ema.add, LOAD: load.add}, columns=COMPILED, **read)
-    ema.finish()
-    load.finish()
+    streams = {EMA: ema}
+    if load_consumers:
+        streams[LOAD] = Ordered(each(load_consumers))
+    log = mcaplog.read(path, blocks={t: s.add for t, s in streams.items()}, columns=COMPILED, **read)
+    for stream in streams.values():
+        stream.finish()
     return log, ema
 
 
@@ -105,9 +109,7 @@ def summarize(path: str | Path) -> RunSummary:
     survey = Survey()
     phase = PhaseRange(uniform=False)  # only a grid's bounds: numpy's other formula differs by a rounding
     scope = TelemetryColumns()
-    load_count = []
-    log, _ = _pass(path, [survey.add, phase.add], [lambda b: load_count.append(b["sample_counter"].size)],
-                   topics=TOPICS, handlers={SCOPE_TOPIC: scope})
+    log, _ = _pass(path, [survey.add, phase.add], topics=TOPICS, handlers={SCOPE_TOPIC: scope})
     phase.finish()
     if survey.n < 2:
         raise BenchError(f"'{path}' holds no EMA telemetry; was the run refused before it started?")
@@ -124,9 +126,10 @@ def summarize(path: str | Path) -> RunSummary:
     chirp = chirp_of(profile) if kind == "chirp" else None
     if chirp is not None:
         consumers.append(lambda b: chirp.add(b["t_s"], b["theta_s_rad"], b["theta_s_ref_rad"]))
-    _, second = _pass(path, consumers, [keep_load.add], topics=set())
+    _, second = _pass(path, consumers, [keep_load.add] if keep_load.names else (), topics=set())
     capture = from_log(log.metadata.get(SCOPE_METADATA, {}), scope.columns())
-    return RunSummary(path, log, profile, run.get("controller", "?"), params, capture, survey.n, sum(load_count),
+    return RunSummary(path, log, profile, run.get("controller", "?"), params, capture, survey.n,
+                      log.counts[LOAD],
                       plots.finish(), metrics.result(), second.late,
                       chirp.result(survey.t_first, survey.t_last) if chirp is not None else None,
                       keep.columns(), keep_load.columns())

@@ -20,6 +20,7 @@ from bench.cli import cli
 from bench.mcapwriter import DiskQuota
 
 ENV = {"RERUN_ANALYTICS": "0", "MPLBACKEND": "Agg"}
+RUN_ENV = {**ENV, "EMA_BENCH_RUN_TELEMETRY_TIMEOUT_S": "2.0"}  # a loaded machine must not cut the runs short
 
 
 def bench(*args):
@@ -37,7 +38,8 @@ def one_line_exit_2(res, *words):
 @pytest.fixture(scope="module")
 def run_log(tmp_path_factory):
     folder = tmp_path_factory.mktemp("runs")
-    res = bench("run", "step", "--duration", "1", "--fast", "--output-dir", str(folder), "--json")
+    res = CliRunner().invoke(cli, ["run", "step", "--duration", "1", "--fast", "--output-dir", str(folder), "--json"],
+                             env=RUN_ENV)
     assert res.exit_code in (0, 1), res.output
     return json.loads(res.stdout)["mcap"]
 

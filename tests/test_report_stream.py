@@ -18,6 +18,7 @@ from bench.rundata import load_run
 from bench.runsummary import summarize
 
 ENV = {"RERUN_ANALYTICS": "0", "MPLBACKEND": "Agg"}
+RUN_ENV = {**ENV, "EMA_BENCH_RUN_TELEMETRY_TIMEOUT_S": "2.0"}  # a loaded machine must not cut the runs short
 # sums, means and the sine fits add in another order than numpy's whole-array calls: within rounding
 SUMMED = {"chattering_a_per_s", "steady_state_error_rad", "rms_error_rad", "gain", "phase_lag_deg"}
 RUNS = {  # the built-in profiles (a load: triangle's damper, chirp's spring, multistep's constant torque)
@@ -34,7 +35,7 @@ def logs(tmp_path_factory):
     out = {}
     for name, args in RUNS.items():
         folder = tmp_path_factory.mktemp(name)
-        res = CliRunner().invoke(cli, ["run", *args, "--fast", "--json", "--output-dir", str(folder)], env=ENV)
+        res = CliRunner().invoke(cli, ["run", *args, "--fast", "--json", "--output-dir", str(folder)], env=RUN_ENV)
         assert res.exit_code in (0, 1), res.output
         out[name] = json.loads(res.stdout)["mcap"]
     return out
