@@ -133,6 +133,12 @@ def hf_rms(x: np.ndarray, sample_rate_hz: float, cutoff_hz: float = HF_CUTOFF_HZ
     return float(math.sqrt((weight[hf] * power[hf]).sum()) / n)
 
 
+def sees_band(sample_rate_hz: float, cutoff_hz: float = HF_CUTOFF_HZ) -> bool:
+    """Whether a rate's Nyquist frequency is above the cut-off. A telemetry rate is 1/median interval of
+    times k/telemetry_hz, a few ulps off: 1 kHz read back as 1000.0000000001 Hz sees no band at all."""
+    return sample_rate_hz / 2 > cutoff_hz * (1 + 1e-9)
+
+
 def gap_crossings(delta_rad: np.ndarray, alpha_rad: float) -> int:
     """Transits of the backlash gap: changes of the contact side (delta > alpha vs delta < -alpha)."""
     side = np.where(delta_rad > alpha_rad, 1, np.where(delta_rad < -alpha_rad, -1, 0))
@@ -172,7 +178,7 @@ def compute(
         current_saturated_frac=saturated_fraction(signals["current_saturated"]),
         chattering_a_per_s=total_variation_per_s(t, signals["i_q_ref_a"]),
         # a rate whose Nyquist frequency is not above the cut-off cannot see the band: n/a, not 0
-        hf_current_rms_a=hf_rms(iq, sample_rate_hz) if sample_rate_hz / 2 > HF_CUTOFF_HZ else None,
+        hf_current_rms_a=hf_rms(iq, sample_rate_hz) if sees_band(sample_rate_hz) else None,
         gap_crossings_per_s=gap_crossings(delta, alpha_rad) / duration,
     )
     if reference_kind == "step":

@@ -175,7 +175,7 @@ class MetricsStream:
         self.variation, self.last_iq_ref = 0.0, None
         self.crossings, self.side = 0, 0
         rate = survey.sample_rate_hz
-        self.hf = _HfRms(survey.n, rate) if rate / 2 > m.HF_CUTOFF_HZ else None
+        self.hf = _HfRms(survey.n, rate) if m.sees_band(rate) else None
         if reference_kind == "step":
             self.t_step = reference_params.get("start_s", 0.0)
             self.y0 = reference_params.get("offset_rad", 0.0)

@@ -26,8 +26,11 @@ class Envelope:
         max_points = MAX_LINE_POINTS if max_points is None else max_points
         self.whole = n <= max_points
         self.per = 1 if self.whole else -(-n // (max_points // 2))
-        self._x: list[np.ndarray] = []
+        self._x: list[np.ndarray] = []  # the blocks of a series drawn whole
         self._y: list[np.ndarray] = []
+        buckets = 0 if self.whole else -(-n // self.per)
+        self._ex, self._ey = np.empty(2 * buckets), np.empty(2 * buckets)  # each bucket's two points, in time order
+        self._closed = 0
         self.seen = 0
         self._open = None  # the bucket that spans blocks: [x_lo, y_lo, i_lo, x_hi, y_hi, i_hi]
 
@@ -66,13 +69,17 @@ class Envelope:
         if self._open is None:
             return
         x_lo, y_lo, i_lo, x_hi, y_hi, i_hi = self._open
-        pair = sorted([(i_lo, x_lo, y_lo), (i_hi, x_hi, y_hi)], key=lambda p: p[0])
-        self._x.append(np.array([pair[0][1], pair[1][1]]))
-        self._y.append(np.array([pair[0][2], pair[1][2]]))
+        first, second = ((x_lo, y_lo), (x_hi, y_hi)) if i_lo <= i_hi else ((x_hi, y_hi), (x_lo, y_lo))
+        k = 2 * self._closed
+        self._ex[k], self._ey[k] = first
+        self._ex[k + 1], self._ey[k + 1] = second
+        self._closed += 1
         self._open = None
 
     def points(self) -> tuple[np.ndarray, np.ndarray]:
-        self._close()
+        if not self.whole:
+            self._close()
+            return self._ex[:2 * self._closed], self._ey[:2 * self._closed]
         if not self._x:
             return np.empty(0), np.empty(0)
         return np.concatenate(self._x), np.concatenate(self._y)
@@ -98,7 +105,7 @@ class Gradient:
             self.started = True
         if tt.size >= 3:
             out.append(self._interior(tt, ff))
-        self._t, self._f = tt[-2:], ff[-2:]
+        self._t, self._f = tt[-2:].copy(), ff[-2:].copy()  # copies: a view would keep the block alive
         return np.concatenate(out) if out else np.empty(0)
 
     def _interior(self, t: np.ndarray, f: np.ndarray) -> np.ndarray:

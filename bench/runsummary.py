@@ -97,7 +97,7 @@ def _pass(path: Path, ema_consumers, load_consumers=(), **read) -> tuple[mcaplog
     streams = {EMA: ema}
     if load_consumers:
         streams[LOAD] = Ordered(each(load_consumers))
-    log = mcaplog.read(path, blocks={t: s.add for t, s in streams.items()}, columns=COMPILED, **read)
+    log = mcaplog.read(path, blocks={t: s.add for t, s in streams.items()}, columns=COMPILED & streams.keys(), **read)
     for stream in streams.values():
         stream.finish()
     return log, ema

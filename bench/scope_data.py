@@ -15,7 +15,7 @@ import numpy as np
 
 from drivers import scope
 
-from .metrics import HF_CUTOFF_HZ, Metrics, hf_rms
+from .metrics import Metrics, hf_rms, sees_band
 
 TOPIC = "/ema/scope"
 METADATA = "scope"
@@ -75,7 +75,7 @@ def from_log(meta: dict[str, str], columns: dict[str, np.ndarray]) -> Capture | 
 
 def hf_rms_by_channel(capture: Capture) -> dict[str, float | None]:
     """RMS above HF_CUTOFF_HZ of each channel (bench.metrics.hf_rms), None where the rate cannot see the band."""
-    if not capture.sample_rate_hz / 2 > HF_CUTOFF_HZ:
+    if not sees_band(capture.sample_rate_hz):
         return {c: None for c in capture.channels}
     return {c: hf_rms(capture.values(c), capture.sample_rate_hz) for c in capture.channels}
 

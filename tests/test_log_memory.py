@@ -2,7 +2,7 @@
 grow with its length.
 
 A count, not a time: the peak resident memory (the kernel's ru_maxrss of a child process) of each
-command on a run's log made 3 and 12 times as long, turned into bytes per telemetry sample. Inspect
+command on a run's log made 6 and 24 times as long, turned into bytes per telemetry sample. Inspect
 streams (a bit a sample); report and compare summarise the run in two streaming passes
 (bench/runsummary.py), csv export joins the two telemetry streams as they pass (bench/csvexport.py).
 Holding the telemetry as columns, as they did before, cost 184 bytes a sample (262 measured for
@@ -75,17 +75,18 @@ def lengthened(src: str, dst, times: int) -> int:
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
-    """A 10 s run's log made 30 s and 120 s long: {times: (path, EMA samples)}. Both hold several of
-    the writer's 4 MB chunks, so that what a chunk costs to read is in both."""
+    """A 10 s run's log made 60 s and 240 s long: {times: (path, EMA samples)}. Both hold several of
+    the writer's 4 MB chunks, so that what a chunk costs to read is in both, and more samples than the
+    streams hold back to reorder (bench/ordered.py), so that both have filled what is bounded."""
     folder = tmp_path_factory.mktemp("runs")
     res = subprocess.run([sys.executable, "-m", "bench", "run", "step", "--fast", "--duration", "10",
                           "--output-dir", str(folder), "--json"], env=ENV, capture_output=True, text=True, timeout=600)
     assert res.returncode in (0, 1, 3), res.stderr
     out = {}
-    for times in (3, 12):
+    for times in (6, 24):
         path = folder / f"x{times}.mcap"
         out[times] = (str(path), lengthened(json.loads(res.stdout)["mcap"], path, times))
-    assert out[3][1] > 10_000, out  # a run cut short on a loaded machine still has to be a run
+    assert out[6][1] > 20_000, out  # a run cut short on a loaded machine still has to be a run
     return out
 
 

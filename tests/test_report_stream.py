@@ -243,3 +243,12 @@ def test_the_high_frequency_rms_is_hf_rms_whole_or_its_windows_mean_square(whole
         parts = [sig["i_q_a"][a:a + 300] for a in range(0, 1000, 300)]
         values = [hf_rms(p, survey.sample_rate_hz) for p in parts]
         assert got == pytest.approx(math.sqrt(sum(v * v * p.size for v, p in zip(values, parts)) / 1000), rel=1e-12)
+
+
+def test_a_1_khz_rate_a_few_ulps_off_sees_no_band_above_500_hz():
+    from bench.metrics import sees_band
+
+    t = (np.arange(1_000_000) + 123_456_789) * 1e-3  # times of a log lengthened far: intervals a few ulps off
+    rate = 1.0 / np.median(np.diff(t))
+    assert rate != 1000.0 and not sees_band(rate) and not sees_band(1000.0)
+    assert sees_band(2000.0) and sees_band(1000.0 * (1 + 1e-6))
