@@ -15,7 +15,7 @@ from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 
 from .analysis import Backlash, FrequencyResponse
-from .plotdata import MAX_LINE_POINTS
+from .plotdata import MAX_LINE_POINTS, trail_of
 
 
 def envelope(x: np.ndarray, y: np.ndarray, max_points: int = MAX_LINE_POINTS) -> tuple[np.ndarray, np.ndarray]:
@@ -96,21 +96,25 @@ def currents(runs: list):
     return fig
 
 
+def _curve(ax, trail, **kwargs) -> None:
+    """A curve kept by bench/plotdata.py's Trail: its line, or for a long one the grid cells the line
+    passes through, in the colour the line would have."""
+    if trail.whole:
+        ax.plot(*trail.points(), **kwargs)
+        return
+    (line,) = ax.plot([], [], **kwargs)  # the legend's entry and the colour cycle's next
+    cells = np.ma.masked_where(~trail.grid, trail.grid.astype(float))
+    ax.imshow(cells, extent=trail.image_extent, origin="lower", aspect="auto", interpolation="nearest",
+              cmap=ListedColormap([line.get_color()]), vmin=0, vmax=1)
+    ax.use_sticky_edges = False  # the margins a line gets, not an image's tight limits
+    ax.autoscale_view()
+
+
 def phase_plane(runs: list):
-    """Error against error rate, as the paper's Figs. 4-5 (the rate by central differences): the curve,
-    or for a long run the grid cells it passes through, in the colour its line would have."""
+    """Error against error rate, as the paper's Figs. 4-5 (the rate by central differences)."""
     fig, ax = _single("phase plane: e = θs* − θs against ė", (6, 5))
     for run in runs:
-        trail = run.plots.phase
-        if trail.whole:
-            ax.plot(*trail.points(), lw=0.8, label=run.label)
-            continue
-        (line,) = ax.plot([], [], lw=0.8, label=run.label)  # the legend's entry and the colour cycle's next
-        cells = np.ma.masked_where(~trail.grid, trail.grid.astype(float))
-        ax.imshow(cells, extent=trail.image_extent, origin="lower", aspect="auto", interpolation="nearest",
-                  cmap=ListedColormap([line.get_color()]), vmin=0, vmax=1)
-        ax.use_sticky_edges = False  # the margins a line gets, not an image's tight limits
-        ax.autoscale_view()
+        _curve(ax, run.plots.phase, lw=0.8, label=run.label)
     ax.set_xlabel("e, rad")
     ax.set_ylabel("ė, rad/s")
     ax.legend(fontsize=8)
@@ -122,7 +126,7 @@ def hysteresis(run, estimate: Backlash):
     """Motor angle referred to the flap, minus the flap angle, against the flap angle: the gap's loop."""
     fig, ax = _single("backlash loop", (7, 5))
     e = run.ema
-    ax.plot(e["theta_s_rad"], e["theta_rad"] / run.gear_ratio - e["theta_s_rad"], lw=0.8)
+    _curve(ax, trail_of(e["theta_s_rad"], e["theta_rad"] / run.gear_ratio - e["theta_s_rad"]), lw=0.8)
     for level, name in ((estimate.up_offset_rad, "moving up"), (estimate.down_offset_rad, "moving down")):
         ax.axhline(level / run.gear_ratio, color="grey", ls=":", lw=1)
         ax.text(e["theta_s_rad"].min(), level / run.gear_ratio, f" {name}", va="bottom", fontsize=8)

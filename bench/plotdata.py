@@ -251,6 +251,16 @@ class Plots:
         return self.series[name].points()
 
 
+def trail_of(x: np.ndarray, y: np.ndarray) -> Trail:
+    """The Trail of a curve held whole (a triangle's backlash loop): drawn from a grid past MAX_LINE_POINTS."""
+    rx, ry = Range(), Range()
+    rx.add(x)
+    ry.add(y)
+    trail = Trail(x.size, (*rx.extent(), *ry.extent()))
+    trail.add(x, y)
+    return trail
+
+
 def of_columns(ema: dict[str, np.ndarray]) -> Plots:
     """The plots of a run held in memory (bench/rundata.py): the same, from one block."""
     from .metrics_stream import Survey

@@ -252,3 +252,17 @@ def test_a_1_khz_rate_a_few_ulps_off_sees_no_band_above_500_hz():
     rate = 1.0 / np.median(np.diff(t))
     assert rate != 1000.0 and not sees_band(rate) and not sees_band(1000.0)
     assert sees_band(2000.0) and sees_band(1000.0 * (1 + 1e-6))
+
+
+def test_a_long_backlash_loop_is_drawn_from_the_cells_it_passes(logs, monkeypatch):
+    from bench.plotdata import trail_of
+    from bench.report import build_report
+
+    run = summarize(logs["triangle"])
+    x, y = run.ema["theta_s_rad"], run.ema["theta_rad"] / run.gear_ratio - run.ema["theta_s_rad"]
+    assert trail_of(x, y).whole  # a short loop: its line, as before
+    monkeypatch.setattr(plotdata, "MAX_LINE_POINTS", 300)
+    trail = trail_of(x, y)
+    assert not trail.whole and trail.grid.any() and trail.points()[0].size == 0
+    ax = build_report(run).figures["backlash"].axes[0]
+    assert len(ax.images) == 1 and len(ax.lines[0].get_xdata()) == 0  # the loop: an image; its line is the legend's
