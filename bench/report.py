@@ -9,16 +9,17 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import derived, figures, scope_report
+from . import derived, figures, outfiles, scope_report
 from .analysis import Backlash, FrequencyResponse
 from .metrics import Metrics
 from .rundata import RunData
+from .runsummary import RunSummary
 from .judge import Verdict
 
 
 @dataclass
 class Report:
-    run: RunData
+    run: RunSummary | RunData
     metrics: Metrics
     verdicts: list[Verdict]
     figures: dict[str, object] = field(default_factory=dict)  # name -> matplotlib Figure
@@ -35,13 +36,16 @@ class Report:
         return self.response.bandwidth_hz() if self.response is not None else None
 
 
-def build_report(run: RunData) -> Report:
+def build_report(run: RunSummary | RunData) -> Report:
     metrics, verdicts = run.metrics()
     rep = Report(run, metrics, verdicts)
     rep.figures = {"tracking": figures.tracking([run]), "error": figures.error([run]),
                    "currents": figures.currents([run]), "phase_plane": figures.phase_plane([run])}
     if run.capture is not None:
         rep.figures["scope"] = scope_report.figure(run.capture, run.controller)
+    if isinstance(run, RunSummary) and run.late_samples:
+        rep.notes.append(f"{run.late_samples} samples were logged too far out of order to be put back in place"
+                         " (bench/ordered.py): the metrics took them where they were logged")
     kind, p = run.profile.reference.kind, run.profile.reference.params
     if kind == "triangle":
         rep.backlash = derived.backlash(run)
@@ -61,6 +65,13 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
+def _folder(out_dir: Path) -> None:
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise outfiles.cannot(out_dir, err, "--out") from err
+
+
 def _fmt(v) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "n/a"
@@ -68,13 +79,14 @@ def _fmt(v) -> str:
 
 
 def write_pngs(figures: dict[str, object], out_dir: Path, stem: str) -> tuple[list[Path], list[tuple[str, bytes]]]:
-    """Each figure as ``out_dir/stem_name.png``; returns the paths and (name, PNG bytes) for the page."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    """Each figure as ``out_dir/stem_name.png``, each whole or absent (bench/outfiles.py); returns the
+    paths and (name, PNG bytes) for the page."""
+    _folder(out_dir)
     pngs, images = [], []
     for name, fig in figures.items():
         data = _png(fig)
         path = out_dir / f"{stem}_{name}.png"
-        path.write_bytes(data)
+        outfiles.write_bytes(path, data, "--out")
         pngs.append(path)
         images.append((name, data))
     return pngs, images
@@ -84,7 +96,7 @@ def write_report(rep: Report, out_dir: Path) -> tuple[list[Path], Path]:
     stem = rep.run.path.stem
     pngs, images = write_pngs(rep.figures, out_dir, stem)
     page = out_dir / f"{stem}.html"
-    page.write_text(_html(rep, images))
+    outfiles.write_text(page, _html(rep, images), "--out")
     return pngs, page
 
 
@@ -119,7 +131,7 @@ def _html(rep: Report, images: list[tuple[str, bytes]]) -> str:
              f"<style>{STYLE}</style></head><body>",
              f"<h1>{html.escape(run.profile.name)} · {html.escape(run.controller)}</h1>",
              f"<p>{html.escape(run.profile.description)}<br>log: <code>{html.escape(str(run.path))}</code><br>"
-             f"end cause: <b>{html.escape(str(run.log.end_cause))}</b> · samples {run.ema['t_s'].size}"
+             f"end cause: <b>{html.escape(str(run.log.end_cause))}</b> · samples {run.samples}"
              f" · dropped {html.escape(result.get('dropped_samples', '?'))} · verdict "
              f"<span class='{'PASS' if rep.passed else 'FAIL'}'>{'PASS' if rep.passed else 'FAIL'}</span></p>",
              "<h2>Metrics (recomputed from the log)</h2>",
@@ -151,7 +163,7 @@ def _html(rep: Report, images: list[tuple[str, bytes]]) -> str:
 
 @dataclass
 class Comparison:
-    runs: list[RunData]
+    runs: list[RunSummary | RunData]
     metrics: list[Metrics]
 
     def rows(self) -> list[tuple[str, list[float | None], list[float | None]]]:
@@ -168,12 +180,12 @@ class Comparison:
         return out
 
 
-def build_comparison(runs: list[RunData]) -> Comparison:
+def build_comparison(runs: list[RunSummary | RunData]) -> Comparison:
     return Comparison(runs, [run.metrics()[0] for run in runs])
 
 
 def write_comparison(cmp: Comparison, out_dir: Path) -> tuple[list[Path], Path]:
-    out_dir.mkdir(parents=True, exist_ok=True)
+    _folder(out_dir)
     figs = {"tracking": figures.tracking(cmp.runs), "error": figures.error(cmp.runs),
             "currents": figures.currents(cmp.runs), "phase_plane": figures.phase_plane(cmp.runs)}
     stem = "compare_" + "_vs_".join(r.path.stem.split("_", 1)[-1] for r in cmp.runs)[:120]
@@ -188,5 +200,5 @@ def write_comparison(cmp: Comparison, out_dir: Path) -> tuple[list[Path], Path]:
                     f"{base64.b64encode(data).decode()}'>")
     body.append("</body></html>")
     page = out_dir / f"{stem}.html"
-    page.write_text("\n".join(body))
+    outfiles.write_text(page, "\n".join(body), "--out")
     return pngs, page

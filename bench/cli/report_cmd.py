@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 from pathlib import Path
 
@@ -40,9 +39,9 @@ def report(path: str, out_dir: str | None, as_json: bool) -> None:
     and one self-contained HTML file. Exit 1 if a limit fails."""
     _need_matplotlib()
     from ..report import build_report, write_report
-    from ..rundata import load_run
+    from ..runsummary import summarize
 
-    run = load_run(path)
+    run = summarize(path)  # two streaming passes: memory bounded whatever the log's length
     rep = build_report(run)
     folder = Path(out_dir) if out_dir else Path(path).parent
     try:
@@ -90,11 +89,11 @@ def compare(paths: tuple[str, ...], out_dir: str, as_json: bool) -> None:
     """Overlaid figures and a metrics table with deltas against the first run (e.g. PID against CNFTSMC)."""
     _need_matplotlib()
     from ..report import build_comparison, write_comparison
-    from ..rundata import load_run
+    from ..runsummary import summarize
 
     if len(paths) < 2:
         raise BenchError("expected at least two run logs to compare")
-    cmp = build_comparison([load_run(p) for p in paths])
+    cmp = build_comparison([summarize(p) for p in paths])
     try:
         pngs, page = write_comparison(cmp, Path(out_dir))
     except OSError as err:
@@ -133,19 +132,15 @@ def export(path: str, fmt: str, output: str | None) -> None:
         _export_mf4(path, out)
         return
     if fmt == "csv":
-        from .. import schemas
-        from ..columns import TelemetryColumns
+        from ..csvexport import export as export_csv
+        from ..outfiles import replacing
 
-        gather = {topic: TelemetryColumns() for topic in ("/ema/telemetry", "/load_sim/telemetry")}
-        log = mcaplog.read(path, topics=set(), handlers=gather)  # streamed into columns: memory is the columns
-        # the controller's terms as frame D names them (s1_rad, ...), also in a log from before they were
-        controller = log.metadata.get("run", {}).get("controller")
-        ema = schemas.logged_names(gather["/ema/telemetry"].columns(), controller)
-        try:
-            n = _export_csv(path, ema, gather["/load_sim/telemetry"].columns(), out)
-        except OSError as err:
-            raise _cannot_write(err, out, "-o") from err
-        click.echo(f"{out}: {n} samples")
+        with replacing(out, "-o", "w", newline="") as f:  # whole or absent on a full disk
+            join = export_csv(path, f)  # streamed: memory bounded whatever the log's length
+            if not join.rows:
+                raise BenchError(f"'{path}' holds no EMA telemetry to export")
+        late = f"; {join.late} load simulator samples logged too late to join their rows" if join.late else ""
+        click.echo(f"{out}: {join.rows} samples{late}")
         return
     log = mcaplog.read(path, topics={"/frames"})
     try:
@@ -159,47 +154,21 @@ def export(path: str, fmt: str, output: str | None) -> None:
 def _export_frames(log, out: Path, fmt: str) -> tuple[int, dict[str, int]]:
     import can
 
+    from ..outfiles import replacing
+
     buses: dict[str, int] = {}
-    writer = can.BLFWriter(str(out)) if fmt == "blf" else can.ASCWriter(str(out))
     n = 0
-    try:
-        for bus, is_rx, fid, data, t_ns in sorted(log.frames(), key=lambda f: f[4]):
-            channel = buses.setdefault(bus, len(buses) + 1)
-            writer.on_message_received(can.Message(timestamp=t_ns / 1e9, arbitration_id=fid, data=data,
-                                                   is_extended_id=False, is_rx=is_rx, channel=channel))
-            n += 1
-    finally:
-        writer.stop()
+    with replacing(out, "-o", "wb" if fmt == "blf" else "w") as f:  # whole or absent on a full disk
+        writer = can.BLFWriter(f) if fmt == "blf" else can.ASCWriter(f)
+        try:
+            for bus, is_rx, fid, data, t_ns in sorted(log.frames(), key=lambda f: f[4]):
+                channel = buses.setdefault(bus, len(buses) + 1)
+                writer.on_message_received(can.Message(timestamp=t_ns / 1e9, arbitration_id=fid, data=data,
+                                                       is_extended_id=False, is_rx=is_rx, channel=channel))
+                n += 1
+        finally:
+            writer.stop()
     return n, buses
-
-
-CSV_ROWS = 8192  # rows formatted at a time: the columns are the only thing held whole
-
-
-def _export_csv(path: str, ema: dict, load: dict, out: Path) -> int:
-    """One row per EMA sample, with the load simulator's sample of the same counter (the last one
-    logged, if several) or empty cells."""
-    import numpy as np
-
-    if not ema:
-        raise BenchError(f"'{path}' holds no EMA telemetry to export")
-    names = [n for n in load if n not in ("sample_counter", "t_s")]
-    counters = ema["sample_counter"]
-    if load:  # both are in counter order: the load's sample of each EMA counter by a binary search
-        at = np.searchsorted(load["sample_counter"], counters, side="right") - 1
-        matched = (at >= 0) & (load["sample_counter"][np.maximum(at, 0)] == counters)
-    with open(out, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(list(ema) + [f"load_{n}" for n in names])
-        for a in range(0, counters.size, CSV_ROWS):
-            b = min(a + CSV_ROWS, counters.size)
-            cells = [ema[n][a:b].tolist() for n in ema]
-            if names:
-                hit, rows = matched[a:b].tolist(), np.maximum(at[a:b], 0)
-                for n in names:
-                    cells.append([v if m else "" for v, m in zip(load[n][rows].tolist(), hit)])
-            w.writerows(zip(*cells))
-    return int(counters.size)
 
 
 def _export_mf4(path: str, out: Path) -> None:
