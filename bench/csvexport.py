@@ -14,7 +14,7 @@ import csv
 
 import numpy as np
 
-from . import mcaplog
+from . import mcaplog, schemas
 from .ordered import Ordered
 
 LAG_ROWS = 32768  # EMA rows held at most while the load simulator's stream catches up
@@ -25,8 +25,9 @@ HOLD, BLOCK = 2048, 4096  # each stream's reordering (bench/ordered.py): smaller
 class CsvJoin:
     """EMA and load blocks in counter order in, CSV rows out through ``writer``."""
 
-    def __init__(self, writer):
+    def __init__(self, writer, controller: str | None = None):
         self.w = writer
+        self.controller = controller  # the run's: the header names its two terms as frame D does (s1_rad, ...)
         self.ema: list[dict[str, np.ndarray]] = []
         self.ema_rows = 0
         self.load: dict[str, np.ndarray] | None = None  # rows not yet passed by the EMA's
@@ -72,7 +73,7 @@ class CsvJoin:
         load = self.load
         if self.header is None:
             self.names = [n for n in (load or {}) if n not in ("sample_counter", "t_s")]
-            self.header = list(ema) + [f"load_{n}" for n in self.names]
+            self.header = [schemas.logged_name(n, self.controller) for n in ema] + [f"load_{n}" for n in self.names]
             self.w.writerow(self.header)
         counters = ema["sample_counter"]
         if load is not None and self.names:
@@ -98,7 +99,8 @@ class CsvJoin:
 
 def export(path: str, f) -> CsvJoin:
     """``path``'s telemetry as CSV into the text file ``f``; returns the join (its ``rows``, ``late``)."""
-    join = CsvJoin(csv.writer(f))
+    controller = mcaplog.read(path, topics=set(), until_data=True).metadata.get("run", {}).get("controller")
+    join = CsvJoin(csv.writer(f), controller)
     ema, load = Ordered(join.add_ema, HOLD, BLOCK), Ordered(join.add_load, HOLD, BLOCK)
     mcaplog.read(path, topics=set(), blocks={"/ema/telemetry": ema.add, "/load_sim/telemetry": load.add})
     load.finish()

@@ -45,7 +45,7 @@ class _Stop(Exception):
 
 
 def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = None, handlers=None,
-         on_raw=None, columns: set[str] = frozenset(), blocks=None) -> RunLog:
+         on_raw=None, columns: set[str] = frozenset(), blocks=None, until_data: bool = False) -> RunLog:
     """Every intact record of the file; a truncated tail or a damaged record is reported in the RunLog
     (``truncated``, ``corruption``, ``error``), not raised.
     ``topics``: decode and keep only these (the others are still counted in ``skipped``).
@@ -59,6 +59,8 @@ def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = Non
     thousand rows, in the order logged) handed over and not kept: a pass over a long log in bounded
     memory (bench/runsummary.py). A block topic also in ``columns`` is decoded by the compiled walk
     (a chunk a block): five times faster, for numba's 150 MB or so.
+    ``until_data``: stop at the first chunk: the header and what the recorder writes before the run (the
+    run's description, its metadata and attachments), for the cost of those alone.
 
     The file is walked record by record over a memory map: chunks are decompressed and their
     records parsed here; indexes and the summary are skipped (they only repeat what the chunks hold).
@@ -78,6 +80,7 @@ def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = Non
     if topics is not None:
         topics = set(topics) | set(columns) | set(blocks)
     state = _ChunkState(log, DecoderFactory(), topics, keep_raw, handlers or {}, on_raw, set(columns), blocks)
+    state.until_data = until_data
     collecting = gc.isenabled()
     gc.disable()  # a million decoded messages: the collector's passes over them would cost more than the read
     try:
@@ -121,6 +124,8 @@ def _walk_records(buf, view: memoryview, state: "_ChunkState", log: RunLog) -> N
         if op not in KNOWN_OPCODES and op < 0x80:
             log.corruption.append(f"unknown record opcode 0x{op:02X} at byte {start}")
             raise _Stop(f"corrupt at byte {start}: the record structure is broken")
+        if op == 0x06 and state.until_data:
+            return
         body, off = off + 9, off + 9 + length
         if off > end:
             _cut(log, finished, f"record 0x{op:02X} at byte {start} is cut short ({end - body} of {length} bytes)")

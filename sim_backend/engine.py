@@ -252,8 +252,11 @@ class SimResult:
     def __getitem__(self, name: str) -> np.ndarray:
         return self.data[name]
 
-    def save_npz(self, path: str) -> None:
-        np.savez_compressed(path, controller=self.controller, sample_rate_hz=self.sample_rate_hz, **self.data)
+    def save_npz(self, path: str, names: dict[str, str] | None = None) -> None:
+        """Every channel, ``names`` renaming some (the controller's two terms, as frame D names them)."""
+        names = names or {}
+        np.savez_compressed(path, controller=self.controller, sample_rate_hz=self.sample_rate_hz,
+                            **{names.get(k, k): v for k, v in self.data.items()})
 
 
 class Simulation:

@@ -44,6 +44,7 @@ def test_sim_duration_and_save(tmp_path):
     assert json.loads(res.stdout)["sim_time_s"] == 0.3
     data = np.load(path)
     assert data["t_s"].size == 300  # the bench's 1 kHz telemetry rate by default
+    assert {"omega_ref_rad_s", "speed_int_a"} <= set(data.files) and "ctrl_a" not in data.files  # frame D's names
     assert data["t_s"][1] - data["t_s"][0] == pytest.approx(1e-3)
     res = run("sim", "step", "--duration", "0.3", "--sample-rate-hz", "10000", "--save", str(path))
     assert np.load(path)["t_s"].size == 3000

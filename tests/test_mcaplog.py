@@ -29,6 +29,15 @@ def _chunks(path):
         return make_reader(f).get_summary().chunk_indexes
 
 
+def test_until_data_reads_the_runs_description_and_stops_at_the_first_chunk(run_file):
+    whole = mcaplog.read(run_file, topics=set())
+    head = mcaplog.read(run_file, topics=set(), until_data=True)
+    assert head.metadata["run"] == whole.metadata["run"] and "result" in whole.metadata
+    assert "result" not in head.metadata  # written after the run: beyond the first chunk
+    assert head.time_range_ns is None and whole.time_range_ns is not None  # no chunk was read
+    assert head.attachments.keys() == whole.attachments.keys() and not head.error and not head.corruption
+
+
 def test_a_log_killed_before_its_first_chunk_is_read_and_recovered(tmp_path):
     path = tmp_path / "early.mcap"
     sink = McapSink(path, "test")

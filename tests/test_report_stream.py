@@ -190,7 +190,11 @@ def test_the_streamed_csv_is_the_whole_runs_rows(logs, kind, tmp_path, monkeypat
     ema, load = run.ema, run.load
     rows = list(csv.reader(open(out)))
     names = [n for n in load if n not in ("sample_counter", "t_s")]
-    assert rows[0] == list(ema) + [f"load_{n}" for n in names] and len(rows) == ema["t_s"].size + 1
+    from bench import mcaplog, schemas
+
+    controller = mcaplog.read(logs[kind], topics=set(), until_data=True).metadata["run"]["controller"]
+    header = [schemas.logged_name(n, controller) for n in ema]  # the controller's terms as frame D names them
+    assert rows[0] == header + [f"load_{n}" for n in names] and len(rows) == ema["t_s"].size + 1
     by_counter = {int(c): i for i, c in enumerate(load["sample_counter"])}  # the last one logged wins
     for k in range(0, ema["t_s"].size, 97):
         row = rows[k + 1]

@@ -49,7 +49,11 @@ def sim(profile: str, controller: str | None, assignments: tuple[str, ...], para
     if save:
         save = save if save.endswith(".npz") else save + ".npz"  # numpy would append it silently
         try:
-            outcome.result.save_npz(save)
+            from drivers.ema import controller_terms
+
+            # the file says what the controller's two terms are (s1_rad, ...), as the run's log does
+            terms = dict(zip(("ctrl_a", "ctrl_b"), controller_terms(outcome.result.controller)))
+            outcome.result.save_npz(save, names=terms)
         except OSError as err:
             raise BenchError(f"cannot write '{save}': {err.strerror or err}; choose a writable path for --save") from err
     if as_json:
