@@ -233,6 +233,11 @@ class DspParams:
         bounds=_r(0, 1e5),
     )
     binv_motor_damping: float = _p(0.5, "-", "motor position loop: damping ratio", "binv", bounds=_r(0, 100))
+    binv_observer_readout_rad_s: float = _p(
+        300.0, "rad/s", "0: the load estimate is the ramp observer's disturbance state (6·(w/L)² high at a frequency w);"
+        " > 0: that state plus the innovation's term in its acceleration, low-passed at this bandwidth", "binv",
+        bounds=_r(0, 1e5),
+    )
 
     # ---- derived quantities, in SI, used by several layers
     @property

@@ -42,8 +42,9 @@ from numba import njit
     LOAD_HAT,  # the load-torque estimate T_s^ = -eta·d at the flap, N·m
     TORQUE_DEMAND,  # T*, N·m at the motor side
     STARTED,
-) = range(14)
-N_STATE = 14
+    OBS_ACC,  # the innovation's term in the observer's acceleration (6·L²·e), low-passed; N·m at the motor side
+) = range(15)
+N_STATE = 15
 
 
 def new_state() -> np.ndarray:
@@ -109,11 +110,18 @@ def load_observer_step(p, c, theta_m, theta_s, omega, omega_s, i_q, period_s):
         c[OBS_D] += period_s * (c[OBS_DD] + 4.0 * w2 * w * e)
         c[OBS_YD] += period_s * (u + c[OBS_D] + 6.0 * w2 * e)
         c[OBS_Y] += period_s * (c[OBS_YD] + 4.0 * w * e)
+        # read alone, OBS_D is the load through (4L³s + L⁴)/(s + L)⁴, which is 1 + 6·(w/L)² at a frequency w below
+        # L (12 % high at 2 Hz and 90 rad/s: more than a spring at the flap's resonance leaves to the gear); the
+        # innovation's term the observer adds to d in y'' makes it (6L²s² + 4L³s + L⁴)/(s + L)⁴, within 4·(w/L)³,
+        # and a low-pass keeps the encoders' counts in that term out of the estimate
+        wr = p.binv_observer_readout_rad_s
+        if wr > 0.0:
+            c[OBS_ACC] += period_s * wr * (6.0 * w2 * e - c[OBS_ACC]) / (1.0 + period_s * wr)
     else:
         c[OBS_D] += period_s * w * w * w * e
         c[OBS_YD] += period_s * (u + c[OBS_D] + 3.0 * w * w * e)
         c[OBS_Y] += period_s * (c[OBS_YD] + 3.0 * w * e)
-    c[LOAD_HAT] = -eta * c[OBS_D]
+    c[LOAD_HAT] = -eta * (c[OBS_D] + c[OBS_ACC])
 
 
 @njit(cache=True)

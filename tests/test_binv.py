@@ -86,6 +86,22 @@ def test_the_load_observer_finds_a_constant_load_torque():
     assert np.mean(out.result["load_torque_nm"][tail]) == pytest.approx(20.0)
 
 
+@pytest.mark.parametrize("readout, within", [(300.0, 0.02), (0.0, 0.15)])
+def test_the_load_observer_follows_a_spring_load_in_gain_and_phase(readout, within):
+    # the load simulator's torque as the oracle: fitted as gain·load + lead·(its rate), the estimate's gain is 1
+    # within 2 % with the readout; without it, the disturbance state alone is 1 + 6·(w/L)² high (12 % at 2 Hz)
+    prof = _profile("sinusoid", 0.3, {"kind": "spring", "stiffness_nm_per_rad": 50.0})
+    r = run_profile(prof, SimParams().with_overrides({"binv_observer_readout_rad_s": readout}), "binv", 10000.0).result
+    tail = r["t_s"] > 0.5
+    load = r["load_torque_nm"][tail]
+    rate = np.gradient(load, r["t_s"][tail])
+    (gain, lead), *_ = np.linalg.lstsq(np.c_[load, rate], r["ctrl_a"][tail], rcond=None)
+    if readout:
+        assert abs(gain - 1.0) < within and abs(lead) < 2e-3  # s: a 2 ms lag or lead is 1.4° at 2 Hz
+    else:
+        assert 0.05 < gain - 1.0 < within  # the bias the readout removes, so that the test above can fail
+
+
 def test_against_a_load_the_motor_presses_the_loaded_flank_and_the_flap_holds():
     out = run_profile(_profile("step", 0.5, {"kind": "constant", "torque_nm": 20.0}), SimParams(), "binv", 10000.0)
     r, p = out.result, SimParams()
