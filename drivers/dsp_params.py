@@ -238,6 +238,10 @@ class DspParams:
         " > 0: that state plus the innovation's term in its acceleration, low-passed at this bandwidth", "binv",
         bounds=_r(0, 1e5),
     )
+    binv_deadband_fade_rad_s: float = _p(
+        0.05, "rad/s", "the reference's speed (its magnitude low-passed at binv_traj_bandwidth_rad_s) at which the load"
+        " deadband has faded out: it holds while the reference holds still (0: always)", "binv", bounds=_r(0, 1e4),
+    )
 
     # ---- derived quantities, in SI, used by several layers
     @property

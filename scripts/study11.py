@@ -6,6 +6,7 @@
     python scripts/study11.py mismatch             # BINV on the plant's ±20 % corners that its model is not told of
     python scripts/study11.py tune TABLE.parquet   # claims held by the trials of a `bench tune` table
     python scripts/study11.py mc TABLE.parquet     # pass rate per claim of a `bench sweep` Monte Carlo table
+    python scripts/study11.py why TABLE.parquet    # which metric fails each claim, and the parameter that drives it
 
 The eight cases are the profiles ``studies/profiles/claim_*.toml``: 1 rad and 0.1 rad steps, 0.3 rad and
 0.1 rad sinusoids at 2 Hz, each with no load and against a 50 N·m/rad hinge spring, 2 s at 10 kHz. A claim
@@ -229,28 +230,37 @@ def pareto() -> str:
     return "\n".join(lines)
 
 
-def _table_rows(frame) -> dict:
-    """Rows of a sweep or tune table as metric dicts, with the tail's gap crossings bounded by the whole run's.
+def _table_rows(frame, extra: dict | None = None) -> dict:
+    """Rows of a sweep or tune table as metric dicts, with the tail's gap crossings counted where they matter.
 
     The table holds gap_crossings_per_s over the whole run, not the last 0.5 s: a run with at most one
-    crossing in all has at most one in its tail, so the limit-cycle claim judged this way is conservative.
+    crossing in all has at most one in its tail. A step with more in all (a 1 rad step crosses the gap
+    once to brake and may cross it again on its way) is run again from the row's parameters, with this
+    code, to count its tail's crossings: judged on the whole run's count, 40 of the 1 000 draws of the
+    first Monte Carlo failed the limit-cycle claim with none in the tail and the residual within 0.1 mrad.
+    ``extra``: parameters the table's rows do not name, as they were when it was written (a table from before a
+    parameter existed: binv_observer_readout_rad_s = 0 for the first Monte Carlo).
     """
     out = []
     for rec in frame.to_dict("records"):
         m = {k[len("metric."):]: (None if v != v else v) for k, v in rec.items() if k.startswith("metric.")}
         m["tail_gap_crossings"] = round(m["gap_crossings_per_s"] * rec["sim_time_s"])
+        if m["tail_gap_crossings"] > 1 and "step" in rec["profile"] and rec["profile"] in CASES:
+            point = {**(extra or {}),
+                     **{k[len("param."):]: v for k, v in rec.items() if k.startswith("param.") and v == v}}
+            m["tail_gap_crossings"] = measure(rec["profile"], rec["controller"], point)["tail_gap_crossings"]
         out.append((rec, m))
     return out
 
 
-def table_pass_rates(path: str) -> str:
+def table_pass_rates(path: str, extra: dict | None = None) -> str:
     """Pass rate per claim of a `bench sweep` table of BINV and the PID on the same draws (studies/binv_mc.toml)."""
     import pandas as pd
 
     frame = pd.read_parquet(path)
     nominal_no_ff = {case: measure(case, *PID_NO_FF) for case in CASES}
     by_sample: dict = {}
-    for rec, m in _table_rows(frame):
+    for rec, m in _table_rows(frame, extra):
         by_sample.setdefault(rec["sample"], {}).setdefault(rec["profile"], {})[rec["controller"]] = m
     held = dict.fromkeys(CLAIMS, 0)
     per_case = {case: dict.fromkeys(CLAIMS, 0) for case in CASES}
@@ -273,6 +283,64 @@ def table_pass_rates(path: str) -> str:
         lines.append(f"| {case} | " + " | ".join(
             f"{100 * per_case[case][c] / n:.1f} %" if claims[case][c] is not None else "–" for c in CLAIMS) + " |")
     lines.append("| **all cases** | " + " | ".join(f"**{100 * held[c] / n:.1f} %**" for c in CLAIMS) + " |")
+    return "\n".join(lines)
+
+
+# Per claim, what a failing case fails (the sub-metrics of case_claims), and the ratio whose sensitivity is asked
+WHY = {
+    "limit_cycle": lambda m, pid: {"residual >= 0.1 mrad": m["limit_cycle_rad"] >= RESIDUAL_MAX_RAD,
+                                   "tail gap crossings > 1": m["tail_gap_crossings"] > 1},
+    "chattering": lambda m, pid: {"i_q* variation": not _no_worse(m["chattering_a_per_s"], pid["chattering_a_per_s"]),
+                                  "current above 500 Hz": not _no_worse(m["hf_current_rms_a"], pid["hf_current_rms_a"])},
+    "tracking": lambda m, pid: {"RMS error": m["rms_error_rad"] >= pid["rms_error_rad"],
+                                "|phase lag|": abs(m["phase_lag_deg"]) >= abs(pid["phase_lag_deg"])},
+    "overshoot": lambda m, pid: {"overshoot": True},
+}
+RATIO = {"limit_cycle": lambda m, pid: m["limit_cycle_rad"] / RESIDUAL_MAX_RAD,
+         "chattering": lambda m, pid: m["chattering_a_per_s"] / pid["chattering_a_per_s"],
+         "tracking": lambda m, pid: m["rms_error_rad"] / pid["rms_error_rad"],
+         "overshoot": lambda m, pid: (m["overshoot_pct"] or 0.0) / max(pid["overshoot_pct"] or 0.0, 1e-9)}
+
+
+def why(path: str, worst: int = 2, extra: dict | None = None) -> str:
+    """Which claim fails where, on what, driven by which drawn parameter (rank correlation), and the worst draws
+    as `bench sim` lines (a Monte Carlo table of BINV and the PID on the same draws, studies/binv_mc.toml)."""
+    import pandas as pd
+
+    from bench.study.report import spearman
+
+    frame = pd.read_parquet(path)
+    nominal_no_ff = {case: measure(case, *PID_NO_FF) for case in CASES}
+    by: dict = {}
+    for rec, m in _table_rows(frame, extra):
+        by.setdefault((rec["sample"], rec["profile"]), {})[rec["controller"]] = (rec, m)
+    params = [c for c in frame.columns if c.startswith("param.")]
+    lines = []
+    for case in CASES:
+        pts = [v for (smp, c), v in sorted(by.items()) if c == case and len(v) == 2]
+        for claim in CLAIMS:
+            judged = [(v, case_claims(case, v["binv"][1], v["pid"][1], nominal_no_ff[case])[claim]) for v in pts]
+            if not judged or judged[0][1] is None:
+                continue
+            failed = [v for v, ok in judged if not ok]
+            if not failed:
+                continue
+            parts: dict[str, int] = {}
+            for v in failed:
+                for what, bad in WHY[claim](v["binv"][1], v["pid"][1]).items():
+                    parts[what] = parts.get(what, 0) + bool(bad)
+            ratio = np.array([RATIO[claim](v["binv"][1], v["pid"][1]) for v, _ in judged], dtype=float)
+            sens = {p[len("param."):]: spearman(np.array([v["binv"][0][p] for v, _ in judged], dtype=float), ratio)
+                    for p in params}
+            top = sorted(((abs(r), n, r) for n, r in sens.items() if r is not None), reverse=True)[:3]
+            lines.append(f"{case}, {claim}: fails on {len(failed)}/{len(judged)} ("
+                         + ", ".join(f"{w} {n}" for w, n in parts.items()) + "); ratio's rank correlation with "
+                         + ", ".join(f"{n} {r:+.2f}" for _, n, r in top))
+            for v in sorted(failed, key=lambda v: -RATIO[claim](v["binv"][1], v["pid"][1]))[:worst]:
+                rec = v["binv"][0]
+                sets = " ".join(f"--set {p[len('param.'):]}={rec[p]!r}" for p in params if rec[p] == rec[p])
+                lines.append(f"    ratio {RATIO[claim](v['binv'][1], v['pid'][1]):.3g}: python -m bench sim"
+                             f" studies/profiles/{case}.toml --controller binv --sample-rate-hz {RATE:g} {sets}")
     return "\n".join(lines)
 
 
@@ -305,13 +373,16 @@ def tune_table(path: str) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=["nominal", "phases", "pareto", "mismatch", "mc", "tune"])
+    ap.add_argument("what", choices=["nominal", "phases", "pareto", "mismatch", "mc", "why", "tune"])
     ap.add_argument("table", nargs="?", help="the Parquet table (mc, tune)")
     ap.add_argument("--draws", type=int, default=8)
+    ap.add_argument("--set", dest="extra", action="append", default=[], metavar="NAME=VALUE",
+                    help="mc: a parameter the table's rows do not name, for the steps run again (see _table_rows)")
     args = ap.parse_args()
-    if args.what in ("mc", "tune") and not args.table:
+    if args.what in ("mc", "why", "tune") and not args.table:
         ap.error(f"{args.what} needs the table: python scripts/study11.py {args.what} TABLE.parquet")
-    run = {"nominal": nominal, "phases": lambda: phases(args.draws), "pareto": pareto, "mismatch": mismatch, "mc": lambda: table_pass_rates(args.table),
+    run = {"nominal": nominal, "phases": lambda: phases(args.draws), "pareto": pareto, "mismatch": mismatch, "mc": lambda: table_pass_rates(args.table, dict(a.split("=", 1) for a in args.extra)),
+           "why": lambda: why(args.table, extra=dict(a.split("=", 1) for a in args.extra)),
            "tune": lambda: tune_table(args.table)}
     print(run[args.what]())
 

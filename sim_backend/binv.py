@@ -43,8 +43,9 @@ from numba import njit
     TORQUE_DEMAND,  # T*, N·m at the motor side
     STARTED,
     OBS_ACC,  # the innovation's term in the observer's acceleration (6·L²·e), low-passed; N·m at the motor side
-) = range(15)
-N_STATE = 15
+    REF_SPEED,  # |the reference's rate|, low-passed at binv_traj_bandwidth_rad_s (rad/s): is the reference moving?
+) = range(16)
+N_STATE = 16
 
 
 def new_state() -> np.ndarray:
@@ -159,7 +160,14 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     jerk = generator_step(p, c, ref, period_s)
     # the observer's estimate within ±binv_load_deadband_nm is not fed forward: at rest with no load its noise
     # would push a flap that nothing holds back (the gap lets it float, and a bounce off a flank is elastic)
-    load = c[LOAD_HAT] - clamp(c[LOAD_HAT], p.binv_load_deadband_nm)
+    # ... while the reference holds still: a moving reference (a sinusoid's low-passed speed is 0.64 of its peak)
+    # fades the deadband out, since against a spring near the flap's resonance the 0.5 N·m it would take off
+    # the estimate is more than the whole torque the gear must pass, and the flank would be chosen on it
+    c[REF_SPEED] += period_s * p.binv_traj_bandwidth_rad_s * (abs(ref[1]) - c[REF_SPEED])
+    deadband = p.binv_load_deadband_nm
+    if p.binv_deadband_fade_rad_s > 0.0:
+        deadband *= max(0.0, 1.0 - c[REF_SPEED] / p.binv_deadband_fade_rad_s)
+    load = c[LOAD_HAT] - clamp(c[LOAD_HAT], deadband)
     # the gear torque this trajectory needs (eq. (2) solved for eta·T_L), and its rate without the observer's
     torque = (p.j_flap_kgm2 * a + p.b_flap_nms_per_rad * v + load) / eta
     torque_rate = (p.j_flap_kgm2 * jerk + p.b_flap_nms_per_rad * a) / eta

@@ -131,6 +131,19 @@ def test_a_sinusoid_is_tracked_better_than_by_the_pid_with_feed_forward():
     assert ours.chattering_a_per_s < pid.chattering_a_per_s
 
 
+def test_near_the_flap_s_resonance_with_a_spring_the_sinusoid_is_tracked_better_than_by_the_pid():
+    # J_s = 0.34 kg·m² (plant and model): J_s·(2π·2 Hz)² is 54 N·m/rad against the spring's 50, so the gear passes
+    # at most 0.4 N·m on a 0.1 rad sinusoid; the deadband held on the moving reference (fade 0) takes 0.5 N·m
+    # off the load estimate and chooses the flank on that, and the flap floats across the gap
+    prof = _profile("sinusoid", 0.1, {"kind": "spring", "stiffness_nm_per_rad": 50.0})
+    plant = SimParams().with_overrides({"j_flap_kgm2": 0.34})
+    pid = run_profile(prof, plant, "pid", 10000.0).metrics
+    ours = run_profile(prof, plant, "binv", 10000.0).metrics
+    held = run_profile(prof, plant.with_overrides({"binv_deadband_fade_rad_s": 0.0}), "binv", 10000.0).metrics
+    assert ours.rms_error_rad < pid.rms_error_rad and abs(ours.phase_lag_deg) < abs(pid.phase_lag_deg)
+    assert held.rms_error_rad > pid.rms_error_rad
+
+
 def test_the_gap_differentiator_is_refused_where_its_step_would_be_unstable():
     with pytest.raises(ParameterError, match="binv_gap_bandwidth_rad_s must be at most"):
         SimParams().with_overrides({"binv_gap_bandwidth_rad_s": 3000.0})
