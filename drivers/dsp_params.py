@@ -213,8 +213,9 @@ class DspParams:
         " load with less lag; 0: as a constant (a triple pole)", "binv", bounds=_r(0, 1, integer=True),
     )
     binv_load_deadband_nm: float = _p(
-        0.5, "N·m", "load-torque estimates (at the flap) within ± this are not fed forward, beyond it only the excess:"
-        " the observer's noise at rest", "binv", bounds=_r(0, 1e4),
+        0.7, "N·m", "load-torque estimates (at the flap) within ± this are not fed forward, beyond it only the excess:"
+        " the observer's noise at rest (while the reference holds still: binv_deadband_fade_rad_s)", "binv",
+        bounds=_r(0, 1e4),
     )
     binv_side_threshold_nm: float = _p(
         0.004, "N·m", "hysteresis of the backlash inverse: the gear-torque demand (motor side) that must be passed the"

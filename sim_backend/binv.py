@@ -161,7 +161,7 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     # the observer's estimate within ±binv_load_deadband_nm is not fed forward: at rest with no load its noise
     # would push a flap that nothing holds back (the gap lets it float, and a bounce off a flank is elastic)
     # ... while the reference holds still: a moving reference (a sinusoid's low-passed speed is 0.64 of its peak)
-    # fades the deadband out, since against a spring near the flap's resonance the 0.5 N·m it would take off
+    # fades the deadband out, since against a spring near the flap's resonance the 0.7 N·m it would take off
     # the estimate is more than the whole torque the gear must pass, and the flank would be chosen on it
     c[REF_SPEED] += period_s * p.binv_traj_bandwidth_rad_s * (abs(ref[1]) - c[REF_SPEED])
     deadband = p.binv_load_deadband_nm
