@@ -9,7 +9,10 @@ Not the paper's controller: the structure issue 11's study found where the CNFTS
    overshoot by construction), with its speed and acceleration inside the drive's limits.
 2. The desired gear torque from that trajectory, T* = (J_s·a + B_s·v + T_s^)/eta, where T_s^ is the
    load torque from an observer on the whole drive (motor and flap together, so the gear's own
-   torque, which the backlash makes unmeasurable inside the gap, never enters it).
+   torque, which the backlash makes unmeasurable inside the gap, never enters it), read with its
+   innovation's term so that a spring's torque is not 1 + 6·(w/L)² high, and held off within a
+   deadband only while the reference holds still (near the flap's resonance against a spring the
+   gear passes less torque than either error, and the flank would be chosen on the error).
 3. A backlash inverse with hysteresis anchored to T*: the flank the motor should press is the sign
    of T* predicted ``binv_side_lead_s`` ahead, changed only when it passes ``binv_side_threshold_nm``
    the other way; the flank offset side·alpha + T*/k_T reaches the motor through a third-order
