@@ -108,7 +108,11 @@ def test_against_a_load_the_motor_presses_the_loaded_flank_and_the_flap_holds():
     tail = r["t_s"] > 1.5
     gap = r["theta_true_rad"][tail] - p.gear_ratio * r["theta_s_true_rad"][tail]
     assert np.all(gap > p.alpha_rad)  # in contact on the driving flank, never back across the gap
-    assert abs(out.metrics.steady_state_error_rad) < 2 * FLAP_COUNT_RAD
+    # the flap holds where the deadband leaves it: the excess of the estimate beyond the band is fed forward, so
+    # the band's torque is missing and the motor-position PD (no integrator) holds it with a position error
+    stiffness = (p.j_motor_kgm2 + p.j_flap_kgm2 / p.gear_ratio**2) * p.binv_motor_bandwidth_rad_s**2
+    short_rad = p.binv_load_deadband_nm / p.gear_ratio / stiffness / p.gear_ratio
+    assert abs(out.metrics.steady_state_error_rad + short_rad) < FLAP_COUNT_RAD
 
 
 @pytest.mark.parametrize("amp", [1.0, 0.1])
