@@ -213,8 +213,9 @@ class DspParams:
         " load with less lag; 0: as a constant (a triple pole)", "binv", bounds=_r(0, 1, integer=True),
     )
     binv_load_deadband_nm: float = _p(
-        0.5, "N·m", "load-torque estimates (at the flap) within ± this are not fed forward, beyond it only the excess:"
-        " the observer's noise at rest", "binv", bounds=_r(0, 1e4),
+        0.7, "N·m", "load-torque estimates (at the flap) within ± this are not fed forward, beyond it only the excess:"
+        " the observer's noise at rest (while the reference holds still: binv_deadband_fade_rad_s)", "binv",
+        bounds=_r(0, 1e4),
     )
     binv_side_threshold_nm: float = _p(
         0.004, "N·m", "hysteresis of the backlash inverse: the gear-torque demand (motor side) that must be passed the"
@@ -233,6 +234,15 @@ class DspParams:
         bounds=_r(0, 1e5),
     )
     binv_motor_damping: float = _p(0.5, "-", "motor position loop: damping ratio", "binv", bounds=_r(0, 100))
+    binv_observer_readout_rad_s: float = _p(
+        300.0, "rad/s", "0: the load estimate is the ramp observer's disturbance state (6·(w/L)² high at a frequency w);"
+        " > 0: that state plus the innovation's term in its acceleration, low-passed at this bandwidth", "binv",
+        bounds=_r(0, 1e5),
+    )
+    binv_deadband_fade_rad_s: float = _p(
+        0.05, "rad/s", "the reference's speed (its magnitude low-passed at binv_traj_bandwidth_rad_s) at which the load"
+        " deadband has faded out: it holds while the reference holds still (0: always)", "binv", bounds=_r(0, 1e4),
+    )
 
     # ---- derived quantities, in SI, used by several layers
     @property

@@ -9,7 +9,10 @@ Not the paper's controller: the structure issue 11's study found where the CNFTS
    overshoot by construction), with its speed and acceleration inside the drive's limits.
 2. The desired gear torque from that trajectory, T* = (J_s·a + B_s·v + T_s^)/eta, where T_s^ is the
    load torque from an observer on the whole drive (motor and flap together, so the gear's own
-   torque, which the backlash makes unmeasurable inside the gap, never enters it).
+   torque, which the backlash makes unmeasurable inside the gap, never enters it), read with its
+   innovation's term so that a spring's torque is not 1 + 6·(w/L)² high, and held off within a
+   deadband only while the reference holds still (near the flap's resonance against a spring the
+   gear passes less torque than either error, and the flank would be chosen on the error).
 3. A backlash inverse with hysteresis anchored to T*: the flank the motor should press is the sign
    of T* predicted ``binv_side_lead_s`` ahead, changed only when it passes ``binv_side_threshold_nm``
    the other way; the flank offset side·alpha + T*/k_T reaches the motor through a third-order
@@ -42,8 +45,10 @@ from numba import njit
     LOAD_HAT,  # the load-torque estimate T_s^ = -eta·d at the flap, N·m
     TORQUE_DEMAND,  # T*, N·m at the motor side
     STARTED,
-) = range(14)
-N_STATE = 14
+    OBS_ACC,  # the innovation's term in the observer's acceleration (6·L²·e), low-passed; N·m at the motor side
+    REF_SPEED,  # |the reference's rate|, low-passed at binv_traj_bandwidth_rad_s (rad/s): is the reference moving?
+) = range(16)
+N_STATE = 16
 
 
 def new_state() -> np.ndarray:
@@ -109,11 +114,18 @@ def load_observer_step(p, c, theta_m, theta_s, omega, omega_s, i_q, period_s):
         c[OBS_D] += period_s * (c[OBS_DD] + 4.0 * w2 * w * e)
         c[OBS_YD] += period_s * (u + c[OBS_D] + 6.0 * w2 * e)
         c[OBS_Y] += period_s * (c[OBS_YD] + 4.0 * w * e)
+        # read alone, OBS_D is the load through (4L³s + L⁴)/(s + L)⁴, which is 1 + 6·(w/L)² at a frequency w below
+        # L (12 % high at 2 Hz and 90 rad/s: more than a spring at the flap's resonance leaves to the gear); the
+        # innovation's term the observer adds to d in y'' makes it (6L²s² + 4L³s + L⁴)/(s + L)⁴, within 4·(w/L)³,
+        # and a low-pass keeps the encoders' counts in that term out of the estimate
+        wr = p.binv_observer_readout_rad_s
+        if wr > 0.0:
+            c[OBS_ACC] += period_s * wr * (6.0 * w2 * e - c[OBS_ACC]) / (1.0 + period_s * wr)
     else:
         c[OBS_D] += period_s * w * w * w * e
         c[OBS_YD] += period_s * (u + c[OBS_D] + 3.0 * w * w * e)
         c[OBS_Y] += period_s * (c[OBS_YD] + 3.0 * w * e)
-    c[LOAD_HAT] = -eta * c[OBS_D]
+    c[LOAD_HAT] = -eta * (c[OBS_D] + c[OBS_ACC])
 
 
 @njit(cache=True)
@@ -151,7 +163,14 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     jerk = generator_step(p, c, ref, period_s)
     # the observer's estimate within ±binv_load_deadband_nm is not fed forward: at rest with no load its noise
     # would push a flap that nothing holds back (the gap lets it float, and a bounce off a flank is elastic)
-    load = c[LOAD_HAT] - clamp(c[LOAD_HAT], p.binv_load_deadband_nm)
+    # ... while the reference holds still: a moving reference (a sinusoid's low-passed speed is 0.64 of its peak)
+    # fades the deadband out, since against a spring near the flap's resonance the 0.7 N·m it would take off
+    # the estimate is more than the whole torque the gear must pass, and the flank would be chosen on it
+    c[REF_SPEED] += period_s * p.binv_traj_bandwidth_rad_s * (abs(ref[1]) - c[REF_SPEED])
+    deadband = p.binv_load_deadband_nm
+    if p.binv_deadband_fade_rad_s > 0.0:
+        deadband *= max(0.0, 1.0 - c[REF_SPEED] / p.binv_deadband_fade_rad_s)
+    load = c[LOAD_HAT] - clamp(c[LOAD_HAT], deadband)
     # the gear torque this trajectory needs (eq. (2) solved for eta·T_L), and its rate without the observer's
     torque = (p.j_flap_kgm2 * a + p.b_flap_nms_per_rad * v + load) / eta
     torque_rate = (p.j_flap_kgm2 * jerk + p.b_flap_nms_per_rad * a) / eta

@@ -86,13 +86,33 @@ def test_the_load_observer_finds_a_constant_load_torque():
     assert np.mean(out.result["load_torque_nm"][tail]) == pytest.approx(20.0)
 
 
+@pytest.mark.parametrize("readout, within", [(300.0, 0.02), (0.0, 0.15)])
+def test_the_load_observer_follows_a_spring_load_in_gain_and_phase(readout, within):
+    # the load simulator's torque as the oracle: fitted as gain·load + lead·(its rate), the estimate's gain is 1
+    # within 2 % with the readout; without it, the disturbance state alone is 1 + 6·(w/L)² high (12 % at 2 Hz)
+    prof = _profile("sinusoid", 0.3, {"kind": "spring", "stiffness_nm_per_rad": 50.0})
+    r = run_profile(prof, SimParams().with_overrides({"binv_observer_readout_rad_s": readout}), "binv", 10000.0).result
+    tail = r["t_s"] > 0.5
+    load = r["load_torque_nm"][tail]
+    rate = np.gradient(load, r["t_s"][tail])
+    (gain, lead), *_ = np.linalg.lstsq(np.c_[load, rate], r["ctrl_a"][tail], rcond=None)
+    if readout:
+        assert abs(gain - 1.0) < within and abs(lead) < 2e-3  # s: a 2 ms lag or lead is 1.4° at 2 Hz
+    else:
+        assert 0.05 < gain - 1.0 < within  # the bias the readout removes, so that the test above can fail
+
+
 def test_against_a_load_the_motor_presses_the_loaded_flank_and_the_flap_holds():
     out = run_profile(_profile("step", 0.5, {"kind": "constant", "torque_nm": 20.0}), SimParams(), "binv", 10000.0)
     r, p = out.result, SimParams()
     tail = r["t_s"] > 1.5
     gap = r["theta_true_rad"][tail] - p.gear_ratio * r["theta_s_true_rad"][tail]
     assert np.all(gap > p.alpha_rad)  # in contact on the driving flank, never back across the gap
-    assert abs(out.metrics.steady_state_error_rad) < 2 * FLAP_COUNT_RAD
+    # the flap holds where the deadband leaves it: the excess of the estimate beyond the band is fed forward, so
+    # the band's torque is missing and the motor-position PD (no integrator) holds it with a position error
+    stiffness = (p.j_motor_kgm2 + p.j_flap_kgm2 / p.gear_ratio**2) * p.binv_motor_bandwidth_rad_s**2
+    short_rad = p.binv_load_deadband_nm / p.gear_ratio / stiffness / p.gear_ratio
+    assert abs(out.metrics.steady_state_error_rad + short_rad) < FLAP_COUNT_RAD
 
 
 @pytest.mark.parametrize("amp", [1.0, 0.1])
@@ -113,6 +133,19 @@ def test_a_sinusoid_is_tracked_better_than_by_the_pid_with_feed_forward():
     assert ours.rms_error_rad < pid.rms_error_rad
     assert abs(ours.phase_lag_deg) < abs(pid.phase_lag_deg)
     assert ours.chattering_a_per_s < pid.chattering_a_per_s
+
+
+def test_near_the_flap_s_resonance_with_a_spring_the_sinusoid_is_tracked_better_than_by_the_pid():
+    # J_s = 0.34 kg·m² (plant and model): J_s·(2π·2 Hz)² is 54 N·m/rad against the spring's 50, so the gear passes
+    # at most 0.4 N·m on a 0.1 rad sinusoid; the deadband held on the moving reference (fade 0) takes 0.5 N·m
+    # off the load estimate and chooses the flank on that, and the flap floats across the gap
+    prof = _profile("sinusoid", 0.1, {"kind": "spring", "stiffness_nm_per_rad": 50.0})
+    plant = SimParams().with_overrides({"j_flap_kgm2": 0.34})
+    pid = run_profile(prof, plant, "pid", 10000.0).metrics
+    ours = run_profile(prof, plant, "binv", 10000.0).metrics
+    held = run_profile(prof, plant.with_overrides({"binv_deadband_fade_rad_s": 0.0}), "binv", 10000.0).metrics
+    assert ours.rms_error_rad < pid.rms_error_rad and abs(ours.phase_lag_deg) < abs(pid.phase_lag_deg)
+    assert held.rms_error_rad > pid.rms_error_rad
 
 
 def test_the_gap_differentiator_is_refused_where_its_step_would_be_unstable():
