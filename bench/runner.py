@@ -25,6 +25,7 @@ from drivers.telemetry import EmaSample, LoadSample
 from profiles import envelope
 from profiles.model import Profile
 
+from . import schemas
 from . import scope as scope_mod
 from .config import BenchConfig
 from .devices import Devices
@@ -229,7 +230,7 @@ class Runner:
         self._connect(controller)
         self._check_envelope(profile, params)
         self.readback = upload(d.ema, d.load, profile, params, controller)
-        self._scope = scope_mod.Session(d.ema.link, scope_mod.spec_of(profile), timeout_s=d.ema.timeout_s,
+        self._scope = scope_mod.Session(d.ema.link, scope_mod.spec_of(profile, controller), timeout_s=d.ema.timeout_s,
                                         event=lambda kind, detail: self._event("host", kind, detail))
         self._scope.configure()
         self.recorder.metadata("parameters", self.readback)
@@ -401,12 +402,13 @@ class Runner:
         if outcome.capture is not None:
             c = self.capture = outcome.capture
             self.recorder.scope(c.describe(self._controller), c.t_s, c.signals())
-            self._event("host", "scope", f"{c.samples} samples of {'+'.join(c.channels)} at {c.sample_rate_hz:g} Hz,"
+            named = "+".join(schemas.logged_name(n, self._controller) for n in c.channels)
+            self._event("host", "scope", f"{c.samples} samples of {named} at {c.sample_rate_hz:g} Hz,"
                                          f" trigger {c.trigger} at t = {c.trigger_t_s:.4f} s, {outcome.attempts} block"
                                          f" request(s)")
         else:
             self._event("host", "scope_failed", outcome.error)
-        return outcome.as_json()
+        return outcome.as_json(self._controller)
 
     def _metrics(self, profile: Profile) -> Metrics | None:
         """From the samples as recorded, computed as bench sim computes them; none from a run whose

@@ -34,12 +34,17 @@ class ScopeSpec:
     trigger_channel: str = "i_q_a"
     trigger_level: float = 0.0
     trigger_time_s: float = 0.0
+    controller: str | None = None  # the run's: its two terms are named as frame D names them (s1_rad, ...)
 
     def describe(self) -> str:
+        from .schemas import logged_name
+
+        named = [logged_name(c, self.controller) for c in self.channels]
+        trigger_channel = logged_name(self.trigger_channel, self.controller)
         what = {"start": "on START", "fault": "on a fault", "time": f"at t = {self.trigger_time_s:g} s",
-                "rising": f"{self.trigger_channel} rising through {self.trigger_level:g}",
-                "falling": f"{self.trigger_channel} falling through {self.trigger_level:g}"}[self.trigger]
-        return (f"{'+'.join(self.channels)}, {self.length_samples} samples ({self.pretrigger_samples} before the"
+                "rising": f"{trigger_channel} rising through {self.trigger_level:g}",
+                "falling": f"{trigger_channel} falling through {self.trigger_level:g}"}[self.trigger]
+        return (f"{'+'.join(named)}, {self.length_samples} samples ({self.pretrigger_samples} before the"
                 f" trigger) every {self.decimation} current-loop period(s), trigger {what}")
 
 
@@ -65,19 +70,28 @@ def parse_option(text: str) -> dict:
     return table
 
 
-def spec_of(profile: Profile) -> ScopeSpec | None:
-    """The profile's scope, checked against what the DSP can hold; None when it asks for none."""
+def spec_of(profile: Profile, controller: str | None = None) -> ScopeSpec | None:
+    """The profile's scope, checked against what the DSP can hold; None when it asks for none. The controller's
+    two terms may be named as the DBC's scope table does (ctrl_a, ctrl_b) or as frame D and the log name them
+    for ``controller`` (default: the profile's), e.g. s1_rad for the CNFTSMC."""
     table = profile.scope
     if not table:
         return None
+    from .schemas import TERMS, term_names
+
+    controller = controller or profile.controller
     where = f"{profile.source or profile.name}: [scope]"
-    names = scope.channel_codes()
-    channels = tuple(table.get("channels", ()))
-    if not 1 <= len(channels) <= scope.MAX_CHANNELS:
-        raise BenchError(f"{where} channels: expected 1 to {scope.MAX_CHANNELS} channels, but got {len(channels)}")
-    for name in (*channels, table.get("trigger_channel", channels[0])):
+    codes = scope.channel_codes()
+    generic = dict(zip(term_names(controller), TERMS))  # s1_rad -> ctrl_a, for this controller
+    names = [*codes, *(n for n in generic if n not in codes)]
+    raw = tuple(table.get("channels", ()))
+    if not 1 <= len(raw) <= scope.MAX_CHANNELS:
+        raise BenchError(f"{where} channels: expected 1 to {scope.MAX_CHANNELS} channels, but got {len(raw)}")
+    for name in (*raw, table.get("trigger_channel", raw[0])):
         if name not in names:
-            raise BenchError(f"{where}: expected a channel among {', '.join(names)}, but got '{name}'")
+            raise BenchError(f"{where}: expected a channel among {', '.join(names)} (controller {controller}),"
+                             f" but got '{name}'")
+    channels = tuple(generic.get(c, c) for c in raw)
     if len(set(channels)) != len(channels):
         raise BenchError(f"{where} channels: a channel is named twice: {', '.join(channels)}")
     room = scope.CAPACITY_WORDS // len(channels)
@@ -102,8 +116,9 @@ def spec_of(profile: Profile) -> ScopeSpec | None:
     if trigger == "time" and not 0 <= time_s < profile.duration_s:
         raise BenchError(f"{where} trigger_time_s: expected a time from 0 to the run's {profile.duration_s:g} s,"
                          f" but got {time_s!r}")
-    return ScopeSpec(channels, length, pre, decimation, trigger, table.get("trigger_channel", channels[0]),
-                     float(table.get("trigger_level", 0.0)), float(time_s))
+    trigger_channel = table.get("trigger_channel", raw[0])
+    return ScopeSpec(channels, length, pre, decimation, trigger, generic.get(trigger_channel, trigger_channel),
+                     float(table.get("trigger_level", 0.0)), float(time_s), controller)
 
 
 def fields(spec: ScopeSpec) -> list[tuple[int, float]]:
@@ -126,11 +141,14 @@ class Outcome:
     error: str | None
     attempts: int
 
-    def as_json(self) -> dict:
+    def as_json(self, controller: str | None = None) -> dict:
+        """For the run's JSON: the channels as the log names them for ``controller`` (s1_rad, ...)."""
         if self.capture is None:
             return {"error": self.error, "attempts": self.attempts}
+        from .schemas import logged_name
+
         c = self.capture
-        return {"channels": list(c.channels), "samples": c.samples, "sample_rate_hz": c.sample_rate_hz,
+        return {"channels": [logged_name(n, controller) for n in c.channels], "samples": c.samples, "sample_rate_hz": c.sample_rate_hz,
                 "trigger": c.trigger, "trigger_t_s": c.trigger_t_s, "attempts": self.attempts, "error": None}
 
 

@@ -269,6 +269,24 @@ def test_a_bad_scope_is_refused_before_anything_moves(tmp_path, spec, says):
     assert not list(tmp_path.glob("*.mcap"))
 
 
+def test_the_controllers_terms_are_taken_by_the_names_the_log_gives_them(tmp_path):
+    """--scope takes s1_rad for the CNFTSMC as it takes ctrl_a (the DBC's scope table); another controller's
+    term names are refused with the run's own."""
+    from bench.scope import spec_of
+
+    cnftsmc = model.load("step").with_scope({"channels": ["s1_rad", "i_q_a"], "trigger": "rising",
+                                             "trigger_channel": "s2_rad", "trigger_level": 0.1}, "<test>")
+    spec = spec_of(cnftsmc, "cnftsmc")
+    assert spec.channels == ("ctrl_a", "i_q_a") and spec.trigger_channel == "ctrl_b"
+    assert spec.describe().startswith("s1_rad+i_q_a") and "s2_rad rising" in spec.describe()
+    assert spec_of(model.load("step").with_scope({"channels": ["ctrl_a"]}, "<test>"), "pid").channels == ("ctrl_a",)
+    with pytest.raises(Exception, match="omega_ref_rad_s, speed_int_a .controller pid., but got 's1_rad'"):
+        spec_of(cnftsmc, "pid")
+    out = CliRunner().invoke(cli, ["run", "step", "--controller", "pid", "--output-dir", str(tmp_path),
+                                   "--scope", "channels=s1_rad"])
+    assert out.exit_code == 2 and "but got 's1_rad'" in out.output and not list(tmp_path.glob("*.mcap"))
+
+
 def test_a_scope_table_round_trips_through_a_profile_file(tmp_path):
     table = {"channels": ["i_q_a", "u_q_v"], "length_samples": 1024, "trigger": "time", "trigger_time_s": 0.5}
     prof = model.load("step").with_scope(table, "<test>")

@@ -197,8 +197,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
 
         if scope_spec is not None:
             prof = prof.with_scope(scope.parse_option(scope_spec))
-        scope.spec_of(prof)  # a capture the DSP cannot hold is refused before anything moves
         controller = controller or prof.controller
+        scope.spec_of(prof, controller)  # a capture the DSP cannot hold is refused before anything moves
         if config.simulation:
             from ..simrun import check_load_step
 
