@@ -31,6 +31,7 @@ from collections import deque
 TOLERANCE_S = 0.02  # later than this past its deadline, a thread was not running (the run loops' periods are 1-10 ms)
 SPANS_KEPT = 64  # recent spans kept for merging; a freeze's reports arrive within milliseconds of each other
 WAIT_RUNNING_MAX_S = 0.5  # a timeout about to trip waits at most this for the process's overdue threads
+STALE_S = 5.0  # a thread this far past its deadline is not in a freeze (it ended, or is blocked elsewhere): ignored
 
 
 class RunningClock:
@@ -77,7 +78,7 @@ class RunningClock:
         timer, a pseudo-terminal's delivery), while the others run: then some threads are overdue, and what the
         running ones see (a quiet line) is not yet to be believed."""
         now = self._monotonic()
-        late = max((now - d for d in list(self._asleep.values())), default=0.0)
+        late = max((now - d for d in list(self._asleep.values()) if now - d < STALE_S), default=0.0)
         return late if late > self.tolerance_s else 0.0
 
     def wait_until_running(self, max_s: float, poll_s: float = 0.001) -> float:

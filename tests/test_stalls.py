@@ -70,6 +70,16 @@ def test_a_thread_past_its_deadline_is_overdue_until_it_wakes_and_reports_its_st
     assert clock.woke(deadline) == pytest.approx(0.11) and clock.overdue_s() == 0.0
 
 
+def test_a_thread_gone_for_good_is_not_overdue_for_ever():
+    t = FakeTime()
+    clock = RunningClock(tolerance_s=0.02, monotonic=t)
+    clock.deadline(0.01)  # a thread that ended, or blocked, without waking from this sleep
+    t.t += 1.0
+    assert clock.overdue_s() == pytest.approx(0.99)
+    t.t += 10.0
+    assert clock.overdue_s() == 0.0  # no freeze lasts that long: every timeout would wait for it otherwise
+
+
 def test_waiting_for_overdue_threads_is_bounded():
     clock = RunningClock(tolerance_s=0.0)
     clock.deadline(-1.0)  # a thread that never woke again (blocked for good): the wait gives up
