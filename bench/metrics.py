@@ -101,7 +101,11 @@ def fit_sine(t: np.ndarray, y: np.ndarray, frequency_hz: float) -> SineFit:
 
 def gain_and_phase_lag(t, y, ref, frequency_hz) -> tuple[float, float]:
     """Gain |Y|/|R| and phase lag arg(R) - arg(Y) in degrees, wrapped to (-180, 180]."""
-    fy, fr = fit_sine(t, y, frequency_hz), fit_sine(t, ref, frequency_hz)
+    return gain_and_lag_of_fits(fit_sine(t, y, frequency_hz), fit_sine(t, ref, frequency_hz))
+
+
+def gain_and_lag_of_fits(fy: "SineFit", fr: "SineFit") -> tuple[float, float]:
+    """:func:`gain_and_phase_lag` from the two sine fits (a streamed pass has them block by block)."""
     if not fr.amplitude > 0:  # a reference of amplitude 0 (or -0.0) has neither gain nor phase
         return math.nan, math.nan
     lag = math.degrees(fr.phase_rad - fy.phase_rad)

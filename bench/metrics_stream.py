@@ -126,13 +126,7 @@ class SineFits:
 
 def lag_of(fy: m.SineFit, fr: m.SineFit) -> tuple[float, float]:
     """bench.metrics.gain_and_phase_lag from the two fits."""
-    if not fr.amplitude > 0:
-        return math.nan, math.nan
-    lag = math.degrees(fr.phase_rad - fy.phase_rad)
-    lag = (lag + 180.0) % 360.0 - 180.0
-    if lag == -180.0:
-        lag = 180.0
-    return fy.amplitude / fr.amplitude, lag
+    return m.gain_and_lag_of_fits(fy, fr)
 
 
 class _Crossing:
