@@ -104,7 +104,7 @@ def gain_and_phase_lag(t, y, ref, frequency_hz) -> tuple[float, float]:
     return gain_and_lag_of_fits(fit_sine(t, y, frequency_hz), fit_sine(t, ref, frequency_hz))
 
 
-def gain_and_lag_of_fits(fy: "SineFit", fr: "SineFit") -> tuple[float, float]:
+def gain_and_lag_of_fits(fy: SineFit, fr: SineFit) -> tuple[float, float]:
     """:func:`gain_and_phase_lag` from the two sine fits (a streamed pass has them block by block)."""
     if not fr.amplitude > 0:  # a reference of amplitude 0 (or -0.0) has neither gain nor phase
         return math.nan, math.nan
