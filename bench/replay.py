@@ -1,8 +1,12 @@
 """A recorded run as a stream again: the samples and events of an MCAP file, fed to the listeners
 (bench/listener.py) as a live run feeds them.
 
-The logged telemetry is used as it was recorded; ``from_raw`` decodes the raw frames again through
-the clients' own assembly (``drivers``), so a changed DBC can be checked against an old run.
+:func:`stream` is ``bench replay``'s way: one pass over the file, the telemetry decoded a chunk at a
+time (bench/pbcolumns.py), put in counter order (bench/ordered.py) and handed on in blocks, so that
+memory does not grow with the log and the listener (the Rerun stream, whose own threads encode)
+works while the rest of the file is read. :func:`load` holds the whole run instead (tests, and
+``from_raw``, which decodes the raw frames again through the clients' own assembly, ``drivers``, so
+a changed DBC can be checked against an old run); :func:`feed` hands such a run on.
 """
 
 from __future__ import annotations
@@ -14,18 +18,18 @@ from pathlib import Path
 import numpy as np
 
 from drivers.ema import TELEMETRY_PARTS, ema_sample
-from drivers.loadsim import load_sample
 from drivers.link import default_codec
+from drivers.loadsim import load_sample
 from drivers.telemetry import EmaSample, LoadSample, SampleAssembler
-
 from profiles.model import METRIC_NAMES
 
 from . import mcaplog, rundata, schemas
 from .errors import BenchError
+from .judge import judge
 from .listener import Event, Listener, RunEnd, RunStart
 from .metrics import Metrics
+from .ordered import Ordered
 from .rerun_view import RunInfo, describe_unit, run_info
-from .judge import judge
 
 TELEMETRY = ("/ema/telemetry", "/load_sim/telemetry")
 
@@ -98,16 +102,7 @@ def _info(log: mcaplog.RunLog, path: str, meta: dict, params: dict) -> RunInfo:
 
 
 def _end(log: mcaplog.RunLog, info: RunInfo, events: list) -> RunEnd | None:
-    ends = [e for e in events if e.kind == "end"]
-    if not ends:
-        return None
-    cause, detail = ends[-1].detail, ends[-1].state
-    recorded = log.messages.get("/metrics", [])
-    if not recorded:
-        return RunEnd(cause, detail, {}, [], False)
-    m = recorded[-1][1]
-    metrics = Metrics(**{name: getattr(m, name) for name in METRIC_NAMES})
-    return RunEnd(cause, detail, metrics.as_dict(), judge(metrics, info.profile.limits), bool(m.passed))
+    return _end_of(info, [e for e in events if e.kind == "end"], [m for _, m in log.messages.get("/metrics", [])])
 
 
 def _columns(samples: list, cls) -> dict:
@@ -189,3 +184,167 @@ def feed(data: Recorded, listener: Listener, speed: float = 0.0, block_s: float 
                 time.sleep(delay)
     if data.end is not None:
         listener.on_end(data.end)
+
+
+# --- one pass over the file (bench replay)
+
+PACE_S = 0.1  # a paced replay hands samples on in pieces of this much device time, as a live run would
+
+
+@dataclass(frozen=True)
+class Head:
+    """What a listener needs before the first sample: read from the file's start, before its first chunk."""
+
+    info: RunInfo
+    identities: dict
+
+
+@dataclass
+class Replayed:
+    ema_count: int = 0
+    load_count: int = 0
+    event_count: int = 0
+    late: int = 0  # samples logged so late that the counter order could not be restored (bench/ordered.py)
+
+
+def head(path: str) -> Head:
+    log = mcaplog.read(path, topics=set(), until_data=True)
+    info = _info(log, path, log.metadata.get("run", {}), log.metadata.get("parameters", {}))
+    identities = {d: log.metadata[f"{d}_identity"] for d in ("ema", "load_sim") if f"{d}_identity" in log.metadata}
+    return Head(info, identities)
+
+
+def stream(path: str, listener: Listener, speed: float = 0.0, start: Head | None = None) -> Replayed:
+    """The run's start, its samples in blocks (counter order) and its events (each when the samples
+    reach its device time), then its end, in one pass; ``speed`` > 0 paces them to the wall clock."""
+    start = start or head(path)
+    listener.on_start(RunStart(start.identities, start.info.controller))
+    out = Replayed()
+    events = _Events(listener)
+    pace = _Pace(speed)
+    ends, metrics = [], []
+
+    def on_ema(block: dict) -> None:
+        block = schemas.sample_names(block)
+        for piece in pace.pieces(block):
+            listener.on_ema_columns(piece)
+            events.reach("ema", piece)  # after the samples up to their time, as live
+        out.ema_count += len(block["t_s"])
+
+    def on_load(block: dict) -> None:
+        listener.on_load_columns(block)
+        events.reach("load_sim", block)  # an older log's events of the load simulator: at its own time
+        out.load_count += len(block["t_s"])
+
+    def on_event(_log_time: int, message) -> None:
+        events.add(message)
+        if message.kind == "end":
+            ends.append(message)
+
+    ema, load = Ordered(on_ema), Ordered(on_load)
+    log = mcaplog.read(path, topics=set(), handlers={"/events": on_event, "/metrics": lambda _t, m: metrics.append(m)},
+                       blocks={TELEMETRY[0]: ema.add, TELEMETRY[1]: load.add}, columns=set(TELEMETRY))
+    ema.finish()
+    load.finish()
+    if not out.ema_count:
+        raise BenchError(f"'{path}' holds no EMA telemetry to replay")
+    events.finish()
+    out.event_count, out.late = events.count, ema.late + load.late
+    end = _end_of(start.info, ends, metrics)
+    if end is not None:
+        listener.on_end(end)
+    del log
+    return out
+
+
+class _Pace:
+    """Blocks cut into PACE_S pieces, each handed on at its device time / speed (speed 0: at once)."""
+
+    def __init__(self, speed: float):
+        self.speed = speed
+        self.t0 = self.first_t_s = None
+
+    def pieces(self, block: dict):
+        if self.speed <= 0:
+            yield block
+            return
+        t = block["t_s"]
+        if self.t0 is None:
+            self.t0, self.first_t_s = time.perf_counter(), float(t[0])
+        edges = np.searchsorted(t, np.arange(t[0] + PACE_S, t[-1] + PACE_S, PACE_S))
+        begin = 0
+        for end in [*edges.tolist(), t.size]:
+            if end <= begin:
+                continue
+            delay = self.t0 + (float(t[begin]) - self.first_t_s) / self.speed - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            yield {n: v[begin:end] for n, v in block.items()}
+            begin = end
+
+
+class _Events:
+    """The run's events, each handed on once its device's samples have reached its device time.
+
+    Events carry their device time (since issue 12); an older log's event gets the latest sample of
+    its own device (the host's: the EMA's) that had arrived by the event's host time, as :func:`load`
+    gives it, found in the blocks as they pass."""
+
+    def __init__(self, listener: Listener):
+        self.listener = listener
+        self.pending: list[Event] = []  # device time known, not yet reached
+        self.unplaced: list = []  # older logs: (message, device) waiting for their host time to pass
+        self.reached = {"ema": -np.inf, "load_sim": -np.inf}
+        self.last_t = {"ema": 0.0, "load_sim": None}  # each device's latest sample so far
+        self.count = 0
+
+    def add(self, m) -> None:
+        self.count += 1
+        if "t_s" in m.DESCRIPTOR.fields_by_name:
+            self.pending.append(Event(float(m.t_s), m.source, m.kind, m.detail, m.state, m.host_time_ns))
+        else:
+            self.unplaced.append(m)
+
+    def reach(self, device: str, block: dict) -> None:
+        t, host = block["t_s"], block["host_time_ns"]
+        for m in [m for m in self.unplaced if self._device(m) == device]:
+            if m.host_time_ns >= host[-1]:
+                continue  # its samples are still to come
+            i = int(np.searchsorted(host, m.host_time_ns, side="right")) - 1
+            t_s = float(t[i]) if i >= 0 else (self.last_t[device] if self.last_t[device] is not None else 0.0)
+            self.unplaced.remove(m)
+            self.pending.append(Event(t_s, m.source, m.kind, m.detail, m.state, m.host_time_ns))
+        self.last_t[device] = float(t[-1])
+        if device == "ema":  # the timeline a live run's events follow: the EMA's
+            self._release(float(t[-1]))
+
+    def finish(self) -> None:
+        for m in self.unplaced:
+            t_s = self.last_t[self._device(m)]
+            self.pending.append(Event(t_s if t_s is not None else self.last_t["ema"], m.source, m.kind, m.detail,
+                                      m.state, m.host_time_ns))
+        self.unplaced = []
+        self._release(np.inf)
+
+    @staticmethod
+    def _device(m) -> str:
+        return "load_sim" if m.source == "load_sim" else "ema"
+
+    def _release(self, up_to_t_s: float) -> None:
+        due = sorted((e for e in self.pending if e.t_s <= up_to_t_s), key=lambda e: e.t_s)  # stable
+        if due:
+            self.pending = [e for e in self.pending if e.t_s > up_to_t_s]
+            for e in due:
+                self.listener.on_event(e)
+
+
+def _end_of(info: RunInfo, ends: list, metrics: list) -> RunEnd | None:
+    """The verdict as the run judged it: its last end event and metrics record; None for a cut log."""
+    if not ends:
+        return None
+    cause, detail = ends[-1].detail, ends[-1].state
+    if not metrics:
+        return RunEnd(cause, detail, {}, [], False)
+    m = metrics[-1]
+    values = Metrics(**{name: getattr(m, name) for name in METRIC_NAMES})
+    return RunEnd(cause, detail, values.as_dict(), judge(values, info.profile.limits), bool(m.passed))

@@ -26,6 +26,9 @@ from .rerun_view import RunInfo, ViewPlan, plan
 
 EMA_FIELDS, LOAD_FIELDS = EmaSample._fields, LoadSample._fields
 BATCH_S = 0.25  # a quarter second of samples per send: the viewer stays live, the calls stay few
+# A replay reads faster than the stream sends: past this many rows waiting, its blocks wait for the
+# sender (``paced_by_sender``), so that memory does not grow with the log. A live run never waits.
+MAX_WAITING_ROWS = 50_000
 MODES = ("spawn", "serve", "connect", "save", "off")
 
 
@@ -44,7 +47,8 @@ def parse_mode(spec: str) -> tuple[str, str | None]:
 
 class RerunSink(Listener):
     def __init__(self, mode: str, target: str | None, *, info: RunInfo, recording_name: str = "ema-bench run",
-                 bind_ip: str = "127.0.0.1", warn: Callable[[str], None] | None = None):
+                 bind_ip: str = "127.0.0.1", warn: Callable[[str], None] | None = None,
+                 paced_by_sender: bool = False):
         try:
             import rerun as rr
         except ImportError as err:
@@ -92,6 +96,10 @@ class RerunSink(Listener):
         self._peak = (-np.inf, 0.0)  # step: the largest θs − target seen (signed by the step), and when
         self._stop = threading.Event()
         self._lock = threading.Lock()
+        self._paced = paced_by_sender
+        self._waiting_rows = 0  # rows in self._blocks, not sent yet
+        self._sent = threading.Condition()
+        self._wake = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rerun", daemon=True)
         self._thread.start()
 
@@ -104,10 +112,18 @@ class RerunSink(Listener):
 
     def on_ema_columns(self, columns: dict) -> None:
         """A block of samples at once, channel-major (bench replay): sent as it is, no rows made."""
-        self._blocks.append(("ema", columns))
+        self._add_block("ema", columns)
 
     def on_load_columns(self, columns: dict) -> None:
-        self._blocks.append(("load", columns))
+        self._add_block("load", columns)
+
+    def _add_block(self, kind: str, columns: dict) -> None:
+        with self._sent:
+            self._blocks.append((kind, columns))
+            self._waiting_rows += len(columns["t_s"])
+            while self._paced and self._waiting_rows > MAX_WAITING_ROWS and self._thread.is_alive():
+                self._wake.set()
+                self._sent.wait(BATCH_S)
 
     def on_event(self, event: Event) -> None:
         self._events.append(event)
@@ -123,8 +139,11 @@ class RerunSink(Listener):
 
     # --- the sender
     def _run(self) -> None:
-        while not self._stop.wait(BATCH_S):
-            self.flush()
+        while not self._stop.is_set():
+            self._wake.wait(BATCH_S)  # a quarter second, or at once when a replay's blocks wait
+            self._wake.clear()
+            if not self._stop.is_set():
+                self.flush()
 
     def flush(self) -> None:
         with self._lock:
@@ -139,6 +158,9 @@ class RerunSink(Listener):
                     self._send_load(_from_rows(samples, LOAD_FIELDS))
                 for kind, columns in _take(self._blocks):
                     (self._send_ema if kind == "ema" else self._send_load)(columns)
+                    with self._sent:
+                        self._waiting_rows -= len(columns["t_s"])
+                        self._sent.notify_all()
                 self._send_events(_take(self._events))
                 for end in _take(self._ends):
                     self._send_end(end)
@@ -291,6 +313,7 @@ class RerunSink(Listener):
         if self._stop.is_set():
             return
         self._stop.set()
+        self._wake.set()
         self._thread.join()
         self.flush()
         with self._lock:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import click
 
@@ -26,15 +27,26 @@ def replay(path: str, rerun_spec: str, speed: float, from_raw: bool) -> None:
         raise BenchError("--rerun off replays to nowhere; give spawn, serve, connect:URL or save:FILE.rrd")
     if speed < 0:
         raise BenchError(f"expected --speed >= 0, but got {speed:g}")
-    data = replaying.load(path, from_raw=from_raw)
-    sink = RerunSink(mode, target, info=data.info, recording_name=f"replay of {data.name}",
-                     warn=lambda t: click.echo(f"warning: {t}", err=True))
+    # the raw frames are decoded whole; the logged telemetry is streamed, a chunk at a time
+    data = replaying.load(path, from_raw=True) if from_raw else None
+    start = replaying.Head(data.info, data.identities) if data else replaying.head(path)
+    sink = RerunSink(mode, target, info=start.info, recording_name=f"replay of {start.info.profile.name}",
+                     warn=lambda t: click.echo(f"warning: {t}", err=True), paced_by_sender=True)
     if sink.url:
         click.echo(f"Rerun: serving on {sink.url}", err=True)
     t0 = time.perf_counter()
     try:
-        replaying.feed(data, sink, speed)
+        if data is not None:
+            replaying.feed(data, sink, speed)
+            counts = replaying.Replayed(data.ema_count, data.load_count, len(data.events))
+        else:
+            counts = replaying.stream(path, sink, speed, start)
+    except BenchError:
+        sink.close()
+        if mode == "save":  # nothing replayed: no .rrd that looks like a run
+            Path(target).unlink(missing_ok=True)
+        raise
     finally:
         sink.close()
-    click.echo(f"replayed {data.ema_count} EMA and {data.load_count} load samples, {len(data.events)} events"
+    click.echo(f"replayed {counts.ema_count} EMA and {counts.load_count} load samples, {counts.event_count} events"
                f"{' (decoded from the raw frames)' if from_raw else ''} in {time.perf_counter() - t0:.2f} s")
