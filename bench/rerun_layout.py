@@ -32,21 +32,11 @@ def series(controller_terms: tuple[str, str]) -> dict[str, tuple[str, tuple]]:
     }
 
 
-def _link_to_global():
-    import numpy as np
-    import pyarrow as pa
-    import rerun.blueprint as rrb
-
-    return pa.array(np.array([rrb.components.LinkAxis.LinkToGlobal.value], dtype=np.uint8))
-
-
 def blueprint(plan: ViewPlan, controller_terms):
     import rerun.blueprint as rrb
 
     a, b = controller_terms
-    # the link as the Arrow array the SDK would build: its own conversion of a Python list goes through
-    # pyarrow's check for pandas, which imports pandas (0.9 s, the half of a replay's start-up)
-    link = rrb.TimeAxis(link=_link_to_global())
+    link = rrb.TimeAxis(link="LinkToGlobal")
 
     def plot(origin: str, name: str, corner: str = "RightBottom"):
         return rrb.TimeSeriesView(origin=origin, name=name, axis_x=link, plot_legend=rrb.PlotLegend(corner=corner))
