@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from mcap.records import Attachment, Channel, Message, Schema
 
-from .columns import INT_FIELDS, TelemetryColumns  # INT_FIELDS: one list, for pbcolumns too
+from .columns import TelemetryColumns  # INT_FIELDS: one list, for pbcolumns too
 
 
 @dataclass

@@ -16,7 +16,7 @@ import numpy as np
 from drivers import scope
 
 from . import schemas
-from .metrics import HF_CUTOFF_HZ, Metrics, hf_rms, sees_band
+from .metrics import Metrics, hf_rms, sees_band
 
 TOPIC = "/ema/scope"
 METADATA = "scope"

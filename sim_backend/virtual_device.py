@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from typing import Any
 
 from drivers import catalogue

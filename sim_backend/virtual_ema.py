@@ -12,7 +12,6 @@ import os
 import re
 import signal
 import threading
-import time
 
 import numpy as np
 

@@ -16,7 +16,6 @@ from bench.runner import EndCause, Runner, RunState
 from drivers.catalogue import Fault, State
 from profiles import model
 from run_helpers import kill_group, runner_run, spawn_run, wait_for_file
-from sim_backend.params import SimParams
 
 from log_checks import assert_run_equals_sim, motion_sent, sent_anything
 
