@@ -28,6 +28,14 @@ TOPICS = {"/events", "/metrics"}  # kept as messages (a few); the telemetry is g
 TELEMETRY = ("/ema/telemetry", "/load_sim/telemetry", SCOPE_TOPIC)
 
 
+def logged_plant(parameters: dict[str, float], name: str) -> float:
+    """A plant parameter the DSP read back into the log (``gear_ratio``, ``alpha_rad``); its default if
+    the log has none (a log from before the parameters were recorded)."""
+    from drivers.dsp_params import DspParams
+
+    return parameters.get(name, getattr(DspParams(), name))
+
+
 @dataclass
 class RunData:
     path: Path
@@ -59,13 +67,8 @@ class RunData:
         t = self.ema["t_s"]
         return 1.0 / float(np.median(np.diff(t))) if t.size > 1 else float("nan")
 
-    @property
-    def gear_ratio(self) -> float:
-        return self.parameters.get("gear_ratio", 30.0)
-
-    @property
-    def alpha_rad(self) -> float:
-        return self.parameters.get("alpha_rad", 0.02)
+    gear_ratio = property(lambda self: logged_plant(self.parameters, "gear_ratio"))
+    alpha_rad = property(lambda self: logged_plant(self.parameters, "alpha_rad"))
 
     def metrics(self) -> tuple[Metrics, list[Verdict]]:
         """Recomputed from the logged telemetry, judged against the profile's limits."""

@@ -27,7 +27,7 @@ from .metrics import Metrics
 from .metrics_stream import MetricsStream, Survey
 from .ordered import Ordered
 from .plotdata import PhaseRange, Plots
-from .rundata import TOPICS, profile_of
+from .rundata import TOPICS, logged_plant, profile_of
 from .scope_data import METADATA as SCOPE_METADATA
 from .scope_data import TOPIC as SCOPE_TOPIC
 from .scope_data import Capture, from_log, with_hf
@@ -59,13 +59,8 @@ class RunSummary:
     def label(self) -> str:
         return f"{self.profile.name} · {self.controller} · {self.path.stem}"
 
-    @property
-    def gear_ratio(self) -> float:
-        return self.parameters.get("gear_ratio", 30.0)
-
-    @property
-    def alpha_rad(self) -> float:
-        return self.parameters.get("alpha_rad", 0.02)
+    gear_ratio = property(lambda self: logged_plant(self.parameters, "gear_ratio"))
+    alpha_rad = property(lambda self: logged_plant(self.parameters, "alpha_rad"))
 
     def metrics(self) -> tuple[Metrics, list[Verdict]]:
         """As bench/rundata.py's RunData.metrics: recomputed from the log, judged against the profile's limits."""
