@@ -18,14 +18,16 @@ import signal
 import time
 from pathlib import Path
 
-from mcap.writer import CompressionType, Writer
+import numpy as np
+from mcap.writer import CompressionType
 from mcap_protobuf.schema import register_schema
 
 from drivers.link import default_codec
 from drivers.telemetry import EmaSample, LoadSample
 from drivers.transport import Frame
 
-from . import schemas
+from . import pbencode, schemas
+from .mcapbatch import BatchWriter
 from .signals import STOP_SIGNALS
 
 FLUSH_S = 0.5  # wall time: events and frames reach the disk this often when no telemetry flows
@@ -37,6 +39,7 @@ TOPICS = {"/frames": "RawFrames", "/load_sim/telemetry": "LoadTelemetry", "/comm
 CONTROLLER_TOPICS = {"/ema/telemetry": schemas.telemetry_type, "/ema/scope": schemas.scope_type}
 QUIET = {"HOST_HEARTBEAT", "EMA_SCOPE_FLOW"}  # the heartbeat every 50 ms, ISO-TP flow control: raw frames only
 EMA_FIELDS, LOAD_FIELDS = EmaSample._fields, LoadSample._fields
+INT_FIELDS = {"sample_counter", "host_time_ns", "voltage_saturated", "current_saturated"}  # the samples' integers
 
 
 class DiskQuota(io.RawIOBase):
@@ -82,7 +85,7 @@ class McapSink:
         self._full_at_s = full_at_s
         self._file = open(path, "wb") if quota_bytes is None else io.BufferedWriter(DiskQuota(path, quota_bytes))
         # data CRCs: a flipped byte anywhere before the summary is found (bench/mcaplog.py)
-        self._writer = Writer(self._file, chunk_size=4 * 2**20, compression=CompressionType.ZSTD,
+        self._writer = BatchWriter(self._file, chunk_size=4 * 2**20, compression=CompressionType.ZSTD,
                               enable_data_crcs=True)
         self._writer.start(profile="ema-bench", library=library)
         self._classes = schemas.message_classes()
@@ -92,6 +95,7 @@ class McapSink:
             self._channels[topic] = self._writer.register_channel(topic, "protobuf", schema_id)
         self._controller: str | None = None
         self._types = {"/load_sim/telemetry": (self._classes["LoadTelemetry"], list(LOAD_FIELDS))}
+        self._layouts = {"/load_sim/telemetry": pbencode.layout(self._classes["LoadTelemetry"])}
         self._codec = default_codec()
         self.messages_written = 0
         self.frames_written = 0
@@ -110,6 +114,8 @@ class McapSink:
         self._channels[topic] = self._writer.register_channel(topic, "protobuf", schema_id)
         # its fields in EmaSample's (the scope's) order: the controller's terms where ctrl_a, ctrl_b stand
         self._types[topic] = cls, [f.name for f in cls.DESCRIPTOR.fields]
+        if topic == "/ema/telemetry":
+            self._layouts[topic] = pbencode.layout(cls)
 
     def _type(self, topic: str) -> tuple[type, list[str]]:
         if topic not in self._types:
@@ -117,28 +123,42 @@ class McapSink:
         return self._types[topic]
 
     def write_batch(self, batch: dict) -> None:
-        """``batch``: {"frames": {bus: [(id, data, host ns, is_rx, interface ns)]}, "ema": [row], "load": [row], "other": [item]}."""
-        if self._full_at_s is not None and batch["ema"] and batch["ema"][-1][EMA_FIELDS.index("t_s")] >= self._full_at_s:
+        """``batch``: {"frames": {bus: [(id, data, host ns, is_rx, interface ns)]}, "ema": samples, "load": samples,
+        "other": [item]}; samples are rows (tuples in EmaSample's, LoadSample's order) or a block of columns
+        (field -> array, bench/listener.py's on_ema_columns)."""
+        if self._full_at_s is not None and _count(batch["ema"]) and _column(batch["ema"], EMA_FIELDS, "t_s")[-1] >= self._full_at_s:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         for item in batch["other"]:
             if item[0] == "controller":  # before the telemetry of the same batch, whose type it names
                 self._write(item)
-        for topic, fields, rows in (("/ema/telemetry", EMA_FIELDS, batch["ema"]),
-                                    ("/load_sim/telemetry", LOAD_FIELDS, batch["load"])):
-            if not rows:
-                continue
-            cls, names = self._type(topic)
-            t_index, host_index = fields.index("t_s"), fields.index("host_time_ns")
-            for row in rows:
-                self._add(topic, cls(**dict(zip(names, row))), row[host_index], int(round(row[t_index] * 1e9)))
-            if self._chunk_t0_s is None:
-                self._chunk_t0_s = rows[0][t_index]
-            self._chunk_t1_s = max(self._chunk_t1_s, rows[-1][t_index])
+        for topic, fields, samples in (("/ema/telemetry", EMA_FIELDS, batch["ema"]),
+                                       ("/load_sim/telemetry", LOAD_FIELDS, batch["load"])):
+            if _count(samples):
+                self._write_telemetry(topic, fields, samples)
         for item in batch["other"]:
             self._write(item)
         for bus, frames in batch["frames"].items():
             if frames:
                 self._write_frames(bus, frames)
+
+    def _write_telemetry(self, topic: str, fields: tuple, samples) -> None:
+        """One message per sample, the batch's records built at once (bench/pbencode.py)."""
+        _, names = self._type(topic)  # the logged names, in the sample's field order
+        lay = self._layouts[topic]
+        if not isinstance(samples, dict):  # rows: one conversion, each field at its own type (host ns exact)
+            samples = np.array(samples, dtype=[(f, "<i8" if f in INT_FIELDS else "<f8") for f in fields])
+        columns = dict(zip(names, (samples[f] for f in fields)))
+        floats = np.column_stack([np.asarray(columns[n], np.float64) for n in lay.floats])
+        ints = np.column_stack([np.asarray(columns[n], np.int64) for n in lay.ints])
+        t_s = floats[:, lay.floats.index("t_s")]
+        log_times = ints[:, lay.ints.index("host_time_ns")]
+        publish_times = np.rint(t_s * 1e9).astype(np.int64)  # device time, ns (rint: round half to even, as round)
+        data, starts = pbencode.records(lay, floats, ints, self._channels[topic], log_times, publish_times)
+        self._writer.add_records(self._channels[topic], data, starts, log_times)
+        self.messages_written += len(starts)
+        if self._chunk_t0_s is None:
+            self._chunk_t0_s = float(t_s[0])
+        self._chunk_t1_s = max(self._chunk_t1_s, float(t_s[-1]))
 
     def _write(self, item: tuple) -> None:
         kind = item[0]
@@ -217,6 +237,19 @@ class McapSink:
             pass
 
 
+def _count(samples) -> int:
+    """Samples in a batch's rows or columns."""
+    return len(samples["t_s"]) if isinstance(samples, dict) else len(samples)
+
+
+def _column(samples, fields: tuple, name: str):
+    """One field of a batch's rows or columns."""
+    if isinstance(samples, dict):
+        return samples[name]
+    k = fields.index(name)
+    return [row[k] for row in samples]
+
+
 def serve(path: str, library: str, conn, parent_end=None, quota_bytes: int | None = None,
           full_at_s: float | None = None) -> None:
     """The child process: batches from ``conn`` until ``close`` or the end of the pipe.
@@ -239,6 +272,7 @@ def serve(path: str, library: str, conn, parent_end=None, quota_bytes: int | Non
         sink = McapSink(Path(path), library, quota_bytes, full_at_s)
         sink.flush()  # the header on disk before anything moves: a log that cannot be written stops the run
         conn.send(("ready", status))
+        pbencode.warm()  # while the run is being set up, before its first batch
         _loop(sink, conn, status, start_cpu)
     except Exception as err:  # reported to the parent, which turns it into one line
         status["error"] = write_error(err)
