@@ -7,6 +7,8 @@ import threading
 from rich.console import Console
 from rich.table import Table
 
+from drivers.telemetry import EmaSample
+
 from .listener import Listener
 from .metrics import Metrics
 from .judge import Verdict
@@ -57,6 +59,10 @@ class LiveProgress(Listener):
 
     def on_ema(self, sample) -> None:
         self._latest = sample
+
+    def on_ema_columns(self, columns: dict) -> None:
+        """A block: only its last sample is shown."""
+        self._latest = EmaSample(*(columns[f][-1].item() for f in EmaSample._fields))
 
     def _refresh(self) -> None:
         while not self._stop.wait(0.2):

@@ -192,14 +192,34 @@ class McapSink:
             self._add("/metrics", cls["Metrics"](passed=passed, end_cause=cause, **fields), t_ns)
 
     def _write_frames(self, bus: str, frames: list[tuple]) -> None:
-        ids, data, times, is_rx, interface_times = zip(*frames)
+        """``frames``: each (id, data, host ns, is_rx, interface ns), or a read's block of received ones
+        ("block", ids, data rows, lengths, host ns: bench/recorder.py)."""
+        ids, data, times, is_rx, interface_times, sent = [], [], [], [], [], []
+        for frame in frames:
+            if frame[0] == "block":
+                _, block_ids, rows, lengths, t_ns = frame
+                n = len(block_ids)
+                raw = rows.tobytes()
+                width = rows.shape[1]
+                ids += block_ids.tolist()
+                data += [raw[width * i:width * i + length] for i, length in enumerate(lengths.tolist())]
+                times += [t_ns] * n
+                is_rx += [True] * n
+                interface_times += [0] * n
+            else:
+                ids.append(frame[0])
+                data.append(frame[1])
+                times.append(frame[2])
+                is_rx.append(frame[3])
+                interface_times.append(frame[4])
+                if not frame[3]:
+                    sent.append(frame)
         msg = self._classes["RawFrames"](bus=bus, is_rx=is_rx, arbitration_id=ids, data=data, host_time_ns=times,
                                          interface_time_ns=interface_times)
         self._add("/frames", msg, times[0])
-        self.frames_written += len(frames)
-        for frame in frames:
-            if not frame[3]:
-                self._command(Frame(*frame))
+        self.frames_written += len(ids)
+        for frame in sent:
+            self._command(Frame(*frame))
 
     def _command(self, frame: Frame) -> None:
         codec = self._codec.by_id.get(frame.arbitration_id)

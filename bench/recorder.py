@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 
 from drivers.link import Link
+from drivers.transport import FrameBlock
 from drivers.telemetry import EmaSample
 
 from . import mcapwriter, start_method
@@ -94,8 +95,8 @@ class Recorder(Listener):
         self._ema: collections.deque = collections.deque()
         self._load: collections.deque = collections.deque()
         # the listener's on_ema and on_load: bound appends (see _bounded), set per instance
-        self.on_ema = self._bounded(self._ema)
-        self.on_load = self._bounded(self._load)
+        self.on_ema = self.on_ema_columns = self._bounded(self._ema)
+        self.on_load = self.on_load_columns = self._bounded(self._load)
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._wake = threading.Event()  # the sender's alarm: stop, or a queue past its bound
@@ -161,7 +162,8 @@ class Recorder(Listener):
     # --- producers: any thread, never blocking
     def attach(self, link: Link, bus: str) -> None:
         """Record every frame that crosses ``link``, both directions."""
-        link.add_tap(self._frames.setdefault(bus, collections.deque()).append)
+        append = self._frames.setdefault(bus, collections.deque()).append
+        link.add_tap(append, block_tap=append)  # a read's frames as one block where the link reads blocks
 
     # on_ema(sample) and on_load(sample): see _bounded
 
@@ -172,14 +174,15 @@ class Recorder(Listener):
         append = queue.append
 
         def add(sample) -> None:
+            """A sample, or a block of them (columns: bench/listener.py's on_ema_columns)."""
             append(sample)
-            if len(queue) > BACKLOG_SAMPLES:
+            if len(queue) > BACKLOG_SAMPLES or (type(sample) is dict and _samples(queue) > BACKLOG_SAMPLES):
                 self._wake.set()  # the sender takes them now, not at its next cycle
                 deadline = time.monotonic() + BACKLOG_WAIT_S
                 with self._taken:
                     self.holding_back += 1
                     try:
-                        while len(queue) > BACKLOG_SAMPLES and self.error is None and not self._stop.is_set():
+                        while _samples(queue) > BACKLOG_SAMPLES and self.error is None and not self._stop.is_set():
                             remaining = deadline - time.monotonic()
                             if remaining <= 0:
                                 break
@@ -249,14 +252,16 @@ class Recorder(Listener):
     def _send(self, kind: str) -> float:
         """Hand over what is queued (call with ``_send_lock`` held); returns the device time it spans."""
         # plain tuples: pickling a NamedTuple costs five times as much
-        batch = {"other": _take(self._queue), "ema": [tuple(s) for s in _take(self._ema)],
-                 "load": [tuple(s) for s in _take(self._load)],
-                 "frames": {bus: [tuple(f) for f in _take(q)] for bus, q in self._frames.items()}}
+        batch = {"other": _take(self._queue), "ema": _samples_of(_take(self._ema)),
+                 "load": _samples_of(_take(self._load)),
+                 "frames": {bus: [_frames_of(f) for f in _take(q)] for bus, q in self._frames.items()}}
         with self._taken:
             self._taken.notify_all()
-        if kind != "batch" or any(batch.values()):
+        if kind != "batch" or batch["other"] or _count(batch["ema"]) or _count(batch["load"]) or batch["frames"]:
             self._conn.send_bytes(pickle.dumps((kind, batch), protocol=pickle.HIGHEST_PROTOCOL))
         ema = batch["ema"]
+        if type(ema) is dict:
+            return float(ema["t_s"][-1] - ema["t_s"][0]) if len(ema["t_s"]) > 1 else 0.0
         return ema[-1][T_S] - ema[0][T_S] if len(ema) > 1 else 0.0
 
     # --- lifetime
@@ -295,6 +300,44 @@ class Recorder(Listener):
             pass
         except OSError as err:  # the refusal's own line says more than this would
             self.error = f"{self.error}; and its remains could not be removed: {err.strerror or err}"
+
+
+def _samples(queue: collections.deque) -> int:
+    """Samples queued: a block counts its samples (a copy of the deque, made at once, as the sender takes from it)."""
+    return sum(len(item["t_s"]) if type(item) is dict else 1 for item in list(queue))
+
+
+def _count(value) -> int:
+    return len(value["t_s"]) if type(value) is dict else len(value)
+
+
+def _samples_of(items: list):
+    """Samples as rows (plain tuples: pickling a NamedTuple costs five times as much), or, once a block is among
+    them, as one block of columns in arrival order."""
+    if not any(type(item) is dict for item in items):
+        return [tuple(s) for s in items]
+    import numpy as np
+
+    parts, rows = [], []
+    for item in items + [None]:
+        if type(item) is dict or item is None:
+            if rows:  # rows between blocks: made a block of their own
+                parts.append({f: np.array(c) for f, c in zip(type(rows[0])._fields, zip(*rows))})
+                rows = []
+            if item is not None:
+                parts.append(item)
+        else:
+            rows.append(item)
+    if len(parts) == 1:
+        return {f: np.ascontiguousarray(v) for f, v in parts[0].items()}
+    return {f: np.concatenate([p[f] for p in parts]) for f in parts[0]}
+
+
+def _frames_of(item) -> tuple:
+    """A frame as a plain tuple; a read's block of them as ("block", ids, data, lengths, host ns)."""
+    if isinstance(item, FrameBlock):
+        return ("block", item.ids, item.data, item.lens, item.host_time_ns)
+    return tuple(item)
 
 
 def _take(queue: collections.deque) -> list:

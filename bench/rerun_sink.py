@@ -80,7 +80,6 @@ class RerunSink(Listener):
         self._ema: collections.deque = collections.deque()
         self._load: collections.deque = collections.deque()
         self._events: collections.deque = collections.deque()
-        self._blocks: collections.deque = collections.deque()
         self._ends: collections.deque = collections.deque()
         self._identities: collections.deque = collections.deque()
         self._last = None  # (t, e or −θs) of the last sample sent: where the next block's error rate starts
@@ -103,11 +102,12 @@ class RerunSink(Listener):
         self._load.append(sample)
 
     def on_ema_columns(self, columns: dict) -> None:
-        """A block of samples at once, channel-major (bench replay): sent as it is, no rows made."""
-        self._blocks.append(("ema", columns))
+        """A block of samples at once, channel-major (bench replay, a live read's block): sent as it is, no rows
+        made, in order with the samples that came one by one (one queue: the strips are cut in device time)."""
+        self._ema.append(columns)
 
     def on_load_columns(self, columns: dict) -> None:
-        self._blocks.append(("load", columns))
+        self._load.append(columns)
 
     def on_event(self, event: Event) -> None:
         self._events.append(event)
@@ -131,14 +131,10 @@ class RerunSink(Listener):
             try:
                 for device, identity in _take(self._identities):
                     self._send_identity(device, identity)
-                samples = _take(self._ema)
-                if samples:
-                    self._send_ema(_from_rows(samples, EMA_FIELDS))
-                samples = _take(self._load)
-                if samples:
-                    self._send_load(_from_rows(samples, LOAD_FIELDS))
-                for kind, columns in _take(self._blocks):
-                    (self._send_ema if kind == "ema" else self._send_load)(columns)
+                for columns in _in_order(_take(self._ema), EMA_FIELDS):
+                    self._send_ema(columns)
+                for columns in _in_order(_take(self._load), LOAD_FIELDS):
+                    self._send_load(columns)
                 self._send_events(_take(self._events))
                 for end in _take(self._ends):
                     self._send_end(end)
@@ -304,6 +300,22 @@ class RerunSink(Listener):
             self.rec.disconnect()
         except Exception as err:
             self._warn_once(f"the Rerun stream did not close cleanly: {err}")
+
+
+def _in_order(items: list, fields: tuple) -> list[dict]:
+    """Samples and blocks as they came: each run of samples made one block of columns, each block as it is."""
+    out, rows = [], []
+    for item in items:
+        if type(item) is dict:
+            if rows:
+                out.append(_from_rows(rows, fields))
+                rows = []
+            out.append(item)
+        else:
+            rows.append(item)
+    if rows:
+        out.append(_from_rows(rows, fields))
+    return out
 
 
 def _from_rows(samples: list, fields: tuple) -> dict:

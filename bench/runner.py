@@ -131,11 +131,12 @@ class Runner:
             self._cause = (cause, detail)
             self._flag.set()
 
-    def _on_ema(self, s: EmaSample) -> None:
-        self.listeners.on_ema(s)
-        self._t_s["ema"] = s.t_s
-        self.ema_samples += 1
-        self._last_sample = CLOCK.now()
+    def _on_ema(self, s: EmaSample, listeners: bool = True) -> None:
+        if listeners:  # else: a block's breaching sample, its block counted and told already
+            self.listeners.on_ema(s)
+            self._t_s["ema"] = s.t_s
+            self.ema_samples += 1
+            self._last_sample = CLOCK.now()
         if abs(s.theta_s_rad) > self._travel:
             self._stop_for(EndCause.SOFT_LIMIT, f"|theta_s| = {abs(s.theta_s_rad):.4g} rad > travel_rad {self._travel:g}"
                            f" at t = {s.t_s:.3f} s")
@@ -143,11 +144,33 @@ class Runner:
             self._stop_for(EndCause.SOFT_LIMIT, f"|i_q| = {abs(s.i_q_a):.4g} A > current_a {self._current:g}"
                            f" at t = {s.t_s:.3f} s")
 
-    def _on_load(self, s: LoadSample) -> None:
-        self.listeners.on_load(s)
-        self._t_s["load_sim"] = s.t_s
-        self.load_samples += 1
+    def _on_ema_columns(self, c: dict) -> None:
+        """A block of EMA samples (a read's worth): as :meth:`_on_ema` for each, the first breach named."""
+        self.listeners.on_ema_columns(c)
+        self._t_s["ema"] = float(c["t_s"][-1])
+        self.ema_samples += len(c["t_s"])
+        self._last_sample = CLOCK.now()
+        breach = (abs(c["theta_s_rad"]) > self._travel) | (abs(c["i_q_a"]) > self._current)
+        if breach.any():
+            i = int(breach.argmax())
+            self._on_ema(EmaSample(*(c[f][i].item() for f in EmaSample._fields)), listeners=False)
+
+    def _on_load_columns(self, c: dict) -> None:
+        self.listeners.on_load_columns(c)
+        self._t_s["load_sim"] = float(c["t_s"][-1])
+        self.load_samples += len(c["t_s"])
         self._last_load_sample = CLOCK.now()
+        over = abs(c["torque_meas_nm"]) > self._torque
+        if over.any():
+            i = int(over.argmax())
+            self._on_load(LoadSample(*(c[f][i].item() for f in LoadSample._fields)), listeners=False)
+
+    def _on_load(self, s: LoadSample, listeners: bool = True) -> None:
+        if listeners:
+            self.listeners.on_load(s)
+            self._t_s["load_sim"] = s.t_s
+            self.load_samples += 1
+            self._last_load_sample = CLOCK.now()
         if abs(s.torque_meas_nm) > self._torque:
             self._stop_for(EndCause.SOFT_LIMIT, f"|load torque| = {abs(s.torque_meas_nm):.4g} N·m > load_torque_nm"
                            f" {self._torque:g} at t = {s.t_s:.3f} s")
@@ -221,8 +244,8 @@ class Runner:
         """Everything before the monitor: listeners, connect, envelope, upload with readback, arm, START."""
         d = self.devices
         self._controller = controller
-        d.ema.add_sample_listener(self._on_ema)
-        d.load.add_sample_listener(self._on_load)
+        d.ema.add_sample_listener(self._on_ema, self._on_ema_columns)
+        d.load.add_sample_listener(self._on_load, self._on_load_columns)
         d.ema.add_listener(self._device_event("ema"))
         d.load.add_listener(self._device_event("load_sim"))
         for link in d.links.values():

@@ -28,6 +28,7 @@ class SampleSpool(Listener):
         self._file = tempfile.TemporaryFile()
         self._pending: collections.deque = collections.deque()
         self._lock = threading.Lock()  # the EMA's reader writes, the runner reads at the end
+        self._blocked = 0  # samples pending in blocks
         self.error: str | None = None  # why the spool could not be written, once it could not
         self.on_failure = None  # called once with the reason (the runner stops the run: log_failed)
 
@@ -36,13 +37,21 @@ class SampleSpool(Listener):
         if len(self._pending) >= ROWS_PER_WRITE:
             self._write()
 
+    def on_ema_columns(self, columns: dict) -> None:
+        """A block of samples: packed at once, after the rows before it (added for the block path, bench/listener.py)."""
+        self._pending.append(np.column_stack([columns[f] for f in FIELDS]).astype("<f8"))
+        self._blocked += len(columns["t_s"])
+        if len(self._pending) + self._blocked >= ROWS_PER_WRITE:
+            self._write()
+
     def _write(self) -> None:
         with self._lock:
-            rows = [self._pending.popleft() for _ in range(len(self._pending))]
-            if not rows or self.error is not None:
+            items = [self._pending.popleft() for _ in range(len(self._pending))]
+            self._blocked = 0
+            if not items or self.error is not None:
                 return
             try:
-                self._file.write(np.array(rows, dtype="<f8").tobytes())
+                self._file.write(_packed(items))
             except OSError as err:
                 from .mcapwriter import write_error
 
@@ -66,3 +75,19 @@ class SampleSpool(Listener):
 
     def close(self) -> None:
         self._file.close()
+
+
+def _packed(items: list) -> bytes:
+    """Rows (samples) and blocks (float64 arrays, a row a sample), in order, as the file's float64 rows."""
+    parts, rows = [], []
+    for item in items:
+        if isinstance(item, np.ndarray):
+            if rows:
+                parts.append(np.array(rows, dtype="<f8"))
+                rows = []
+            parts.append(item)
+        else:
+            rows.append(item)
+    if rows:
+        parts.append(np.array(rows, dtype="<f8"))
+    return b"".join(p.tobytes() for p in parts)

@@ -48,6 +48,7 @@ class DeviceClient:
         self._requests = Requests(self.link, self.NODE, self.LABEL, timeout_s)
         self._watch = StatusWatch(self.LABEL, self.link.name)
         self._sample_listeners: list[Callable] = []
+        self._block_listeners: list[Callable | None] = []  # each sample listener's block form, or None
         self.telemetry_hz = 1000.0
         self._beating = False
         self._closed = False
@@ -254,12 +255,16 @@ class DeviceClient:
     # --- telemetry: subclasses set ``assembler`` and call ``_deliver`` with each whole sample
     assembler: SampleAssembler
 
-    def add_sample_listener(self, listener: Callable) -> None:
+    def add_sample_listener(self, listener: Callable, block: Callable | None = None) -> None:
+        """``listener(sample)`` for each whole sample; where the link brings a block of samples at once,
+        ``block(columns)`` instead (field -> array, bench/listener.py's on_ema_columns), if given."""
         self._sample_listeners.append(listener)
+        self._block_listeners.append(block)
 
     def remove_sample_listener(self, listener: Callable) -> None:
         if listener in self._sample_listeners:
-            self._sample_listeners.remove(listener)
+            i = self._sample_listeners.index(listener)
+            del self._sample_listeners[i], self._block_listeners[i]
 
     @property
     def dropped_samples(self) -> int:
@@ -268,6 +273,48 @@ class DeviceClient:
     def _deliver(self, sample) -> None:
         for listener in self._sample_listeners:
             listener(sample)
+
+    def _subscribe_blocks(self, parts: dict[str, int]) -> None:
+        """Take the telemetry messages ``parts`` (name -> the part of a sample it is) a read's run at a time where
+        the link reads blocks (Link.subscribe_block); subclasses write ``_on_frame`` and ``_emit_columns``."""
+        import numpy as np
+
+        self._parts = np.full(0x800, -1, np.int64)  # frame ID -> its part of a sample
+        for name, index in parts.items():
+            self._parts[self.link.codec[name].frame_id] = index
+        self.link.subscribe_block(list(parts), self._on_block)
+
+    def _on_block(self, block, values, decoded, start: int, stop: int) -> None:
+        """A run of this device's telemetry frames from one read: the samples that follow on whole, at once
+        (``_emit_columns(values, at, k, host ns)``); any other frame one at a time (``_on_frame(part, values,
+        frame)``), as the assembler has it."""
+        assembler = self.assembler
+        parts = self._parts[block.ids[start:stop]]
+        seq = values[start:stop, 0].astype(parts.dtype)
+        whole = bool(decoded[start:stop].all())
+        i = 0
+        while i < stop - start:
+            k = assembler.following(parts[i:], seq[i:]) if whole else 0
+            if k:
+                self._emit_columns(values, start + i, k, block.host_time_ns)
+                i += k * assembler.n_parts
+                continue
+            frame_values, frame = self.link.frame_values(block, start + i)
+            if frame_values is not None:
+                self._on_frame(int(parts[i]), frame_values, frame)
+            i += 1
+
+    def _deliver_columns(self, columns: dict, sample_type) -> None:
+        """A block of whole samples, in order: as a block to who takes one, sample by sample to the others."""
+        rows = None
+        for listener, block in zip(self._sample_listeners, self._block_listeners):
+            if block is not None:
+                block(columns)
+                continue
+            if rows is None:  # tolist: Python ints and floats, as a sample assembled frame by frame holds them
+                rows = [sample_type(*row) for row in zip(*(columns[f].tolist() for f in sample_type._fields))]
+            for sample in rows:
+                listener(sample)
 
     def _begin_run(self) -> None:
         self.assembler.reset()

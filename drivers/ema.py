@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
+
 from . import catalogue
 from .catalogue import FRAME_D, DeviceType, ProfileField
 from .device import DeviceClient, profile_fields
@@ -46,6 +48,7 @@ class EmaClient(DeviceClient):
         for name, index in TELEMETRY_PARTS.items():
             if index:
                 self._subscribe(name, self._part_handler(index))
+        self._subscribe_blocks(TELEMETRY_PARTS)
 
     def upload_reference(self, kind: int, params: Sequence[float], duration_s: float, controller: int) -> dict:
         """The profile the DSP generates on its own clock: reference kind and parameters, and the controller."""
@@ -60,3 +63,21 @@ class EmaClient(DeviceClient):
 
     def _emit_sample(self, counter: int, parts: list, host_time_ns: int) -> None:
         self._deliver(ema_sample(counter, parts, host_time_ns, self.telemetry_hz))
+
+    def _on_frame(self, part: int, values: tuple, frame: Frame) -> None:
+        if part == 0:
+            self._on_a(values, frame)
+        else:
+            self.assembler.part(part, values[0], values)
+
+    def _emit_columns(self, values, at: int, k: int, host_time_ns: int) -> None:
+        """``k`` whole samples from frame ``at`` of a block's decoded ``values`` (A, B, C, D each), as ema_sample has them."""
+        counters = self.assembler.take(k)
+        a, b, c, d = (values[at + i:at + 4 * k:4] for i in range(4))
+        self._deliver_columns({
+            "sample_counter": counters, "t_s": counters / self.telemetry_hz, "theta_s_rad": a[:, 1],
+            "theta_s_ref_rad": a[:, 2], "theta_rad": b[:, 1], "omega_rad_s": b[:, 2], "omega_s_rad_s": b[:, 3],
+            "i_q_a": c[:, 1], "i_q_ref_a": c[:, 2], "i_d_a": c[:, 3], "voltage_saturated": c[:, 4].astype(np.int64),
+            "current_saturated": c[:, 5].astype(np.int64), "u_q_v": d[:, 1], "u_d_v": d[:, 2], "ctrl_a": d[:, 3],
+            "ctrl_b": d[:, 4], "host_time_ns": np.full(k, host_time_ns, np.int64)}, EmaSample)
+

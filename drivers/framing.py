@@ -49,6 +49,7 @@ class Deframer:
         for frame_id, n in self._lengths.items():
             if 0 <= frame_id < 0x800:
                 self._body_length[frame_id] = n + 4
+        self._body_array = None  # the same as an array, for the compiled path (feed_block)
         self.crc_errors = 0
         self.framing_errors = 0
         # (kind, detail) since the last ``take_errors``: the latest MAX_ERROR_RECORDS (the counts hold all)
@@ -81,6 +82,39 @@ class Deframer:
             if frame is not None:  # the slow path's checks are the fast path's: not reached, but never lost
                 append(frame)
         return frames
+
+    def feed_block(self, chunk: bytes):
+        """As :meth:`feed`, the frames as arrays: IDs, data (rows of 8 bytes), data lengths (drivers/blockcodec.py)."""
+        import numpy as np
+
+        from . import blockcodec
+
+        self._buffer += chunk
+        last = self._buffer.rfind(DELIMITER)
+        if last < 0:
+            self.feed(b"")  # the same check of a buffer with no delimiter for far too long
+            last = -1
+        whole = bytes(self._buffer[:last + 1])
+        del self._buffer[:last + 1]
+        cap = whole.count(DELIMITER)
+        ids, data, lens = np.empty(cap, np.int64), np.zeros((cap, MAX_DATA), np.uint8), np.empty(cap, np.int64)
+        if self._body_array is None:
+            self._body_array = np.array(self._body_length, np.int64)
+        buf = np.frombuffer(whole, np.uint8)
+        n = pos = 0
+        while pos < len(whole):
+            got, pos = blockcodec.deframe(buf, self._body_array, ids[n:], data[n:], lens[n:], pos)
+            n += got
+            if pos >= len(whole):
+                break
+            stop = whole.index(DELIMITER, pos)  # a packet the fast path refused: the slow path says why
+            frame = self._unpack(whole[pos:stop])
+            if frame is not None:
+                ids[n], lens[n] = frame[0], len(frame[1])
+                data[n, :len(frame[1])] = np.frombuffer(frame[1], np.uint8)
+                n += 1
+            pos = stop + 1
+        return ids[:n], data[:n], lens[:n]
 
     def take_errors(self) -> list[tuple[str, str]]:
         errors = list(self.errors)

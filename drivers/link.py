@@ -18,10 +18,12 @@ from . import catalogue
 from .codec import Codec, MessageCodec
 from .errors import CodecError, TransportError
 from .stalls import CLOCK
-from .transport import Frame, Transport, TransportEvent
+from .transport import Frame, FrameBlock, Transport, TransportEvent
 
 FrameHandler = Callable[[tuple, Frame], None]  # (decoded values, raw frame)
 RawTap = Callable[[Frame], None]  # every frame, rx and tx (``frame.is_rx`` tells which)
+# (frames, values, decoded, start, stop): frames start..stop of a read, all of the messages subscribed for
+BlockHandler = Callable[[FrameBlock, Any, Any, int, int], None]
 
 _CODEC: Codec | None = None
 HEARTBEAT_RT_PRIORITY = 11  # SCHED_RR, one above the run's threads (bench/priority.py): the beat comes first
@@ -59,6 +61,10 @@ class Link:
         self.autostart = autostart
         self._handlers: dict[int, list[FrameHandler]] = {}
         self._taps: list[RawTap] = []
+        self._block_taps: list[tuple[RawTap, Callable[[FrameBlock], None]]] = []  # (tap, its block form)
+        self._block_handlers: list[BlockHandler] = []
+        self._owner = None  # frame ID -> index into _block_handlers, -1: none (an array, once there is one)
+        self._tables = None  # the codec's, for drivers/blockcodec.py
         self._event_handlers: list[Callable[[TransportEvent], None]] = []
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -109,12 +115,35 @@ class Link:
             if handler in handlers:
                 handlers.remove(handler)
 
-    def add_tap(self, tap: RawTap) -> None:
+    def subscribe_block(self, messages: Sequence[str], handler: BlockHandler) -> None:
+        """Route runs of ``messages``' frames, as a read brings them, to ``handler`` at once (where the transport reads
+        blocks: a serial line), with every frame's signals decoded (drivers/blockcodec.py); one frame at a time
+        otherwise: subscribe the messages one by one too. Loads the compiled path now, not under a run's read."""
+        if not hasattr(self.transport, "recv_block"):
+            return
+        import numpy as np
+
+        from . import blockcodec
+
+        blockcodec.kernels()
+        with self._lock:
+            if self._owner is None:
+                self._tables = blockcodec.tables(self.codec)
+                self._owner = np.full(0x800, -1, np.int64)
+            self._block_handlers.append(handler)
+            for message in messages:
+                self._owner[self.codec[message].frame_id] = len(self._block_handlers) - 1
+
+    def add_tap(self, tap: RawTap, block_tap: Callable[[FrameBlock], None] | None = None) -> None:
+        """``tap`` sees every frame; a read's frames as one block go to ``block_tap`` instead, if given."""
         self._taps.append(tap)
+        if block_tap is not None:
+            self._block_taps.append((tap, block_tap))
 
     def remove_tap(self, tap: RawTap) -> None:
         if tap in self._taps:
             self._taps.remove(tap)
+        self._block_taps = [pair for pair in self._block_taps if pair[0] != tap]
 
     def add_event_handler(self, handler: Callable[[TransportEvent], None]) -> None:
         self._event_handlers.append(handler)
@@ -192,38 +221,88 @@ class Link:
 
     def _run(self) -> None:
         recv_many = self.transport.recv_many
-        by_id = self.codec.by_id
-        handlers = self._handlers
-        taps = self._taps
+        recv_block = getattr(self.transport, "recv_block", None)
         while not self._stop.is_set():
             try:
-                frames = recv_many(0.05)
+                got = recv_block(0.05) if recv_block is not None and self._block_handlers else recv_many(0.05)
             except TransportError:
                 if self._stop.is_set() or self.transport.closed:
                     return
                 raise
-            self.frames_rx += len(frames)
-            for frame in frames:
-                for tap in taps:
+            if isinstance(got, FrameBlock):
+                self._dispatch_block(got)
+            else:
+                self._dispatch(got)
+
+    def _dispatch(self, frames: list[Frame], tapped: bool = False) -> None:
+        """Frames one by one: taps (unless ``tapped``), decode, handlers."""
+        self.frames_rx += 0 if tapped else len(frames)
+        by_id = self.codec.by_id
+        handlers = self._handlers
+        taps = () if tapped else self._taps
+        for frame in frames:
+            for tap in taps:
+                tap(frame)
+            codec = by_id.get(frame.arbitration_id)
+            if codec is None:
+                self.unknown_frames += 1
+                continue
+            subscribers = handlers.get(frame.arbitration_id)
+            if not subscribers:
+                continue
+            try:
+                values = codec.decode(frame.data)
+            except CodecError:
+                self.bad_frames += 1
+                continue
+            self._call(subscribers, values, frame)
+
+    def _call(self, subscribers, values, frame) -> None:
+        for handler in subscribers:
+            try:
+                handler(values, frame)
+            except Exception as err:  # a broken handler must not kill the reader thread
+                self.handler_errors[type(err)] += 1
+                self.last_handler_error = err
+
+    def _dispatch_block(self, block: FrameBlock) -> None:
+        """A read's frames: taps, then each run of frames a block handler takes to it at once, the rest one by one."""
+        from . import blockcodec
+
+        n = len(block.ids)
+        self.frames_rx += n
+        block_taps = self._block_taps
+        for _, block_tap in block_taps:
+            block_tap(block)
+        frame_taps = [tap for tap in self._taps if not any(tap == t for t, _ in block_taps)]
+        if frame_taps:
+            for frame in block.frames():
+                for tap in frame_taps:
                     tap(frame)
-                codec = by_id.get(frame.arbitration_id)
-                if codec is None:
-                    self.unknown_frames += 1
-                    continue
-                subscribers = handlers.get(frame.arbitration_id)
-                if not subscribers:
-                    continue
-                try:
-                    values = codec.decode(frame.data)
-                except CodecError:
-                    self.bad_frames += 1
-                    continue
-                for handler in subscribers:
-                    try:
-                        handler(values, frame)
-                    except Exception as err:  # a broken handler must not kill the reader thread
-                        self.handler_errors[type(err)] += 1
-                        self.last_handler_error = err
+        values, decoded = blockcodec.decode(self._tables, block.ids, block.data, block.lens)
+        owner = self._owner[block.ids]
+        cuts = [0, *(owner[1:] != owner[:-1]).nonzero()[0] + 1, n]
+        for start, stop in zip(cuts[:-1], cuts[1:]):
+            start, stop = int(start), int(stop)
+            which = int(owner[start])
+            if which < 0:
+                self._dispatch(block.frames(start, stop), tapped=True)
+                continue
+            try:
+                self._block_handlers[which](block, values, decoded, start, stop)
+            except Exception as err:  # as a frame handler's: counted, the reader goes on
+                self.handler_errors[type(err)] += 1
+                self.last_handler_error = err
+
+    def frame_values(self, block: FrameBlock, i: int) -> tuple[tuple | None, Frame]:
+        """Frame ``i`` of a block and its signals as the generated decode gives them (None: it does not decode,
+        counted in ``bad_frames``): a block handler's way to take a frame one at a time."""
+        frame = block.frame(i)
+        try:
+            return self.codec.by_id[frame.arbitration_id].decode(frame.data), frame
+        except CodecError:
+            self.bad_frames += 1
+            return None, frame
 
     def _on_event(self, event: TransportEvent) -> None:
         for handler in self._event_handlers:

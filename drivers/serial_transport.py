@@ -14,9 +14,12 @@ import serial
 
 from .errors import TransportError
 from .framing import DELIMITER, MAX_DATA, Deframer, encode_frame
-from .transport import Frame, Transport, time
+from .transport import Frame, FrameBlock, Transport, time
 
 _READ_TIMEOUT_S = 0.02  # the port's own timeout; the base class loops up to the caller's
+# a read this long or longer is deframed and decoded as a block (drivers/blockcodec.py): about 18 frames; below
+# it numpy's cost per call is more than the frames' own in Python (a real-time read brings one sample, 5 frames)
+BLOCK_MIN_BYTES = 256
 
 
 class SerialTransport(Transport):
@@ -107,6 +110,42 @@ class SerialTransport(Transport):
         frames += self._pending
         self._pending.clear()
         return frames
+
+    def recv_block(self, timeout: float | None = None) -> FrameBlock | list[Frame]:
+        """What one read brings, as a :class:`FrameBlock` if it is long (as a list of frames if it is short, and
+        frames left from a ``recv`` first); at most ``timeout`` to wait for it; an empty list if nothing came."""
+        if self._pending:
+            frames = list(self._pending)
+            self._pending.clear()
+            return frames
+        if self._closed:
+            raise TransportError(f"{self.name}: recv on a closed transport")
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            try:
+                waiting = self.port.in_waiting
+                chunk = self.port.read(max(waiting, 1))
+            except (serial.SerialException, OSError, TypeError) as err:
+                if self._closed:
+                    return []
+                self._report("io_error", str(err))
+                time.sleep(_READ_TIMEOUT_S)
+                chunk = b""
+            if chunk:
+                now = time.time_ns()
+                if len(chunk) < BLOCK_MIN_BYTES:  # a sample or two (real time): the frame path costs less
+                    frames = [Frame(i, d, now, True) for i, d in self._deframer.feed(chunk)]
+                    block = None
+                else:
+                    block = FrameBlock(*self._deframer.feed_block(chunk), now)
+                for kind, detail in self._deframer.take_errors():
+                    self._report(kind, detail)
+                if block is None and frames:
+                    return frames
+                if block is not None and len(block.ids):
+                    return block
+            if self._closed or (deadline is not None and time.monotonic() >= deadline):
+                return []
 
     def _shutdown(self) -> None:
         try:

@@ -100,6 +100,33 @@ class SampleAssembler:
             self.samples += 1
             self._emit(self._counter, pending, self._host_ns)
 
+    def following(self, parts, seq) -> int:
+        """How many whole samples the frames ``parts`` (each one's part index, arrays) with ``seq`` (frame A's
+        16-bit counter, the others' low byte) make from the first on, in order, following on from the last
+        sample without a gap: what :meth:`take` may count at once. 0 when the frames need :meth:`first` and
+        :meth:`part` one at a time (a sample in part, a gap, a frame out of place)."""
+        import numpy as np
+
+        n = self.n_parts
+        whole = len(parts) // n
+        if self._pending is not None or whole == 0:
+            return 0
+        p, s = parts[:whole * n].reshape(whole, n), seq[:whole * n].reshape(whole, n)
+        counters = (self._next + np.arange(whole)) & 0xFFFF
+        good = (p == np.arange(n)).all(axis=1) & (s[:, 0] == counters)
+        if n > 1:
+            good &= (s[:, 1:] == (counters & 0xFF)[:, None]).all(axis=1)
+        return whole if good.all() else int(good.argmin())
+
+    def take(self, k: int):
+        """The run-long counters of the next ``k`` whole samples (see :meth:`following`), counted."""
+        import numpy as np
+
+        counters = self._next + np.arange(k, dtype=np.int64)
+        self._next += k
+        self.samples += k
+        return counters
+
     def finish(self) -> None:
         """End of a run: a sample still incomplete is dropped."""
         if self._pending is not None:

@@ -13,9 +13,12 @@ import collections
 import threading
 import time
 from abc import ABC, abstractmethod
-from typing import Callable, NamedTuple
+from typing import TYPE_CHECKING, Callable, NamedTuple
 
 from .errors import TransportError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 class Frame(NamedTuple):
@@ -31,6 +34,22 @@ class Frame(NamedTuple):
     host_time_ns: int
     is_rx: bool = True
     interface_time_ns: int = 0
+
+
+class FrameBlock(NamedTuple):
+    """The frames one read took off the medium, as arrays (drivers/blockcodec.py): ``ids`` (int64), ``data``
+    (rows of 8 bytes, the first ``lens[i]`` of row i the frame's), all received at ``host_time_ns``."""
+
+    ids: "np.ndarray"
+    data: "np.ndarray"
+    lens: "np.ndarray"
+    host_time_ns: int
+
+    def frame(self, i: int) -> Frame:
+        return Frame(int(self.ids[i]), self.data[i, :self.lens[i]].tobytes(), self.host_time_ns, True)
+
+    def frames(self, start: int = 0, stop: int | None = None) -> list[Frame]:
+        return [self.frame(i) for i in range(start, len(self.ids) if stop is None else stop)]
 
 
 class TransportEvent(NamedTuple):

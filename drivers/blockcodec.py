@@ -1,0 +1,77 @@
+"""What one read of a serial line brings, deframed and decoded at once, compiled: the host's telemetry path.
+
+As fast as possible a read brings about 150 frames. Through drivers/framing.py and drivers/codec.py each
+costs a COBS decode, a CRC, a ``Frame`` and a generated decode in Python, about 10 µs. Here two compiled
+loops do the same for a whole read: :func:`deframe` (the envelope's fast path, the same checks as
+``Deframer.feed``'s; a packet that fails them is handed back to that slow path, which says what was wrong),
+and :func:`decode` (every signal of every frame, ``raw * scale + offset`` as the generated decode computes it,
+bit for bit: tests/test_blockcodec.py). numba is imported on first use, not with the drivers.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+MAX_SIGNALS = 8
+_KINDS = {"unsigned": 0, "signed": 1, "f32": 2, "f64": 3}
+_kernels = None
+
+
+class Tables(NamedTuple):
+    """A codec's messages by frame ID: data length, signal count (-1: not decoded here), each signal's layout."""
+
+    length: np.ndarray  # (2048,)
+    count: np.ndarray
+    start: np.ndarray  # (2048, MAX_SIGNALS)
+    bits: np.ndarray
+    kind: np.ndarray
+    scale: np.ndarray
+    offset: np.ndarray
+    scaled: np.ndarray  # bool: raw * scale + offset (else the raw value, as the generated decode has it)
+
+
+def tables(codec) -> Tables:
+    shape = (0x800, MAX_SIGNALS)
+    t = Tables(np.zeros(0x800, np.int64), np.full(0x800, -1, np.int64), np.zeros(shape, np.int64), np.zeros(shape, np.int64),
+               np.zeros(shape, np.int64), np.ones(shape), np.zeros(shape), np.zeros(shape, np.bool_))
+    for m in codec.messages:
+        # a 64-bit integer does not fit a float64 column: such a message stays with the generated decode
+        if not 0 <= m.frame_id < 0x800 or len(m.signals) > MAX_SIGNALS or any(
+                s.length == 64 and not s.is_float for s in m.signals):
+            continue
+        t.length[m.frame_id], t.count[m.frame_id] = m.length, len(m.signals)
+        for k, s in enumerate(m.signals):
+            kind = ("f32" if s.length == 32 else "f64") if s.is_float else ("signed" if s.signed else "unsigned")
+            t.start[m.frame_id, k], t.bits[m.frame_id, k], t.kind[m.frame_id, k] = s.start, s.length, _KINDS[kind]
+            t.scale[m.frame_id, k], t.offset[m.frame_id, k] = s.scale, s.offset
+            t.scaled[m.frame_id, k] = not (s.is_float or s.is_integer)
+    return t
+
+
+def kernels():
+    """The compiled loops (compiled once, then from numba's cache)."""
+    global _kernels
+    if _kernels is None:
+        from . import _blockkernels
+
+        _kernels = _blockkernels
+        _blockkernels.warm()
+    return _kernels
+
+
+def deframe(buf: np.ndarray, body_length: np.ndarray, ids: np.ndarray, data: np.ndarray, lens: np.ndarray,
+            pos: int) -> tuple[int, int]:
+    """Packets of ``buf`` (whole, each ending in a zero) from ``pos``: the good ones into ``ids``, ``data``,
+    ``lens``; returns (frames, where it stopped): the end, or the start of a packet the fast path refused."""
+    return kernels().deframe(buf, body_length, ids, data, lens, pos)
+
+
+def decode(t: Tables, ids: np.ndarray, data: np.ndarray, lens: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every frame's signals (rows, in the message's signal order) and whether it was decoded here."""
+    values = np.zeros((ids.size, MAX_SIGNALS))
+    ok = np.zeros(ids.size, np.bool_)
+    kernels().decode(ids, data, lens, t.length, t.count, t.start, t.bits, t.kind, t.scale, t.offset, t.scaled,
+                     values, ok)
+    return values, ok
