@@ -107,10 +107,46 @@ def decode(ids, data, lens, length, count, start, bits, kind, scale, offset, sca
         ok[i] = True
 
 
+@njit(cache=True)
+def enframe(ids, blob, offsets, out):
+    """Each frame (``ids[i]``, ``blob[offsets[i]:offsets[i + 1]]``) as drivers/framing.py's encode_frame writes it,
+    back to back into ``out``; returns the bytes written."""
+    body = np.zeros(16, np.uint8)
+    p = 0
+    for i in range(ids.size):
+        k = 2
+        body[0], body[1] = ids[i] & 0xFF, (ids[i] >> 8) & 0xFF
+        for j in range(offsets[i], offsets[i + 1]):
+            body[k] = blob[j]
+            k += 1
+        crc = np.int64(0xFFFF)
+        for j in range(k):
+            crc = ((crc << 8) & 0xFFFF) ^ CRC_TABLE[((crc >> 8) ^ body[j]) & 0xFF]
+        body[k], body[k + 1] = crc & 0xFF, crc >> 8
+        k += 2
+        # COBS: a code byte before each run of non-zero bytes, its length plus one (runs here are under 254)
+        code_at, code = p, 1
+        p += 1
+        for j in range(k):
+            if body[j] == 0:
+                out[code_at] = code
+                code_at, code = p, 1
+                p += 1
+            else:
+                out[p] = body[j]
+                p += 1
+                code += 1
+        out[code_at] = code
+        out[p] = 0
+        p += 1
+    return p
+
+
 def warm() -> None:
     """Load both loops now: at the host's set-up, not under its first read of a run."""
     ids, data, lens = np.zeros(1, np.int64), np.zeros((1, 8), np.uint8), np.zeros(1, np.int64)
     deframe(np.zeros(1, np.uint8), np.zeros(0x800, np.int64), ids, data, lens, 0)
+    enframe(ids, np.zeros(8, np.uint8), np.array([0, 8]), np.zeros(32, np.uint8))
     z, zf = np.zeros((0x800, 8), np.int64), np.zeros((0x800, 8))
     decode(ids, data, lens, np.zeros(0x800, np.int64), np.full(0x800, -1, np.int64), z, z, z, zf, zf,
            np.zeros((0x800, 8), np.bool_), np.zeros((1, 8)), np.zeros(1, np.bool_))

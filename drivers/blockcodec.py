@@ -5,7 +5,8 @@ costs a COBS decode, a CRC, a ``Frame`` and a generated decode in Python, about 
 loops do the same for a whole read: :func:`deframe` (the envelope's fast path, the same checks as
 ``Deframer.feed``'s; a packet that fails them is handed back to that slow path, which says what was wrong),
 and :func:`decode` (every signal of every frame, ``raw * scale + offset`` as the generated decode computes it,
-bit for bit: tests/test_blockcodec.py). numba is imported on first use, not with the drivers.
+bit for bit: tests/test_blockcodec.py). :func:`enframe` is the sending side's: a chunk of telemetry frames
+in the envelope at once. numba is imported on first use, not with the drivers.
 """
 
 from __future__ import annotations
@@ -66,6 +67,17 @@ def deframe(buf: np.ndarray, body_length: np.ndarray, ids: np.ndarray, data: np.
     """Packets of ``buf`` (whole, each ending in a zero) from ``pos``: the good ones into ``ids``, ``data``,
     ``lens``; returns (frames, where it stopped): the end, or the start of a packet the fast path refused."""
     return kernels().deframe(buf, body_length, ids, data, lens, pos)
+
+
+def enframe(frames: list[tuple[int, bytes]]) -> bytes:
+    """Frames (id, data of at most 8 bytes) in the serial envelope, back to back, as encode_frame writes each."""
+    datas = [d for _, d in frames]
+    offsets = np.zeros(len(frames) + 1, np.int64)
+    np.cumsum([len(d) for d in datas], out=offsets[1:])
+    out = np.empty(len(frames) * 16, np.uint8)
+    size = kernels().enframe(np.array([i for i, _ in frames], np.int64), np.frombuffer(b"".join(datas), np.uint8),
+                             offsets, out)
+    return out[:size].tobytes()
 
 
 def decode(t: Tables, ids: np.ndarray, data: np.ndarray, lens: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

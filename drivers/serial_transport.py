@@ -12,6 +12,7 @@ from typing import Any
 
 import serial
 
+from . import blockcodec
 from .errors import TransportError
 from .framing import DELIMITER, MAX_DATA, Deframer, encode_frame
 from .transport import Frame, FrameBlock, Transport, time
@@ -20,6 +21,7 @@ _READ_TIMEOUT_S = 0.02  # the port's own timeout; the base class loops up to the
 # a read this long or longer is deframed and decoded as a block (drivers/blockcodec.py): about 18 frames; below
 # it numpy's cost per call is more than the frames' own in Python (a real-time read brings one sample, 5 frames)
 BLOCK_MIN_BYTES = 256
+BLOCK_MIN_FRAMES = 16  # and frames sent at once this many or more are enveloped in compiled code
 
 
 class SerialTransport(Transport):
@@ -68,7 +70,12 @@ class SerialTransport(Transport):
             if len(data) > MAX_DATA:
                 raise TransportError(f"{self.name}: expected at most {MAX_DATA} data bytes, but got {len(data)}")
         try:
-            self.port.write(b"".join([encode_frame(i, d) for i, d in frames]))
+            # a chunk of telemetry (as fast as possible): enveloped at once; the compiled loop is numba's cached one
+            # (the host's clients load it before START: drivers/link.py subscribe_block)
+            if len(frames) >= BLOCK_MIN_FRAMES:
+                self.port.write(blockcodec.enframe(frames))
+            else:
+                self.port.write(b"".join([encode_frame(i, d) for i, d in frames]))
         except (serial.SerialException, OSError) as err:
             self._report("io_error", f"send: {err}")
             raise TransportError(f"{self.name}: cannot send: {err}") from err

@@ -87,3 +87,9 @@ def test_following_stops_where_the_frame_by_frame_path_is_needed():
     assert list(asm.take(2)) == [0, 1] and asm.samples == 2
     asm.first(2, (2,), 0)  # a sample in part
     assert asm.following(parts, seq + 3) == 0
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 0x7FF), st.binary(min_size=0, max_size=8)), min_size=1, max_size=50))
+def test_enframe_writes_what_encode_frame_writes(items):
+    assert blockcodec.enframe(items) == b"".join(encode_frame(i, d) for i, d in items)
