@@ -9,9 +9,9 @@ from rich.table import Table
 
 from drivers.telemetry import EmaSample
 
+from .judge import Verdict
 from .listener import Listener
 from .metrics import Metrics
-from .judge import Verdict
 
 
 def _fmt(value: float | None) -> str:

@@ -28,8 +28,8 @@ import time
 from pathlib import Path
 
 from drivers.link import Link
-from drivers.transport import FrameBlock
 from drivers.telemetry import EmaSample
+from drivers.transport import FrameBlock
 
 from . import mcapwriter, start_method
 from .errors import BenchError

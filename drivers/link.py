@@ -8,6 +8,7 @@ place where a recorder can tap it. Handlers run on the reader thread and must be
 from __future__ import annotations
 
 import collections
+import itertools
 import os
 import threading
 import time
@@ -282,7 +283,7 @@ class Link:
         values, decoded = blockcodec.decode(self._tables, block.ids, block.data, block.lens)
         owner = self._owner[block.ids]
         cuts = [0, *(owner[1:] != owner[:-1]).nonzero()[0] + 1, n]
-        for start, stop in zip(cuts[:-1], cuts[1:]):
+        for start, stop in itertools.pairwise(cuts):
             start, stop = int(start), int(stop)
             which = int(owner[start])
             if which < 0:

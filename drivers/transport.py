@@ -40,9 +40,9 @@ class FrameBlock(NamedTuple):
     """The frames one read took off the medium, as arrays (drivers/blockcodec.py): ``ids`` (int64), ``data``
     (rows of 8 bytes, the first ``lens[i]`` of row i the frame's), all received at ``host_time_ns``."""
 
-    ids: "np.ndarray"
-    data: "np.ndarray"
-    lens: "np.ndarray"
+    ids: np.ndarray
+    data: np.ndarray
+    lens: np.ndarray
     host_time_ns: int
 
     def frame(self, i: int) -> Frame:
@@ -83,7 +83,7 @@ class Transport(ABC):
         with self._send_lock:
             self._send(arbitration_id, data)
 
-    def send_many(self, frames: "list[tuple[int, bytes]]") -> None:
+    def send_many(self, frames: list[tuple[int, bytes]]) -> None:
         """Several frames in order; one write where the medium allows (a serial line does)."""
         if self._closed:
             raise TransportError(f"{self.name}: send on a closed transport")
@@ -126,7 +126,7 @@ class Transport(ABC):
         """Input the medium holds that no ``recv`` has taken yet (bytes or frames); None where it cannot tell."""
         return None
 
-    def __enter__(self) -> "Transport":
+    def __enter__(self) -> Transport:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -146,7 +146,7 @@ class Transport(ABC):
     @abstractmethod
     def _send(self, arbitration_id: int, data: bytes) -> None: ...
 
-    def _send_many(self, frames: "list[tuple[int, bytes]]") -> None:
+    def _send_many(self, frames: list[tuple[int, bytes]]) -> None:
         for arbitration_id, data in frames:
             self._send(arbitration_id, data)
 

@@ -3,6 +3,7 @@ frame-by-frame path it stands in for: the same frames, the same signals bit for 
 the same samples."""
 
 import binascii
+import math
 import struct
 
 import numpy as np
@@ -46,7 +47,7 @@ def test_every_signal_as_the_generated_decode_gives_it(items):
         expected = m.decode(raw[:m.length])
         got = values[i, :len(expected)]
         for x, y in zip(expected, got):
-            assert struct.pack("<d", float(x)) == struct.pack("<d", float(y)) or (x != x and y != y), (m.name, raw)
+            assert struct.pack("<d", float(x)) == struct.pack("<d", float(y)) or (math.isnan(x) and math.isnan(y)), (m.name, raw)
 
 
 def _noisy_stream(draw_frames, garbage):
