@@ -143,10 +143,11 @@ def enframe(ids, blob, offsets, out):
 
 
 def warm() -> None:
-    """Load both loops now: at the host's set-up, not under its first read of a run."""
+    """Load the loops now, for the argument types the block path passes (a read's bytes and a send's data are
+    read-only buffers: np.frombuffer), at the host's set-up and not under its first read of a run."""
     ids, data, lens = np.zeros(1, np.int64), np.zeros((1, 8), np.uint8), np.zeros(1, np.int64)
-    deframe(np.zeros(1, np.uint8), np.zeros(0x800, np.int64), ids, data, lens, 0)
-    enframe(ids, np.zeros(8, np.uint8), np.array([0, 8]), np.zeros(32, np.uint8))
+    deframe(np.frombuffer(b"\x00", np.uint8), np.zeros(0x800, np.int64), ids, data, lens, 0)
+    enframe(ids, np.frombuffer(bytes(8), np.uint8), np.array([0, 8]), np.zeros(32, np.uint8))
     z, zf = np.zeros((0x800, 8), np.int64), np.zeros((0x800, 8))
     decode(ids, data, lens, np.zeros(0x800, np.int64), np.full(0x800, -1, np.int64), z, z, z, zf, zf,
            np.zeros((0x800, 8), np.bool_), np.zeros((1, 8)), np.zeros(1, np.bool_))
