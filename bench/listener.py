@@ -6,6 +6,8 @@ each event and the end, in that order, and is closed by whoever chose it. The ru
 (bench/runner.py), ``bench replay`` from a log (bench/replay.py). A listener may take a block of
 samples at once (``on_ema_columns``, ``on_load_columns``, channel-major arrays) for speed; by default
 a block is handed on sample by sample, so a listener that only writes ``on_ema`` sees a replay too.
+Live, where a link reads blocks (a serial line as fast as possible), the samples of one read come as one
+block and the rest one by one, in order; integer fields (counters, flags, host ns) are int64 arrays.
 
 Live, the sample and event calls come from the links' reader threads, one per device: a listener
 must not block in them (append to a queue and do the work elsewhere, as the recorder and the Rerun
