@@ -84,7 +84,6 @@ class RerunSink(Listener):
         self._ema: collections.deque = collections.deque()
         self._load: collections.deque = collections.deque()
         self._events: collections.deque = collections.deque()
-        self._blocks: collections.deque = collections.deque()
         self._ends: collections.deque = collections.deque()
         self._identities: collections.deque = collections.deque()
         self._last = None  # (t, e or −θs) of the last sample sent: where the next block's error rate starts
@@ -97,7 +96,7 @@ class RerunSink(Listener):
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._paced = paced_by_sender
-        self._waiting_rows = 0  # rows in self._blocks, not sent yet
+        self._waiting_rows = 0  # a replay's rows queued, not sent yet
         self._sent = threading.Condition()
         self._wake = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rerun", daemon=True)
@@ -111,17 +110,20 @@ class RerunSink(Listener):
         self._load.append(sample)
 
     def on_ema_columns(self, columns: dict) -> None:
-        """A block of samples at once, channel-major (bench replay): sent as it is, no rows made."""
-        self._add_block("ema", columns)
+        """A block of samples at once, channel-major (bench replay, a live read's block): sent as it is, no rows
+        made, in order with the samples that came one by one (one queue: the strips are cut in device time)."""
+        self._add_block(self._ema, columns)
 
     def on_load_columns(self, columns: dict) -> None:
-        self._add_block("load", columns)
+        self._add_block(self._load, columns)
 
-    def _add_block(self, kind: str, columns: dict) -> None:
-        with self._sent:
-            self._blocks.append((kind, columns))
+    def _add_block(self, queue: collections.deque, columns: dict) -> None:
+        queue.append(columns)
+        if not self._paced:
+            return
+        with self._sent:  # a replay: wait while the sender is behind (memory flat in the log's length)
             self._waiting_rows += len(columns["t_s"])
-            while self._paced and self._waiting_rows > MAX_WAITING_ROWS and self._thread.is_alive():
+            while self._waiting_rows > MAX_WAITING_ROWS and self._thread.is_alive():
                 self._wake.set()
                 self._sent.wait(BATCH_S)
 
@@ -150,16 +152,14 @@ class RerunSink(Listener):
             try:
                 for device, identity in _take(self._identities):
                     self._send_identity(device, identity)
-                samples = _take(self._ema)
-                if samples:
-                    self._send_ema(_from_rows(samples, EMA_FIELDS))
-                samples = _take(self._load)
-                if samples:
-                    self._send_load(_from_rows(samples, LOAD_FIELDS))
-                for kind, columns in _take(self._blocks):
-                    (self._send_ema if kind == "ema" else self._send_load)(columns)
+                ema, load = _take(self._ema), _take(self._load)
+                for columns in _in_order(ema, EMA_FIELDS):
+                    self._send_ema(columns)
+                for columns in _in_order(load, LOAD_FIELDS):
+                    self._send_load(columns)
+                if self._paced:
                     with self._sent:
-                        self._waiting_rows -= len(columns["t_s"])
+                        self._waiting_rows -= sum(len(c["t_s"]) for c in (*ema, *load) if type(c) is dict)
                         self._sent.notify_all()
                 self._send_events(_take(self._events))
                 for end in _take(self._ends):
@@ -327,6 +327,25 @@ class RerunSink(Listener):
             self.rec.disconnect()
         except Exception as err:
             self._warn_once(f"the Rerun stream did not close cleanly: {err}")
+
+
+def _in_order(items: list, fields: tuple) -> list[dict]:
+    """Samples and blocks as they came, as one block of columns (none if nothing came): each run of samples
+    made a block, and the blocks joined, so that a flush sends each series once however the samples came."""
+    parts, rows = [], []
+    for item in items:
+        if type(item) is dict:
+            if rows:
+                parts.append(_from_rows(rows, fields))
+                rows = []
+            parts.append(item)
+        else:
+            rows.append(item)
+    if rows:
+        parts.append(_from_rows(rows, fields))
+    if len(parts) <= 1:
+        return parts
+    return [{name: np.concatenate([p[name] for p in parts]) for name in parts[0]}]
 
 
 def _from_rows(samples: list, fields: tuple) -> dict:
