@@ -150,23 +150,9 @@ def _device_process(config, specs, shared, rig, timeout_s, opened, faults=None, 
 
 
 def await_process(process: DeviceProcess) -> None:
-    """Until the devices' process is ready, loading meanwhile what this process will need (twice is harmless)."""
+    """Until the devices' process is ready (at once if it is already)."""
     if not process.ready:
-        _load_waveform_kernels()
         process.wait_ready()
-
-
-def _load_waveform_kernels() -> None:
-    """Load the compiled waveforms that the envelope check runs here, while the devices' process loads its own
-    kernels on the other core: numba's first call costs about 0.6 s (its target's set-up), paid once either way,
-    so overlapping the two takes it off the run's start-up (benchmarks/run_speed.py)."""
-    import numpy as np
-
-    from profiles import waveforms
-
-    t = np.zeros(2)
-    ref = waveforms.reference_trace(0, np.zeros(waveforms.MAX_PARAMS), t)
-    waveforms.load_trace(0, np.zeros(waveforms.MAX_PARAMS), t, ref[:, 0], ref[:, 1])
 
 
 def _plan_file(faults) -> str | None:

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drivers.dsp_params import DspParams
-from profiles import waveforms
+from profiles import traces
 from profiles.model import Profile
 
 from .metrics import SETTLING_BAND
@@ -127,7 +127,7 @@ def reference_range(profile: Profile, points: int = 2001) -> tuple[float, float,
     """Min and max of θs* over the run and the largest |dθs*/dt| (0 for steps)."""
     kind, params = profile.reference_code()
     t = np.linspace(0.0, profile.duration_s, points)
-    trace = waveforms.reference_trace(kind, params.astype(float), t)
+    trace = traces.reference_trace(kind, params.astype(float), t)
     rate = 0.0 if profile.reference.kind in ("step", "multistep") else float(np.max(np.abs(trace[:, 1])))
     start = profile.reference.params.get("offset_rad", 0.0)  # where the flap starts (a step at t = 0 hides it)
     return min(float(trace[:, 0].min()), start), max(float(trace[:, 0].max()), start), rate

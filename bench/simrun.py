@@ -12,6 +12,7 @@ import numpy as np
 from profiles.model import Profile
 from sim_backend.engine import N_LOG, Scenario, SimResult, Simulation
 from sim_backend.errors import ParameterError
+from sim_backend.load_step import check_load_step
 from sim_backend.params import SimParams
 
 from .judge import Verdict, judge, metrics_for_signals, verdicts_json
@@ -112,25 +113,6 @@ def check_cost(cost: SimCost) -> None:
         raise ParameterError(
             f"this simulation would take {cost.rk4_steps:.3g} plant steps, more than the {MAX_RK4_STEPS:.0e} bound;"
             " lower --duration, current_loop_hz or substeps"
-        )
-
-
-LOAD_STEP_STABLE = 1.0  # |λ·h| for a spring or damper load, held over each plant step rather than inside RK4
-
-
-def check_load_step(profile: Profile, params: SimParams) -> None:
-    """Refuse a spring or damper load too stiff for the plant step: it would make the simulation diverge."""
-    p = profile.load.params
-    rate = 0.0
-    if profile.load.kind == "spring":
-        rate = math.sqrt(abs(p["stiffness_nm_per_rad"]) / params.j_flap_kgm2)
-    elif profile.load.kind == "damper":
-        rate = p["damping_nms_per_rad"] / params.j_flap_kgm2
-    if rate * params.plant_step_s > LOAD_STEP_STABLE:
-        raise ParameterError(
-            f"the {profile.load.kind} load is too stiff for the plant step {params.plant_step_s * 1e6:.3g} µs on a flap"
-            f" of {params.j_flap_kgm2:g} kg·m² (|λ|·h = {rate * params.plant_step_s:.3g} > {LOAD_STEP_STABLE});"
-            f" raise substeps or current_loop_hz, or soften the load"
         )
 
 

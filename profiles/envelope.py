@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:  # the compiled waveforms load when a profile is checked, not with BenchLimits (bench/config.py)
+if TYPE_CHECKING:  # the profile model loads when a profile is checked, not with BenchLimits (bench/config.py)
     from .model import Profile
 
 
@@ -100,7 +100,7 @@ def grid(profile: Profile) -> tuple[np.ndarray, bool]:
 
 def _windows(profile: Profile) -> list[tuple[float, float, float]]:
     """(start, end, period there) of each stretch where the reference can peak."""
-    from . import waveforms
+    from .kinds import MULTISTEP_LEVELS
 
     p, kind, end = profile.reference.params, profile.reference.kind, profile.duration_s
     edge = 0.01  # s around an instant where a step-like reference jumps
@@ -108,7 +108,7 @@ def _windows(profile: Profile) -> list[tuple[float, float, float]]:
         return [(0.0, edge, edge), (p["start_s"] - edge, p["start_s"] + edge, edge), (end - edge, end, edge)]
     if kind == "multistep":
         d = p["dwell_s"]
-        return [(k * d, k * d + edge, edge) for k in range(len(waveforms.MULTISTEP_LEVELS))] + [(end - edge, end, edge)]
+        return [(k * d, k * d + edge, edge) for k in range(len(MULTISTEP_LEVELS))] + [(end - edge, end, edge)]
     if kind in ("sinusoid", "triangle"):
         period = 1.0 / p["frequency_hz"]
         return [(0.0, 2 * period, period)]
@@ -126,18 +126,19 @@ def _window(duration: float, start: float, stop: float, period: float) -> np.nda
 
 
 def predict(profile: Profile, actuator: Actuator) -> Prediction:
-    from . import waveforms
+    # numpy, not the device's compiled waveforms: a check sets up no numba in the bench
+    from . import traces
 
     t, windowed = grid(profile)
     kind, ref_p = profile.reference_code()
-    ref = waveforms.reference_trace(kind, ref_p, t)
+    ref = traces.reference_trace(kind, ref_p, t)
     load_kind, load_p = profile.load_code()
     if windowed and profile.load.kind == "sinusoid":
         # the windows follow the reference, not the load's own clock: take the load at both its extremes
         lp = profile.load.params
         return _worst(*(_predict(t, ref, np.full(t.shape, lp["offset_nm"] + s * abs(lp["amplitude_nm"])), actuator)
                         for s in (1.0, -1.0)))
-    return _predict(t, ref, waveforms.load_trace(load_kind, load_p, t, ref[:, 0], ref[:, 1]), actuator)
+    return _predict(t, ref, traces.load_trace(load_kind, load_p, t, ref[:, 0], ref[:, 1]), actuator)
 
 
 def _worst(a: Prediction, b: Prediction) -> Prediction:

@@ -114,16 +114,17 @@ class Profile:
     scope: dict[str, Any] | None = None  # the [scope] table, keys and types checked (parse_scope)
 
     def reference_code(self) -> tuple[int, np.ndarray]:
-        from . import waveforms  # compiled: imported when a profile is used, not with the model (the CLI's options)
+        # with numpy: imported when a profile is used, not with the model (the CLI's options)
+        from . import kinds
 
         kind = self.reference.kind
-        return waveforms.REFERENCE_KINDS.index(kind), waveforms.pack(waveforms.REFERENCE_PARAMS[kind], self.reference.params)
+        return kinds.REFERENCE_KINDS.index(kind), kinds.pack(kinds.REFERENCE_PARAMS[kind], self.reference.params)
 
     def load_code(self) -> tuple[int, np.ndarray]:
-        from . import waveforms
+        from . import kinds
 
         kind = self.load.kind
-        return waveforms.LOAD_KINDS.index(kind), waveforms.pack(waveforms.LOAD_PARAMS[kind], self.load.params)
+        return kinds.LOAD_KINDS.index(kind), kinds.pack(kinds.LOAD_PARAMS[kind], self.load.params)
 
     def with_scope(self, table: dict[str, Any] | None, where: str = "--scope") -> "Profile":
         return dataclasses.replace(self, scope=None if table is None else parse_scope(table, where))
@@ -330,7 +331,7 @@ def parse_scope(table: dict, where: str) -> dict[str, Any]:
 
 
 def from_dict(data: dict, where: str = "<profile>") -> Profile:
-    from . import waveforms
+    from . import kinds
 
     r = _Reader(data, where)
     name = r.get("name", str)
@@ -342,9 +343,9 @@ def from_dict(data: dict, where: str = "<profile>") -> Profile:
     controller = r.get("controller", str, "cnftsmc")
     if controller not in CONTROLLERS:
         raise ProfileError(f"{where}: key 'controller' expects one of {', '.join(CONTROLLERS)}, but got '{controller}'")
-    ref = _waveform(r.get("reference", dict), where, "reference", waveforms.REFERENCE_PARAMS, _REFERENCE_DEFAULTS)
+    ref = _waveform(r.get("reference", dict), where, "reference", kinds.REFERENCE_PARAMS, _REFERENCE_DEFAULTS)
     load_table = r.get("load", dict, {"kind": "none"})
-    load = _waveform(load_table, where, "load", waveforms.LOAD_PARAMS, _LOAD_DEFAULTS)
+    load = _waveform(load_table, where, "load", kinds.LOAD_PARAMS, _LOAD_DEFAULTS)
     limits = parse_limits(r.get("limits", dict, {}), where)
     scope_table = r.get("scope", dict, None)
     r.finish()

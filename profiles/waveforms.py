@@ -1,8 +1,10 @@
 """Reference waveforms and load-torque schedules, as the device evaluates them on its own clock.
 
 A profile's reference and load are uploaded as a kind code and a few parameters (never samples);
-these compiled functions turn them into values at time t. The reference returns theta_s* and its
-first three derivatives (the CNFTSMC needs them, PAPER_NOTES item 9).
+these compiled functions turn them into values at time t, one instant per call, inside the
+simulation's kernel. The reference returns theta_s* and its first three derivatives (the CNFTSMC
+needs them, PAPER_NOTES item 9). The bench evaluates the same waveforms over whole time grids
+without numba (profiles/traces.py; tests/test_traces.py holds the two equal).
 """
 
 import math
@@ -10,34 +12,17 @@ import math
 import numpy as np
 from numba import njit
 
-# Kind codes; order is the code. On the wire they are the DBC's ReferenceKinds and LoadKinds value tables
-# (profiles imports nothing of the drivers; tests/test_codec.py holds the two equal).
-REFERENCE_KINDS = ("step", "sinusoid", "multistep", "triangle", "chirp")
-LOAD_KINDS = ("none", "constant", "spring", "sinusoid", "damper")
-
-# Parameter order per kind (names as in the TOML tables, SI units in the names).
-REFERENCE_PARAMS = {
-    "step": ("amplitude_rad", "start_s", "offset_rad"),
-    "sinusoid": ("amplitude_rad", "frequency_hz", "offset_rad", "phase_rad"),
-    # staircase: amplitude * (1, 2, 3, 2, 1, 0, -1, -2, -3, -2, -1, 0) / 3, one level per dwell_s
-    "multistep": ("amplitude_rad", "dwell_s", "offset_rad"),
-    # triangle wave: constant-rate sweeps, reversals at +-amplitude (backlash shows at each reversal)
-    "triangle": ("amplitude_rad", "frequency_hz", "offset_rad"),
-    # linear chirp from f0 to f1 over sweep_s, then f1; for the frequency response
-    "chirp": ("amplitude_rad", "f0_hz", "f1_hz", "sweep_s", "offset_rad"),
-}
-MULTISTEP_LEVELS = (1.0, 2.0, 3.0, 2.0, 1.0, 0.0, -1.0, -2.0, -3.0, -2.0, -1.0, 0.0)
-LOAD_PARAMS = {
-    "none": (),
-    "constant": ("torque_nm",),
-    "spring": ("stiffness_nm_per_rad",),
-    "sinusoid": ("amplitude_nm", "frequency_hz", "offset_nm"),
-    # opposes motion like aerodynamic damping: the gear changes flank at every reversal
-    "damper": ("damping_nms_per_rad",),
-}
-LOAD_SPRING = LOAD_KINDS.index("spring")
-LOAD_DAMPER = LOAD_KINDS.index("damper")  # spring and damper follow the flap: the kernel re-reads them every substep
-MAX_PARAMS = 8
+from .kinds import (  # noqa: F401  (re-exported: the simulation's kernels read them here)
+    LOAD_DAMPER,
+    LOAD_KINDS,
+    LOAD_PARAMS,
+    LOAD_SPRING,
+    MAX_PARAMS,
+    MULTISTEP_LEVELS,
+    REFERENCE_KINDS,
+    REFERENCE_PARAMS,
+    pack,
+)
 
 TWO_PI = 2.0 * math.pi
 _LEVELS = np.array(MULTISTEP_LEVELS)
@@ -106,28 +91,3 @@ def load_torque(kind, p, t_s, theta_s_rad, omega_s_rad_s):
     if kind == 4:
         return p[0] * omega_s_rad_s
     return p[2] + p[0] * math.sin(TWO_PI * p[1] * t_s)
-
-
-@njit(cache=True)
-def reference_trace(kind, p, t_s):
-    """theta_s* and its derivatives at every time of ``t_s``: shape (len(t_s), 4)."""
-    out = np.empty((t_s.shape[0], 4))
-    for i in range(t_s.shape[0]):
-        reference(kind, p, t_s[i], out[i])
-    return out
-
-
-@njit(cache=True)
-def load_trace(kind, p, t_s, theta_s_rad, omega_s_rad_s):
-    out = np.empty(t_s.shape[0])
-    for i in range(t_s.shape[0]):
-        out[i] = load_torque(kind, p, t_s[i], theta_s_rad[i], omega_s_rad_s[i])
-    return out
-
-
-def pack(names: tuple[str, ...], values: dict[str, float]) -> np.ndarray:
-    """Kind parameters as the fixed-size array the compiled functions read."""
-    arr = np.zeros(MAX_PARAMS)
-    for i, name in enumerate(names):
-        arr[i] = values[name]
-    return arr

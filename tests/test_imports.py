@@ -17,12 +17,13 @@ HEAVY = ("numba", "numpy", "scipy", "cantools", "can", "mcap", "mcap_protobuf", 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def imported_after(code: str) -> set[str]:
-    """The top-level packages a fresh interpreter has imported after running ``code`` (this worktree first on the
-    path); the CLI's None sentinel for asammdf is no import."""
-    probe = code + "\nimport json, sys; print(json.dumps(sorted({m.split('.')[0] for m, v in sys.modules.items() if v is not None})))"
+def imported_after(code: str, top_level: bool = True, cwd: str = ROOT) -> set[str]:
+    """The top-level packages (or, not ``top_level``, every module) a fresh interpreter has imported after running
+    ``code`` (this worktree first on the path); the CLI's None sentinel for asammdf is no import."""
+    name = "m.split('.')[0]" if top_level else "m"
+    probe = code + f"\nimport json, sys; print(json.dumps(sorted({{{name} for m, v in sys.modules.items() if v is not None}})))"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")])}
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, check=True, cwd=ROOT)
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, check=True, cwd=cwd)
     return set(json.loads(out.stdout.splitlines()[-1]))
 
 
@@ -78,7 +79,7 @@ def test_loading_a_kernel_under_the_cli_answers_numbas_blas_probe_without_scipy_
     comes from the file system, the same as numba's own import of scipy.linalg would give, and numba's probe is
     back in place afterwards for the compilation of a BLAS call."""
     code = ("import sys, numpy as np\nimport bench.cli\nfrom profiles import waveforms\n"
-            "waveforms.reference_trace(0, np.zeros(waveforms.MAX_PARAMS), np.zeros(2))\n"
+            "waveforms.reference(0, np.zeros(waveforms.MAX_PARAMS), 0.0, np.zeros(4))\n"
             "from numba.np import arraymath, linalg\nfrom bench import blas_probe\n"
             "assert 'scipy.linalg' not in sys.modules\n"
             "assert arraymath._HAVE_BLAS is blas_probe.scipy_blas_installed() is True\n"
@@ -95,3 +96,17 @@ def test_blas_probe_says_no_without_scipy(monkeypatch):
     assert not blas_probe.scipy_blas_installed()
     with pytest.raises(ImportError):
         blas_probe._probe()
+
+
+def test_a_simulated_run_with_its_devices_in_their_own_process_sets_up_no_numba_in_the_bench(tmp_path):
+    """The devices' process simulates; the bench checks the envelope and the load step with numpy alone, so that
+    it does not spend the other core's time on numba's set-up while that process loads its kernels."""
+    code = ("import sys, contextlib, io\n"
+            f"sys.argv = ['bench', 'run', 'step', '--duration', '0.05', '--json', '--output-dir', {str(tmp_path)!r}]\n"
+            "import bench.cli\n"
+            "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n    bench.cli.main()\n")
+    imported = imported_after(code, top_level=False, cwd=str(tmp_path))
+    assert "bench.runner" in imported and "profiles.envelope" in imported  # it did run, and check the envelope
+    kernels = {"numba", "scipy", "llvmlite", "profiles.waveforms", "sim_backend.engine", "sim_backend.virtual_bench"}
+    assert imported & kernels == set()
+    assert list(tmp_path.glob("*.mcap")), "the run wrote no log"

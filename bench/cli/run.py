@@ -200,7 +200,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
         controller = controller or prof.controller
         scope.spec_of(prof, controller)  # a capture the DSP cannot hold is refused before anything moves
         if config.simulation:
-            from ..simrun import check_load_step
+            # not bench.simrun's: that module loads the kernels, which the devices' process loads meanwhile
+            from sim_backend.load_step import check_load_step
 
             check_load_step(prof, rig)
         plan = _fault_plan(inject_path, config)
