@@ -8,6 +8,7 @@ The runner sees only the two clients; it never knows which backend is behind the
 from __future__ import annotations
 
 import os
+import threading
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -36,6 +37,8 @@ class Devices:
     virtual: object | None = None  # the VirtualBench of the simulation backend, when it runs on threads here
     process: DeviceProcess | None = None  # the simulation backend's devices in a process of their own
     _ptys: list[PtyPort] = field(default_factory=list)
+    _closer: threading.Thread | None = field(default=None, repr=False)
+    _closer_error: BaseException | None = field(default=None, repr=False)
 
     def describe(self) -> dict[str, str]:
         """Where the devices are, for the log: the backend's and each link's medium."""
@@ -47,18 +50,49 @@ class Devices:
         return where
 
     def close(self, wait: bool = True) -> None:
-        """Clients, links, virtual devices, pseudo-terminals; each once. ``wait=False``: the devices' process
-        (if any) is told to stop but not waited for: its :meth:`DeviceProcess.close` is then the caller's."""
+        """Clients, links, virtual devices, the devices' process, pseudo-terminals; each once, twice is harmless.
+
+        ``wait=False``, for the end of a run whose devices were stopped over the wire and are safe: the clients
+        now (their heartbeat ends), the rest on a thread of its own while the caller closes its log and indexes
+        the run (each link's reader takes up to a read timeout to see it is told to stop); :meth:`reap` then
+        waits for it and for the devices' process. The links close before the devices' process is told to
+        stop, so that none of their readers sees its line hang up."""
         self.ema.close()
         self.load.close()
-        for link in self.links.values():
-            link.close()
-        if self.virtual is not None:
-            self.virtual.close()
+        if self._closer is None:
+            self._closer = threading.Thread(target=self._let_go, name="devices closing", daemon=True)
+            self._closer.start()
+        if wait:
+            self.reap()
+
+    def reap(self) -> None:
+        """Until what :meth:`close` let go of is closed and the devices' process has ended (reaped, its exit
+        status collected); closes first if that was not done. Twice is harmless."""
+        if self._closer is None:
+            self.close(wait=False)
+        self._closer.join()
         if self.process is not None:
-            (self.process.close if wait else self.process.stop)()
-        for pty in self._ptys:
-            pty.close()
+            self.process.close()
+        error, self._closer_error = self._closer_error, None
+        if error is not None:
+            raise error
+
+    def _let_go(self) -> None:
+        try:
+            readers = [threading.Thread(target=link.close, name=f"closing {link.name}", daemon=True)
+                       for link in self.links.values()]
+            for reader in readers:  # side by side: each waits up to its reader's timeout, once rather than in turn
+                reader.start()
+            for reader in readers:
+                reader.join()
+            if self.virtual is not None:
+                self.virtual.close()
+            if self.process is not None:
+                self.process.stop()
+            for pty in self._ptys:
+                pty.close()
+        except BaseException as err:  # raised again in reap, on the caller's thread
+            self._closer_error = err
 
 
 def open_devices(config: BenchConfig, rig: SimParams | None = None, timeout_s: float = 1.0,

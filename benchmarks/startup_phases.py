@@ -38,6 +38,10 @@ PHASES = {
     "bench.cli.sim_device": ["_managed", "_handed_over"],
     "sim_backend.virtual_bench": ["VirtualBench.__init__", "VirtualBench.close"],
     "sim_backend.jit_cache": ["ensure_fresh"],
+    "drivers.link": ["Link.close", "Link.release_heartbeat"],
+    "drivers.device": ["DeviceClient.close"],
+    "drivers.pty": ["PtyPort.close"],
+    "bench.history": ["record_of", "Store.add", "Store.__init__"],
 }
 # packages whose first import is stamped (the audit hook's "import" event: the start of the import)
 HEAVY = ["numpy", "numba", "scipy", "scipy.linalg", "cantools", "can", "mcap", "google.protobuf", "rich", "serial",

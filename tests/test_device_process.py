@@ -50,14 +50,20 @@ def test_the_rig_reaches_the_device_process_exactly():
     assert rig_assignments(SimParams()) == []
 
 
-def test_a_run_records_where_its_devices_ran(tmp_path):
+def test_a_run_records_where_its_devices_ran_and_reaps_them(tmp_path):
+    """The bench closes its links and reaps the devices' process while it closes and indexes the log
+    (Devices.close(wait=False), Devices.reap): when it returns the process is gone, not a zombie nor an orphan
+    reparented to init, and no reader of a line saw it hang up (a traceback on stderr)."""
     proc = spawn_run(tmp_path, "--duration", "0.5", "--fast")
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
+    assert err == ""
     (path,) = tmp_path.glob("*.mcap")
     log = mcaplog.read(path)
-    assert log.metadata["devices"]["devices"].startswith("virtual, in process ")
+    where = log.metadata["devices"]["devices"]
+    assert where.startswith("virtual, in process ")
     assert log.metadata["devices"]["ema"].startswith("serial /dev/pts/")
+    assert not os.path.exists(f"/proc/{int(where.split()[3])}")
 
 
 @pytest.mark.parametrize("target", ["bench", "group"])

@@ -216,10 +216,12 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
         if early is not None:
             early.close()
         raise
+    devices = None
     # paced to the wall clock: real-time scheduling for every thread of the run, from the log writer on
     scheduled = contextlib.ExitStack()
-    if early is not None:  # the devices own it once opened; until then it is told to stop with the run
-        scheduled.callback(early.stop)
+    if early is not None:  # until the devices are opened it is told to stop with the run; then they own it (and
+        # tell it once their links are closed, so that no reader of a line sees it hang up)
+        scheduled.callback(lambda: devices is None and early.stop())
     scheduling = scheduled.enter_context(priority.realtime(config["backend.realtime"] or not config.simulation))
     try:
         with signals.deferred():  # a fork and a handshake: not to be cut in two
@@ -228,7 +230,6 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     except BaseException:
         scheduled.close()
         raise
-    devices = None
     outputs = []  # the run's listeners beside the recorder (bench/listener.py): a new output is one line here
     unwritten = False  # refused because the log could not be written before anything moved
     try:
@@ -242,8 +243,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
         if rerun_mode != "off":
             outputs.append(_rerun_sink(rerun_mode, rerun_target, prof, controller, params, config, unit))
         devices = open_devices(config, rig=rig if config.simulation else None, faults=plan, process=early)
-        if devices.process is not None:
-            reap.callback(devices.process.close)
+        reap.callback(devices.reap)
         recorder.metadata("devices", devices.describe())
         console = _console(as_json)
         if console is not None:
@@ -263,7 +263,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     finally:
         signals.hold()
         try:
-            if devices is not None:  # the devices' process ends while the run is indexed and reported
+            if devices is not None:  # the links and the devices' process end while the run is logged and indexed
                 devices.close(wait=False)
             for output in reversed(outputs):
                 output.close()

@@ -96,7 +96,9 @@ def _handed_over(pty_fds: tuple[str, ...]) -> dict:
 def _managed(transports: dict, rig: SimParams, realtime: bool, plan) -> None:
     """The devices of one bench run: ``ready`` on stdout once they answer; then until stdin says ``stop``.
     Its end without ``stop`` means the bench died: its heartbeat has stopped, so the devices' watchdog makes
-    them safe; this waits for that (at most SAFE_WAIT_S), then ends, so no device process outlives its run."""
+    them safe; this waits for that (at most SAFE_WAIT_S), then ends, so no device process outlives its run.
+    Told to stop with its devices safe (the bench stopped them over the wire), it ends at once: the caller
+    ends the process without its teardown, and closing the devices would only wait for their threads."""
     from sim_backend.virtual_bench import VirtualBench
 
     from .. import priority
@@ -104,14 +106,28 @@ def _managed(transports: dict, rig: SimParams, realtime: bool, plan) -> None:
     # in real time the devices stand for computers of their own, which other work on the machine cannot starve:
     # the bench's scheduling (SCHED_RR, bench/priority.py), raised before their threads start so each inherits it;
     # as fast as possible they are busy all the time, and run at normal priority whatever their parent's
-    with (priority.realtime() if realtime else priority.normal()), VirtualBench(transports["ema"], transports.get("load_sim"), rig,
-                                                   realtime=realtime, faults=plan, bench_pid=os.getppid()) as bench:
-        sys.stdout.write("ready\n")
-        sys.stdout.flush()
-        if sys.stdin.readline().strip() != "stop":
-            deadline = time.monotonic() + SAFE_WAIT_S
-            while bench.moving() and time.monotonic() < deadline:
-                time.sleep(0.01)
+    with priority.realtime() if realtime else priority.normal():
+        bench = VirtualBench(transports["ema"], transports.get("load_sim"), rig, realtime=realtime, faults=plan,
+                             bench_pid=os.getppid())
+        try:
+            sys.stdout.write("ready\n")
+            sys.stdout.flush()
+            told = sys.stdin.readline().strip() == "stop"
+            if not told:
+                deadline = time.monotonic() + SAFE_WAIT_S
+                while bench.moving() and time.monotonic() < deadline:
+                    time.sleep(0.01)
+            # the bench gone, or it told the devices' process to stop without stopping them: closed (halted) here;
+            # told to stop with the devices safe, the process just ends (os._exit: its threads go with it)
+            if not told or bench.moving():
+                bench.close()
+        except BaseException:
+            bench.close()
+            raise
+    _say_cpu_time()
+
+
+def _say_cpu_time() -> None:
     times = os.times()
     try:  # what the devices cost, for the bench's benchmarks (bench/device_process.py: cpu_s)
         sys.stdout.write(f"cpu_s {times.user + times.system:.6f}\n")
