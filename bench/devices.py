@@ -91,7 +91,7 @@ class Devices:
                 self.process.stop()
             for pty in self._ptys:
                 pty.close()
-        except BaseException as err:  # raised again in reap, on the caller's thread
+        except BaseException as err:  # noqa: BLE001  (raised again in reap, on the caller's thread)
             self._closer_error = err
 
 

@@ -110,3 +110,35 @@ def test_a_simulated_run_with_its_devices_in_their_own_process_sets_up_no_numba_
     kernels = {"numba", "scipy", "llvmlite", "profiles.waveforms", "sim_backend.engine", "sim_backend.virtual_bench"}
     assert imported & kernels == set()
     assert list(tmp_path.glob("*.mcap")), "the run wrote no log"
+
+
+KERNEL = ("import numpy as np\nfrom profiles import waveforms\n"
+          "waveforms.reference(0, np.zeros(waveforms.MAX_PARAMS), 0.0, np.zeros(4))\n")
+
+
+def test_loading_a_kernel_under_the_cli_imports_neither_yaml_nor_cffi_and_scans_no_entry_points():
+    """bench/numba_trim.py: what numba would import for a config file, cffi calls and extensions that are not
+    there is kept out of its set-up, exactly as if the packages were absent; they still import afterwards."""
+    code = ("import sys\nimport bench.cli\n" + KERNEL +
+            "assert not {'yaml', 'cffi', 'pycparser'} & set(sys.modules), sorted(sys.modules)\n"
+            "from numba.core import config, entrypoints\nfrom numba.core.typing import cffi_utils\n"
+            "assert entrypoints._already_initialized and not cffi_utils.SUPPORTED and not config._HAVE_YAML\n"
+            "from bench import numba_trim\nassert not [f for f in sys.meta_path if isinstance(f, numba_trim._Finder)]\n"
+            "import yaml, cffi  # anything else that wants them has them\n")
+    imported_after(code)
+
+
+def test_a_numba_config_file_and_a_numba_extension_are_still_honoured(tmp_path):
+    """With a .numba_config.yaml in the working folder numba reads it (with PyYAML); with a distribution that
+    declares a numba_extensions entry point numba finds and runs it itself."""
+    (tmp_path / ".numba_config.yaml").write_text("disable_performance_warnings: 1\n")
+    info = tmp_path / "site" / "fake_ext-1.0.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: fake-ext\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text("[numba_extensions]\ninit = fake_ext:init\n")
+    (tmp_path / "site" / "fake_ext.py").write_text("CALLED = []\ndef init():\n    CALLED.append(1)\n")
+    code = (f"import sys\nsys.path.insert(0, {str(tmp_path / 'site')!r})\nimport bench.cli\n" + KERNEL +
+            "from numba.core import config\nimport fake_ext\n"
+            "assert 'yaml' in sys.modules and config.DISABLE_PERFORMANCE_WARNINGS == 1\n"
+            "assert fake_ext.CALLED == [1]\n")
+    imported_after(code, cwd=str(tmp_path))

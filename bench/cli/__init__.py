@@ -14,7 +14,7 @@ import sys
 import click
 from click.utils import make_default_short_help
 
-from .. import blas_probe
+from .. import blas_probe, numba_trim
 from ..errors import BenchError, user_errors
 
 EXIT_PASSED, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_ABORTED = 0, 1, 2, 3
@@ -156,6 +156,7 @@ def _defer_asammdf() -> None:
 
 _defer_asammdf()
 blas_probe.install()  # numba's BLAS probe without scipy.linalg, for every command that loads a kernel
+numba_trim.install()  # and its set-up without PyYAML, cffi and the entry-point scan, when it could not use them
 
 
 def main() -> None:

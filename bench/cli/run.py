@@ -210,6 +210,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
 
         rerun_mode, rerun_target = parse_mode(rerun_spec)
         path = run_path(config, prof.name, controller)
+        # two git commands and a package lookup, while the devices' process is still loading
+        software = {"software_version": software_version(), "git_commit": git_commit()}
         if early is not None:  # the log is begun once the devices answer: a run whose log exists is under way
             await_process(early)
     except BaseException:
@@ -225,7 +227,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     scheduling = scheduled.enter_context(priority.realtime(config["backend.realtime"] or not config.simulation))
     try:
         with signals.deferred():  # a fork and a handshake: not to be cut in two
-            recorder = Recorder(path, library=f"ema-bench {software_version()}",
+            recorder = Recorder(path, library=f"ema-bench {software['software_version']}",
                                 full_at_s=plan.disk_full_at_s if plan is not None else None)
     except BaseException:
         scheduled.close()
@@ -233,7 +235,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     outputs = []  # the run's listeners beside the recorder (bench/listener.py): a new output is one line here
     unwritten = False  # refused because the log could not be written before anything moved
     try:
-        _describe_run(recorder, config, prof, controller)
+        _describe_run(recorder, config, prof, controller, software)
         if unit:
             recorder.metadata("unit", unit)
         recorder.metadata("host", {"scheduling": scheduling})
@@ -360,9 +362,10 @@ def _console(as_json: bool):
     return console if console.is_terminal else None
 
 
-def _describe_run(recorder, config: BenchConfig, prof, controller: str) -> None:
+def _describe_run(recorder, config: BenchConfig, prof, controller: str, software: dict[str, str]) -> None:
+    """The run's identity, configuration, profile and DBC in the log; ``software``: the version and git commit."""
     recorder.metadata("run", {
-        "software_version": software_version(), "git_commit": git_commit(), "host": platform.node(),
+        **software, "host": platform.node(),
         "operator": config.operator, "profile": prof.name, "controller": controller,
         "duration_s": prof.duration_s, "backend": config.backend,
         "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds"),
