@@ -5,7 +5,8 @@ path that stamps, on one clock shared by every process (CLOCK_MONOTONIC), the in
 first import of the heavy packages and the start and end of the functions named in PHASES, in the bench,
 its devices' process and its log writer. It prints one merged timeline per run, times from the command's
 start, and a summary of the marks that bound the start-up (the devices' process started and ready, the run
-begun and ended, the command's return), median of ``--repeat``; ``--against DIR`` runs another tree's code
+begun and ended, the command's return) and of the CPU time (the bench's own process, and the whole command's:
+every process it waited for), median of ``--repeat``; ``--against DIR`` runs another tree's code
 (``git archive BASE | tar -x -C DIR``) interleaved with this one's.
 
     python benchmarks/startup_phases.py [--repeat 3] [--devices process|thread] [--duration 2] [--against DIR] [--quiet]
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -103,13 +105,15 @@ if _OUT:
             return spec
     sys.meta_path.insert(0, _Finder())
     import atexit
-    atexit.register(lambda: _stamp("exit"))
+    atexit.register(lambda: _stamp(f"exit cpu_s {time.process_time():.4f}"))
 '''
 
 
 # the marks of the summary: (what, the first stamp that says it)
 MARKS = (("devices started", "end DeviceProcess.__init__"), ("devices ready", "end DeviceProcess.wait_ready"),
          ("run begun", "begin Runner.run"), ("run ended", "end Runner.run"), ("returned", "command returned"))
+# CPU seconds: the bench's own (its process, at exit) and the whole command's (every process it waited for)
+CPU = (("bench CPU", "exit cpu_s "), ("all CPU", "command cpu_s "))
 
 
 def one_run(args, trace_dir: str, out_dir: str, tree: Path = ROOT) -> list[tuple[float, int, str]]:
@@ -117,10 +121,13 @@ def one_run(args, trace_dir: str, out_dir: str, tree: Path = ROOT) -> list[tuple
     stamps.unlink(missing_ok=True)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([trace_dir, str(tree)]), "BENCH_PHASES_OUT": str(stamps),
            "EMA_BENCH_BACKEND_DEVICES": args.devices, "RERUN_ANALYTICS": "0"}
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.monotonic()
     proc = subprocess.run([sys.executable, "-m", "bench", "run", args.profile, "--duration", str(args.duration),
                            "--json", "--output-dir", out_dir], env=env, cwd=out_dir, capture_output=True, text=True)
     t1 = time.monotonic()
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_s = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
     if proc.returncode not in (0, 1):
         sys.exit(f"bench run failed ({proc.returncode}): {proc.stderr.strip()}")
     rows = []
@@ -128,6 +135,7 @@ def one_run(args, trace_dir: str, out_dir: str, tree: Path = ROOT) -> list[tuple
         t, pid, what = line.split(" ", 2)
         rows.append((float(t) - t0, int(pid), what))
     rows.append((t1 - t0, 0, "command returned"))
+    rows.append((t1 - t0, 0, f"command cpu_s {cpu_s:.4f}"))
     return sorted(rows)
 
 
@@ -158,7 +166,7 @@ def main() -> None:
     parser.add_argument("--quiet", action="store_true", help="the summary only, not each run's timeline")
     args = parser.parse_args()
     trees = {"this": ROOT, **({"against": args.against.resolve()} if args.against is not None else {})}
-    marks: dict[str, dict[str, list[float]]] = {name: {m: [] for m, _ in MARKS} for name in trees}
+    marks: dict[str, dict[str, list[float]]] = {name: {m: [] for m, _ in MARKS + CPU} for name in trees}
     loads = [os.getloadavg()[0]]
     with tempfile.TemporaryDirectory() as trace_dir, tempfile.TemporaryDirectory() as out_dir:
         Path(trace_dir, "sitecustomize.py").write_text(SITECUSTOMIZE % {"phases": PHASES, "heavy": HEAVY})
@@ -169,14 +177,18 @@ def main() -> None:
                     t = next((t for t, _, what in rows if what == stamp), None)
                     if t is not None:
                         marks[name][mark].append(t)
+                bench_pid = rows[0][1]  # the first stamp is the bench's interpreter's
+                for mark, prefix in CPU:
+                    marks[name][mark] += [float(what[len(prefix):]) for _, pid, what in rows
+                                          if what.startswith(prefix) and pid in (bench_pid, 0)][:1]
                 if not args.quiet:
                     print(f"== {name}, run {i + 1}: bench run {args.profile} --duration {args.duration:g} --json,"
                           f" devices {args.devices}, load average {os.getloadavg()[0]:.2f}")
                     show(rows)
         loads.append(os.getloadavg()[0])
     print(f"bench run {args.profile} --duration {args.duration:g} --json, devices {args.devices}: median of"
-          f" {args.repeat}, s from the command's start (load average {loads[0]:.1f} -> {loads[1]:.1f})")
-    print(f"  {'tree':8s}" + "".join(f"{m:>16s}" for m, _ in MARKS))
+          f" {args.repeat}: marks in s from the command's start, CPU in s (load average {loads[0]:.1f} -> {loads[1]:.1f})")
+    print(f"  {'tree':8s}" + "".join(f"{m:>16s}" for m, _ in MARKS + CPU))
     for name in trees:
         print(f"  {name:8s}" + "".join(f"{statistics.median(v):16.3f}" if v else f"{'-':>16s}"
                                        for v in marks[name].values()))
