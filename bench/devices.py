@@ -78,21 +78,26 @@ class Devices:
             raise error
 
     def _let_go(self) -> None:
-        try:
-            readers = [threading.Thread(target=link.close, name=f"closing {link.name}", daemon=True)
-                       for link in self.links.values()]
-            for reader in readers:  # side by side: each waits up to its reader's timeout, once rather than in turn
-                reader.start()
-            for reader in readers:
-                reader.join()
-            if self.virtual is not None:
-                self.virtual.close()
-            if self.process is not None:
-                self.process.stop()
-            for pty in self._ptys:
-                pty.close()
-        except BaseException as err:  # noqa: BLE001  (raised again in reap, on the caller's thread)
-            self._closer_error = err
+        """The closing thread: every part closed even if one fails; the first failure is raised again by reap."""
+        failed: list[BaseException] = []
+        closers = [threading.Thread(target=_closing, args=(link.close, failed), name=f"closing {link.name}", daemon=True)
+                   for link in self.links.values()]
+        for closer in closers:  # side by side: each waits up to its reader's timeout, once rather than in turn
+            closer.start()
+        for closer in closers:
+            closer.join()
+        rest = [self.virtual.close] if self.virtual is not None else []
+        rest += [self.process.stop] if self.process is not None else []
+        for step in rest + [pty.close for pty in self._ptys]:
+            _closing(step, failed)
+        self._closer_error = failed[0] if failed else None
+
+
+def _closing(close, failed: list[BaseException]) -> None:
+    try:
+        close()
+    except BaseException as err:  # noqa: BLE001  (raised again by Devices.reap, on the caller's thread)
+        failed.append(err)
 
 
 def open_devices(config: BenchConfig, rig: SimParams | None = None, timeout_s: float = 1.0,
