@@ -8,6 +8,7 @@ The runner sees only the two clients; it never knows which backend is behind the
 from __future__ import annotations
 
 import os
+import threading
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -36,6 +37,8 @@ class Devices:
     virtual: object | None = None  # the VirtualBench of the simulation backend, when it runs on threads here
     process: DeviceProcess | None = None  # the simulation backend's devices in a process of their own
     _ptys: list[PtyPort] = field(default_factory=list)
+    _closer: threading.Thread | None = field(default=None, repr=False)
+    _closer_error: BaseException | None = field(default=None, repr=False)
 
     def describe(self) -> dict[str, str]:
         """Where the devices are, for the log: the backend's and each link's medium."""
@@ -47,18 +50,54 @@ class Devices:
         return where
 
     def close(self, wait: bool = True) -> None:
-        """Clients, links, virtual devices, pseudo-terminals; each once. ``wait=False``: the devices' process
-        (if any) is told to stop but not waited for: its :meth:`DeviceProcess.close` is then the caller's."""
+        """Clients, links, virtual devices, the devices' process, pseudo-terminals; each once, twice is harmless.
+
+        ``wait=False``, for the end of a run whose devices were stopped over the wire and are safe: the clients
+        now (their heartbeat ends), the rest on a thread of its own while the caller closes its log and indexes
+        the run (each link's reader takes up to a read timeout to see it is told to stop); :meth:`reap` then
+        waits for it and for the devices' process. The links close before the devices' process is told to
+        stop, so that none of their readers sees its line hang up."""
         self.ema.close()
         self.load.close()
-        for link in self.links.values():
-            link.close()
-        if self.virtual is not None:
-            self.virtual.close()
+        if self._closer is None:
+            self._closer = threading.Thread(target=self._let_go, name="devices closing", daemon=True)
+            self._closer.start()
+        if wait:
+            self.reap()
+
+    def reap(self) -> None:
+        """Until what :meth:`close` let go of is closed and the devices' process has ended (reaped, its exit
+        status collected); closes first if that was not done. Twice is harmless."""
+        if self._closer is None:
+            self.close(wait=False)
+        self._closer.join()
         if self.process is not None:
-            (self.process.close if wait else self.process.stop)()
-        for pty in self._ptys:
-            pty.close()
+            self.process.close()
+        error, self._closer_error = self._closer_error, None
+        if error is not None:
+            raise error
+
+    def _let_go(self) -> None:
+        """The closing thread: every part closed even if one fails; the first failure is raised again by reap."""
+        failed: list[BaseException] = []
+        closers = [threading.Thread(target=_closing, args=(link.close, failed), name=f"closing {link.name}", daemon=True)
+                   for link in self.links.values()]
+        for closer in closers:  # side by side: each waits up to its reader's timeout, once rather than in turn
+            closer.start()
+        for closer in closers:
+            closer.join()
+        rest = [self.virtual.close] if self.virtual is not None else []
+        rest += [self.process.stop] if self.process is not None else []
+        for step in rest + [pty.close for pty in self._ptys]:
+            _closing(step, failed)
+        self._closer_error = failed[0] if failed else None
+
+
+def _closing(close, failed: list[BaseException]) -> None:
+    try:
+        close()
+    except BaseException as err:  # noqa: BLE001  (raised again by Devices.reap, on the caller's thread)
+        failed.append(err)
 
 
 def open_devices(config: BenchConfig, rig: SimParams | None = None, timeout_s: float = 1.0,
@@ -150,23 +189,9 @@ def _device_process(config, specs, shared, rig, timeout_s, opened, faults=None, 
 
 
 def await_process(process: DeviceProcess) -> None:
-    """Until the devices' process is ready, loading meanwhile what this process will need (twice is harmless)."""
+    """Until the devices' process is ready (at once if it is already)."""
     if not process.ready:
-        _load_waveform_kernels()
         process.wait_ready()
-
-
-def _load_waveform_kernels() -> None:
-    """Load the compiled waveforms that the envelope check runs here, while the devices' process loads its own
-    kernels on the other core: numba's first call costs about 0.6 s (its target's set-up), paid once either way,
-    so overlapping the two takes it off the run's start-up (benchmarks/run_speed.py)."""
-    import numpy as np
-
-    from profiles import waveforms
-
-    t = np.zeros(2)
-    ref = waveforms.reference_trace(0, np.zeros(waveforms.MAX_PARAMS), t)
-    waveforms.load_trace(0, np.zeros(waveforms.MAX_PARAMS), t, ref[:, 0], ref[:, 1])
 
 
 def _plan_file(faults) -> str | None:

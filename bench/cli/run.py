@@ -200,7 +200,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
         controller = controller or prof.controller
         scope.spec_of(prof, controller)  # a capture the DSP cannot hold is refused before anything moves
         if config.simulation:
-            from ..simrun import check_load_step
+            # not bench.simrun's: that module loads the kernels, which the devices' process loads meanwhile
+            from sim_backend.load_step import check_load_step
 
             check_load_step(prof, rig)
         plan = _fault_plan(inject_path, config)
@@ -209,29 +210,32 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
 
         rerun_mode, rerun_target = parse_mode(rerun_spec)
         path = run_path(config, prof.name, controller)
+        # two git commands and a package lookup, while the devices' process is still loading
+        software = {"software_version": software_version(), "git_commit": git_commit()}
         if early is not None:  # the log is begun once the devices answer: a run whose log exists is under way
             await_process(early)
     except BaseException:
         if early is not None:
             early.close()
         raise
+    devices = None
     # paced to the wall clock: real-time scheduling for every thread of the run, from the log writer on
     scheduled = contextlib.ExitStack()
-    if early is not None:  # the devices own it once opened; until then it is told to stop with the run
-        scheduled.callback(early.stop)
+    if early is not None:  # until the devices are opened it is told to stop with the run; then they own it (and
+        # tell it once their links are closed, so that no reader of a line sees it hang up)
+        scheduled.callback(lambda: devices is None and early.stop())
     scheduling = scheduled.enter_context(priority.realtime(config["backend.realtime"] or not config.simulation))
     try:
         with signals.deferred():  # a fork and a handshake: not to be cut in two
-            recorder = Recorder(path, library=f"ema-bench {software_version()}",
+            recorder = Recorder(path, library=f"ema-bench {software['software_version']}",
                                 full_at_s=plan.disk_full_at_s if plan is not None else None)
     except BaseException:
         scheduled.close()
         raise
-    devices = None
     outputs = []  # the run's listeners beside the recorder (bench/listener.py): a new output is one line here
     unwritten = False  # refused because the log could not be written before anything moved
     try:
-        _describe_run(recorder, config, prof, controller)
+        _describe_run(recorder, config, prof, controller, software)
         if unit:
             recorder.metadata("unit", unit)
         recorder.metadata("host", {"scheduling": scheduling})
@@ -241,8 +245,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
         if rerun_mode != "off":
             outputs.append(_rerun_sink(rerun_mode, rerun_target, prof, controller, params, config, unit))
         devices = open_devices(config, rig=rig if config.simulation else None, faults=plan, process=early)
-        if devices.process is not None:
-            reap.callback(devices.process.close)
+        reap.callback(devices.reap)
         recorder.metadata("devices", devices.describe())
         console = _console(as_json)
         if console is not None:
@@ -262,7 +265,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     finally:
         signals.hold()
         try:
-            if devices is not None:  # the devices' process ends while the run is indexed and reported
+            if devices is not None:  # the links and the devices' process end while the run is logged and indexed
                 devices.close(wait=False)
             for output in reversed(outputs):
                 output.close()
@@ -359,9 +362,10 @@ def _console(as_json: bool):
     return console if console.is_terminal else None
 
 
-def _describe_run(recorder, config: BenchConfig, prof, controller: str) -> None:
+def _describe_run(recorder, config: BenchConfig, prof, controller: str, software: dict[str, str]) -> None:
+    """The run's identity, configuration, profile and DBC in the log; ``software``: the version and git commit."""
     recorder.metadata("run", {
-        "software_version": software_version(), "git_commit": git_commit(), "host": platform.node(),
+        **software, "host": platform.node(),
         "operator": config.operator, "profile": prof.name, "controller": controller,
         "duration_s": prof.duration_s, "backend": config.backend,
         "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds"),
