@@ -189,9 +189,23 @@ def _device_process(config, specs, shared, rig, timeout_s, opened, faults=None, 
 
 
 def await_process(process: DeviceProcess) -> None:
-    """Until the devices' process is ready (at once if it is already)."""
+    """Until the devices' process is ready (at once if it is already), loading meanwhile this process's own
+    compiled loops: numba's set-up here then runs beside the devices' on the other core, not after it."""
     if not process.ready:
+        _load_wire_kernels()
         process.wait_ready()
+
+
+def _load_wire_kernels() -> None:
+    """The compiled loops of the host's block path (drivers/blockcodec.py, loaded by the clients otherwise) and
+    the log writer's records (bench/pbencode.py: the writer, forked after this, has them loaded). Nothing of
+    the simulation: that is the devices' process's."""
+    from drivers import blockcodec
+
+    from . import pbencode
+
+    blockcodec.kernels()
+    pbencode.warm()
 
 
 def _plan_file(faults) -> str | None:

@@ -98,17 +98,29 @@ def test_blas_probe_says_no_without_scipy(monkeypatch):
         blas_probe._probe()
 
 
-def test_a_simulated_run_with_its_devices_in_their_own_process_sets_up_no_numba_in_the_bench(tmp_path):
-    """The devices' process simulates; the bench checks the envelope and the load step with numpy alone, so that
-    it does not spend the other core's time on numba's set-up while that process loads its kernels."""
+def test_a_simulated_run_with_its_devices_in_their_own_process_loads_no_simulation_in_the_bench(tmp_path):
+    """The devices' process simulates; the bench checks the envelope and the load step with numpy alone. Its
+    only compiled code is the wire's block path and the writer's records, and numba is set up for them only
+    once the devices' process has started (bench/devices.py ``await_process`` loads them while it waits):
+    beside that process's own set-up on the other core rather than before it."""
     code = ("import sys, contextlib, io\n"
             f"sys.argv = ['bench', 'run', 'step', '--duration', '0.05', '--json', '--output-dir', {str(tmp_path)!r}]\n"
-            "import bench.cli\n"
-            "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n    bench.cli.main()\n")
+            "import bench.cli, bench.device_process\n"
+            "started, first = [False], []\n"
+            "class Watch:\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name == 'numba' and not first:\n            first.append(started[0])\n"
+            "sys.meta_path.insert(0, Watch())\n"
+            "real = bench.device_process.DeviceProcess.__init__\n"
+            "def watched(self, *args, **kwargs):\n    real(self, *args, **kwargs)\n    started[0] = True\n"
+            "bench.device_process.DeviceProcess.__init__ = watched\n"
+            "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n    bench.cli.main()\n"
+            "assert first == [True], ('numba was set up before the devices process started', first)\n")
     imported = imported_after(code, top_level=False, cwd=str(tmp_path))
     assert "bench.runner" in imported and "profiles.envelope" in imported  # it did run, and check the envelope
-    kernels = {"numba", "scipy", "llvmlite", "profiles.waveforms", "sim_backend.engine", "sim_backend.virtual_bench"}
-    assert imported & kernels == set()
+    # numba looks for scipy (its top level, a few ms); its BLAS, 0.3 s, stays out (bench/blas_probe.py)
+    simulation = {"scipy.linalg", "profiles.waveforms", "sim_backend.engine", "sim_backend.virtual_bench"}
+    assert imported & simulation == set()
     assert list(tmp_path.glob("*.mcap")), "the run wrote no log"
 
 
