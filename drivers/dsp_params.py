@@ -243,6 +243,12 @@ class DspParams:
         0.05, "rad/s", "the reference's speed (its magnitude low-passed at binv_traj_bandwidth_rad_s) at which the load"
         " deadband has faded out: it holds while the reference holds still (0: always)", "binv", bounds=_r(0, 1e4),
     )
+    binv_flap_kp: float = _p(
+        0.8, "-", "flap position correction while the reference moves: the flap's error from the trajectory, times"
+        " this and eta, added to the motor reference (faded in as the load deadband fades out; none while the"
+        " reference holds still; 0: none)", "binv",
+        bounds=_r(0, 10),
+    )
 
     # ---- derived quantities, in SI, used by several layers
     @property

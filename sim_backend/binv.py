@@ -167,9 +167,10 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     # fades the deadband out, since against a spring near the flap's resonance the 0.7 N·m it would take off
     # the estimate is more than the whole torque the gear must pass, and the flank would be chosen on it
     c[REF_SPEED] += period_s * p.binv_traj_bandwidth_rad_s * (abs(ref[1]) - c[REF_SPEED])
-    deadband = p.binv_load_deadband_nm
+    moving = 0.0  # 0 while the reference holds still, 1 once it moves (binv_deadband_fade_rad_s = 0: held still)
     if p.binv_deadband_fade_rad_s > 0.0:
-        deadband *= max(0.0, 1.0 - c[REF_SPEED] / p.binv_deadband_fade_rad_s)
+        moving = min(1.0, c[REF_SPEED] / p.binv_deadband_fade_rad_s)
+    deadband = p.binv_load_deadband_nm * (1.0 - moving)
     load = c[LOAD_HAT] - clamp(c[LOAD_HAT], deadband)
     # the gear torque this trajectory needs (eq. (2) solved for eta·T_L), and its rate without the observer's
     torque = (p.j_flap_kgm2 * a + p.b_flap_nms_per_rad * v + load) / eta
@@ -177,7 +178,12 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     c[TORQUE_DEMAND] = torque
     choose_side(p, c, torque, torque_rate)
     gap_step(p, c, c[SIDE] * p.alpha_rad + torque / p.k_t_nm_per_rad, period_s)
-    theta_ref = eta * x + c[GAP_X]
+    # the flap's own encoder, into the motor reference while the reference moves: where the flap needs less torque
+    # than the estimate resolves (a spring cancelling its inertia near 2 Hz), the flank chosen from the torque lets
+    # it float across the gap, and this moves the motor's face after it (the float's bound 2·alpha/eta becomes
+    # 2·alpha/(eta·(1 + kp))); none at rest, where a free flap is kicked by any motion of the face (docs/PAPER.md)
+    correction = moving * p.binv_flap_kp * (x - theta_s)
+    theta_ref = eta * (x + correction) + c[GAP_X]
     omega_ref = eta * v + c[GAP_V]
     accel_ref = eta * a + c[GAP_A]
     wm = p.binv_motor_bandwidth_rad_s
