@@ -148,6 +148,31 @@ def test_near_the_flap_s_resonance_with_a_spring_the_sinusoid_is_tracked_better_
     assert held.rms_error_rad > pid.rms_error_rad
 
 
+def test_closer_to_the_resonance_the_flap_s_own_encoder_keeps_the_tracking_better_than_the_pid_s():
+    # J_s = 0.335 kg·m²: J_s·(2π·2 Hz)² is 52.9 N·m/rad against the spring's 50, and the torque the flap needs is
+    # within the load estimate's error: the flank chosen from it lets the flap float across the gap (2·alpha/eta,
+    # 1.3 mrad) unless the flap's error moves the motor's face after it (binv_flap_kp)
+    prof = _profile("sinusoid", 0.1, {"kind": "spring", "stiffness_nm_per_rad": 50.0})
+    plant = SimParams().with_overrides({"j_flap_kgm2": 0.335})
+    pid = run_profile(prof, plant, "pid", 10000.0).metrics
+    ours = run_profile(prof, plant, "binv", 10000.0).metrics
+    torque_only = run_profile(prof, plant.with_overrides({"binv_flap_kp": 0.0}), "binv", 10000.0).metrics
+    assert ours.rms_error_rad < pid.rms_error_rad and abs(ours.phase_lag_deg) < abs(pid.phase_lag_deg)
+    assert torque_only.rms_error_rad > pid.rms_error_rad
+
+
+def test_the_flap_correction_does_nothing_while_the_reference_holds_still():
+    # a step's reference has no rate: the motor's face is not moved after a free flap at rest (a kick would follow)
+    prof = _profile("step", 0.1, duration_s=0.5)
+    runs = [run_profile(prof, SimParams().with_overrides({"binv_flap_kp": kp}), "binv", 10000.0).result
+            for kp in (0.0, 0.8)]
+    assert np.array_equal(runs[0]["i_q_ref_a"], runs[1]["i_q_ref_a"])
+    sine = _profile("sinusoid", 0.1, duration_s=0.5)
+    moved = [run_profile(sine, SimParams().with_overrides({"binv_flap_kp": kp}), "binv", 10000.0).result
+             for kp in (0.0, 0.8)]
+    assert not np.array_equal(moved[0]["i_q_ref_a"], moved[1]["i_q_ref_a"])
+
+
 def test_the_gap_differentiator_is_refused_where_its_step_would_be_unstable():
     with pytest.raises(ParameterError, match="binv_gap_bandwidth_rad_s must be at most"):
         SimParams().with_overrides({"binv_gap_bandwidth_rad_s": 3000.0})
