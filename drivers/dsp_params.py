@@ -250,6 +250,12 @@ class DspParams:
         bounds=_r(0, 10),
     )
 
+    binv_speed_filter_hz: float = _p(
+        800.0, "Hz", "while the reference holds still, the motor speed in the position loop's damping term is low-passed"
+        " once more at this frequency (the encoder's counts against a loaded flank; faded out as the reference"
+        " moves; 0: none)", "binv", bounds=_r(0, 1e5),
+    )
+
     # ---- derived quantities, in SI, used by several layers
     @property
     def torque_constant_nm_per_a(self) -> float:

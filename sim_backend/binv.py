@@ -47,8 +47,9 @@ from numba import njit
     STARTED,
     OBS_ACC,  # the innovation's term in the observer's acceleration (6·L²·e), low-passed; N·m at the motor side
     REF_SPEED,  # |the reference's rate|, low-passed at binv_traj_bandwidth_rad_s (rad/s): is the reference moving?
-) = range(16)
-N_STATE = 16
+    OMEGA_F,  # the motor speed estimate, low-passed again for the position loop's damping (rad/s)
+) = range(17)
+N_STATE = 17
 
 
 def new_state() -> np.ndarray:
@@ -188,6 +189,15 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     accel_ref = eta * a + c[GAP_A]
     wm = p.binv_motor_bandwidth_rad_s
     j_contact = p.j_motor_kgm2 + p.j_flap_kgm2 / (eta * eta)  # the feedback is sized for the gear in contact
-    feedback = j_contact * (wm * wm * (theta_ref - theta_m) + 2.0 * p.binv_motor_damping * wm * (omega_ref - omega))
+    # a flap held against a load presses the motor near one of its encoder's counts, and each count the reading
+    # flips is a speed spike of ~1 rad/s through the damping term (0.05 A): low-passed once more at rest, where it
+    # costs nothing; a moving reference keeps the estimate as it is (its lag near the gear mode costs tracking)
+    if p.binv_speed_filter_hz > 0.0:
+        wf = 2.0 * math.pi * p.binv_speed_filter_hz * period_s
+        c[OMEGA_F] += wf * (omega - c[OMEGA_F]) / (1.0 + wf)
+    else:
+        c[OMEGA_F] = omega
+    omega_d = moving * omega + (1.0 - moving) * c[OMEGA_F]
+    feedback = j_contact * (wm * wm * (theta_ref - theta_m) + 2.0 * p.binv_motor_damping * wm * (omega_ref - omega_d))
     motor_torque = p.j_motor_kgm2 * accel_ref + p.b_motor_nms_per_rad * omega_ref + torque + feedback
     return motor_torque / k_torque
