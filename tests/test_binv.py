@@ -173,6 +173,21 @@ def test_the_flap_correction_does_nothing_while_the_reference_holds_still():
     assert not np.array_equal(moved[0]["i_q_ref_a"], moved[1]["i_q_ref_a"])
 
 
+def test_held_against_the_spring_the_motor_s_encoder_counts_do_not_chatter_through_the_damping_term():
+    # a plant of the Monte Carlo (draw 429 of studies/binv_mc.toml's first table) whose held motor sits where its
+    # encoder's reading flips: each flip is a speed spike through the position loop's damping term, which the
+    # second low-pass at rest (binv_speed_filter_hz) takes out; the i_q* variation is then below the PID's
+    plant = SimParams().with_overrides({"k_t_nm_per_rad": 159.27, "alpha_rad": 0.02149, "j_flap_kgm2": 0.4792,
+                                        "j_motor_kgm2": 3.0347e-4, "enc_flap_phase_counts": 0.5122,
+                                        "enc_motor_phase_counts": 0.9614})
+    prof = _profile("step", 1.0, {"kind": "spring", "stiffness_nm_per_rad": 50.0})
+    pid = run_profile(prof, plant, "pid", 10000.0).metrics
+    ours = run_profile(prof, plant, "binv", 10000.0).metrics
+    unfiltered = run_profile(prof, plant.with_overrides({"binv_speed_filter_hz": 0.0}), "binv", 10000.0).metrics
+    assert ours.chattering_a_per_s < pid.chattering_a_per_s and ours.hf_current_rms_a < pid.hf_current_rms_a
+    assert unfiltered.chattering_a_per_s > pid.chattering_a_per_s
+
+
 def test_the_gap_differentiator_is_refused_where_its_step_would_be_unstable():
     with pytest.raises(ParameterError, match="binv_gap_bandwidth_rad_s must be at most"):
         SimParams().with_overrides({"binv_gap_bandwidth_rad_s": 3000.0})
