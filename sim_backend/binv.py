@@ -18,7 +18,11 @@ Not the paper's controller: the structure issue 11's study found where the CNFTS
    the other way; the flank offset side·alpha + T*/k_T reaches the motor through a third-order
    tracking differentiator, so the gap is crossed in a few ms with a bounded motor acceleration,
    around the instant the flap needs no torque.
-4. A motor-position PD around theta* = eta·x + offset with acceleration and torque feed-forward.
+4. A motor-position PD around theta* = eta·(x + correction) + offset with acceleration and torque
+   feed-forward, where the correction is the flap's own error times ``binv_flap_kp`` while the
+   reference moves (a flap that needs less torque than the estimate resolves, against a spring
+   near its resonance, floats in the gap and the motor's face follows it), none while it holds
+   still; there the PD's damping term reads the motor speed low-passed once more.
 
 At rest the motor stays at the flank of the last torque: nothing integrates the flap error, so
 nothing drives the motor back and forth across the gap (the PID's and the CNFTSMC's limit cycle).
