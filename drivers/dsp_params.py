@@ -251,9 +251,9 @@ class DspParams:
     )
 
     binv_speed_filter_hz: float = _p(
-        800.0, "Hz", "while the reference holds still, the motor speed in the position loop's damping term is low-passed"
-        " once more at this frequency (the encoder's counts against a loaded flank; faded out as the reference"
-        " moves; 0: none)", "binv", bounds=_r(0, 1e5),
+        800.0, "Hz", "while the reference holds still against a load, the motor speed in the position loop's damping term"
+        " is low-passed once more at this frequency (the encoder's counts against a loaded flank; faded in from"
+        " one to two load deadbands, out as the reference moves; 0: none)", "binv", bounds=_r(0, 1e5),
     )
 
     # ---- derived quantities, in SI, used by several layers

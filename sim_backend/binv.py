@@ -194,14 +194,20 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     wm = p.binv_motor_bandwidth_rad_s
     j_contact = p.j_motor_kgm2 + p.j_flap_kgm2 / (eta * eta)  # the feedback is sized for the gear in contact
     # a flap held against a load presses the motor near one of its encoder's counts, and each count the reading
-    # flips is a speed spike of ~1 rad/s through the damping term (0.05 A): low-passed once more at rest, where it
-    # costs nothing; a moving reference keeps the estimate as it is (its lag near the gear mode costs tracking)
+    # flips is a speed spike of ~1 rad/s through the damping term (0.05 A): low-passed once more while the
+    # reference holds still against a load; a moving reference keeps the estimate as it is (its lag near the gear
+    # mode costs tracking), and so does a free flap at rest (its release from the flank changes, which moves the
+    # limit-cycle failures of the no-load steps)
     if p.binv_speed_filter_hz > 0.0:
         wf = 2.0 * math.pi * p.binv_speed_filter_hz * period_s
         c[OMEGA_F] += wf * (omega - c[OMEGA_F]) / (1.0 + wf)
     else:
         c[OMEGA_F] = omega
-    omega_d = moving * omega + (1.0 - moving) * c[OMEGA_F]
+    loaded = 1.0  # 0 within the deadband, 1 beyond twice it: a free flap at rest keeps the estimate as it is
+    if p.binv_load_deadband_nm > 0.0:
+        loaded = min(1.0, max(0.0, abs(c[LOAD_HAT]) / p.binv_load_deadband_nm - 1.0))
+    still = (1.0 - moving) * loaded
+    omega_d = (1.0 - still) * omega + still * c[OMEGA_F]
     feedback = j_contact * (wm * wm * (theta_ref - theta_m) + 2.0 * p.binv_motor_damping * wm * (omega_ref - omega_d))
     motor_torque = p.j_motor_kgm2 * accel_ref + p.b_motor_nms_per_rad * omega_ref + torque + feedback
     return motor_torque / k_torque
