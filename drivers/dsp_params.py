@@ -249,11 +249,10 @@ class DspParams:
         " reference holds still; 0: none)", "binv",
         bounds=_r(0, 10),
     )
-
     binv_speed_filter_hz: float = _p(
-        800.0, "Hz", "while the reference holds still against a load, the motor speed in the position loop's damping term"
-        " is low-passed once more at this frequency (the encoder's counts against a loaded flank; faded in from"
-        " one to two load deadbands, out as the reference moves; 0: none)", "binv", bounds=_r(0, 1e5),
+        800.0, "Hz", "while the reference holds still against a load, the motor speed in the position loop's damping"
+        " term is low-passed once more at this frequency (the encoder's counts against a loaded flank; faded in"
+        " from one to two load deadbands, out as the reference moves; 0: none)", "binv", bounds=_r(0, 1e5),
     )
 
     # ---- derived quantities, in SI, used by several layers

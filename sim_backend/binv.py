@@ -154,6 +154,27 @@ def gap_step(p, c, target, period_s):
 
 
 @njit(cache=True)
+def damping_speed(p, c, omega, moving, period_s):
+    """The motor speed the position loop's damping term reads: the estimate, low-passed once more at rest under load.
+
+    A flap held against a load presses the motor near one of its encoder's counts, and each count the reading
+    flips is a speed spike of ~1 rad/s through the damping term (0.05 A). A moving reference keeps the estimate
+    as it is (the filter's lag near the gear mode costs tracking), and so does a free flap at rest (the filter
+    changes its release from the flank, which moves the limit-cycle failures of the no-load steps).
+    """
+    if p.binv_speed_filter_hz > 0.0:
+        wf = 2.0 * math.pi * p.binv_speed_filter_hz * period_s
+        c[OMEGA_F] += wf * (omega - c[OMEGA_F]) / (1.0 + wf)
+    else:
+        c[OMEGA_F] = omega
+    loaded = 1.0  # 0 within the deadband, 1 beyond twice it
+    if p.binv_load_deadband_nm > 0.0:
+        loaded = min(1.0, max(0.0, abs(c[LOAD_HAT]) / p.binv_load_deadband_nm - 1.0))
+    still = (1.0 - moving) * loaded
+    return (1.0 - still) * omega + still * c[OMEGA_F]
+
+
+@njit(cache=True)
 def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     """One position-loop step; returns i_q* in A. Angles and speeds as the DSP measured them."""
     eta = p.gear_ratio
@@ -193,21 +214,7 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     accel_ref = eta * a + c[GAP_A]
     wm = p.binv_motor_bandwidth_rad_s
     j_contact = p.j_motor_kgm2 + p.j_flap_kgm2 / (eta * eta)  # the feedback is sized for the gear in contact
-    # a flap held against a load presses the motor near one of its encoder's counts, and each count the reading
-    # flips is a speed spike of ~1 rad/s through the damping term (0.05 A): low-passed once more while the
-    # reference holds still against a load; a moving reference keeps the estimate as it is (its lag near the gear
-    # mode costs tracking), and so does a free flap at rest (its release from the flank changes, which moves the
-    # limit-cycle failures of the no-load steps)
-    if p.binv_speed_filter_hz > 0.0:
-        wf = 2.0 * math.pi * p.binv_speed_filter_hz * period_s
-        c[OMEGA_F] += wf * (omega - c[OMEGA_F]) / (1.0 + wf)
-    else:
-        c[OMEGA_F] = omega
-    loaded = 1.0  # 0 within the deadband, 1 beyond twice it: a free flap at rest keeps the estimate as it is
-    if p.binv_load_deadband_nm > 0.0:
-        loaded = min(1.0, max(0.0, abs(c[LOAD_HAT]) / p.binv_load_deadband_nm - 1.0))
-    still = (1.0 - moving) * loaded
-    omega_d = (1.0 - still) * omega + still * c[OMEGA_F]
+    omega_d = damping_speed(p, c, omega, moving, period_s)
     feedback = j_contact * (wm * wm * (theta_ref - theta_m) + 2.0 * p.binv_motor_damping * wm * (omega_ref - omega_d))
     motor_torque = p.j_motor_kgm2 * accel_ref + p.b_motor_nms_per_rad * omega_ref + torque + feedback
     return motor_torque / k_torque
