@@ -243,6 +243,17 @@ class DspParams:
         0.05, "rad/s", "the reference's speed (its magnitude low-passed at binv_traj_bandwidth_rad_s) at which the load"
         " deadband has faded out: it holds while the reference holds still (0: always)", "binv", bounds=_r(0, 1e4),
     )
+    binv_flap_kp: float = _p(
+        0.8, "-", "flap position correction while the reference moves: the flap's error from the trajectory, times"
+        " this and eta, added to the motor reference (faded in as the load deadband fades out; none while the"
+        " reference holds still; 0: none)", "binv",
+        bounds=_r(0, 10),
+    )
+    binv_speed_filter_hz: float = _p(
+        800.0, "Hz", "while the reference holds still against a load, the motor speed in the position loop's damping"
+        " term is low-passed once more at this frequency (the encoder's counts against a loaded flank; faded in"
+        " from one to two load deadbands, out as the reference moves; 0: none)", "binv", bounds=_r(0, 1e5),
+    )
 
     # ---- derived quantities, in SI, used by several layers
     @property

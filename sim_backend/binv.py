@@ -18,7 +18,11 @@ Not the paper's controller: the structure issue 11's study found where the CNFTS
    the other way; the flank offset side·alpha + T*/k_T reaches the motor through a third-order
    tracking differentiator, so the gap is crossed in a few ms with a bounded motor acceleration,
    around the instant the flap needs no torque.
-4. A motor-position PD around theta* = eta·x + offset with acceleration and torque feed-forward.
+4. A motor-position PD around theta* = eta·(x + correction) + offset with acceleration and torque
+   feed-forward, where the correction is the flap's own error times ``binv_flap_kp`` while the
+   reference moves (a flap that needs less torque than the estimate resolves, against a spring
+   near its resonance, floats in the gap and the motor's face follows it), none while it holds
+   still; there the PD's damping term reads the motor speed low-passed once more.
 
 At rest the motor stays at the flank of the last torque: nothing integrates the flap error, so
 nothing drives the motor back and forth across the gap (the PID's and the CNFTSMC's limit cycle).
@@ -47,8 +51,9 @@ from numba import njit
     STARTED,
     OBS_ACC,  # the innovation's term in the observer's acceleration (6·L²·e), low-passed; N·m at the motor side
     REF_SPEED,  # |the reference's rate|, low-passed at binv_traj_bandwidth_rad_s (rad/s): is the reference moving?
-) = range(16)
-N_STATE = 16
+    OMEGA_F,  # the motor speed estimate, low-passed again for the position loop's damping (rad/s)
+) = range(17)
+N_STATE = 17
 
 
 def new_state() -> np.ndarray:
@@ -149,6 +154,27 @@ def gap_step(p, c, target, period_s):
 
 
 @njit(cache=True)
+def damping_speed(p, c, omega, moving, period_s):
+    """The motor speed the position loop's damping term reads: the estimate, low-passed once more at rest under load.
+
+    A flap held against a load presses the motor near one of its encoder's counts, and each count the reading
+    flips is a speed spike of ~1 rad/s through the damping term (0.05 A). A moving reference keeps the estimate
+    as it is (the filter's lag near the gear mode costs tracking), and so does a free flap at rest (the filter
+    changes its release from the flank, which moves the limit-cycle failures of the no-load steps).
+    """
+    if p.binv_speed_filter_hz > 0.0:
+        wf = 2.0 * math.pi * p.binv_speed_filter_hz * period_s
+        c[OMEGA_F] += wf * (omega - c[OMEGA_F]) / (1.0 + wf)
+    else:
+        c[OMEGA_F] = omega
+    loaded = 1.0  # 0 within the deadband, 1 beyond twice it
+    if p.binv_load_deadband_nm > 0.0:
+        loaded = min(1.0, max(0.0, abs(c[LOAD_HAT]) / p.binv_load_deadband_nm - 1.0))
+    still = (1.0 - moving) * loaded
+    return (1.0 - still) * omega + still * c[OMEGA_F]
+
+
+@njit(cache=True)
 def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     """One position-loop step; returns i_q* in A. Angles and speeds as the DSP measured them."""
     eta = p.gear_ratio
@@ -167,9 +193,10 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     # fades the deadband out, since against a spring near the flap's resonance the 0.7 N·m it would take off
     # the estimate is more than the whole torque the gear must pass, and the flank would be chosen on it
     c[REF_SPEED] += period_s * p.binv_traj_bandwidth_rad_s * (abs(ref[1]) - c[REF_SPEED])
-    deadband = p.binv_load_deadband_nm
+    moving = 0.0  # 0 while the reference holds still, 1 once it moves (binv_deadband_fade_rad_s = 0: held still)
     if p.binv_deadband_fade_rad_s > 0.0:
-        deadband *= max(0.0, 1.0 - c[REF_SPEED] / p.binv_deadband_fade_rad_s)
+        moving = min(1.0, c[REF_SPEED] / p.binv_deadband_fade_rad_s)
+    deadband = p.binv_load_deadband_nm * (1.0 - moving)
     load = c[LOAD_HAT] - clamp(c[LOAD_HAT], deadband)
     # the gear torque this trajectory needs (eq. (2) solved for eta·T_L), and its rate without the observer's
     torque = (p.j_flap_kgm2 * a + p.b_flap_nms_per_rad * v + load) / eta
@@ -177,11 +204,17 @@ def update(p, c, theta_m, theta_s, omega, omega_s, i_q, ref, period_s):
     c[TORQUE_DEMAND] = torque
     choose_side(p, c, torque, torque_rate)
     gap_step(p, c, c[SIDE] * p.alpha_rad + torque / p.k_t_nm_per_rad, period_s)
-    theta_ref = eta * x + c[GAP_X]
+    # the flap's own encoder, into the motor reference while the reference moves: where the flap needs less torque
+    # than the estimate resolves (a spring cancelling its inertia near 2 Hz), the flank chosen from the torque lets
+    # it float across the gap, and this moves the motor's face after it (the float's bound 2·alpha/eta becomes
+    # 2·alpha/(eta·(1 + kp))); none at rest, where a free flap is kicked by any motion of the face (docs/PAPER.md)
+    correction = moving * p.binv_flap_kp * (x - theta_s)
+    theta_ref = eta * (x + correction) + c[GAP_X]
     omega_ref = eta * v + c[GAP_V]
     accel_ref = eta * a + c[GAP_A]
     wm = p.binv_motor_bandwidth_rad_s
     j_contact = p.j_motor_kgm2 + p.j_flap_kgm2 / (eta * eta)  # the feedback is sized for the gear in contact
-    feedback = j_contact * (wm * wm * (theta_ref - theta_m) + 2.0 * p.binv_motor_damping * wm * (omega_ref - omega))
+    omega_d = damping_speed(p, c, omega, moving, period_s)
+    feedback = j_contact * (wm * wm * (theta_ref - theta_m) + 2.0 * p.binv_motor_damping * wm * (omega_ref - omega_d))
     motor_torque = p.j_motor_kgm2 * accel_ref + p.b_motor_nms_per_rad * omega_ref + torque + feedback
     return motor_torque / k_torque
