@@ -72,12 +72,18 @@ class Listener:
 
     def on_ema_columns(self, columns: dict) -> None:
         """A block of EMA samples, channel-major (EmaSample's fields -> arrays), in sample order."""
-        for row in _rows(columns, EmaSample._fields):
-            self.on_ema(EmaSample(*row))
+        if self._takes("on_ema"):
+            for row in _rows(columns, EmaSample._fields):
+                self.on_ema(EmaSample(*row))
 
     def on_load_columns(self, columns: dict) -> None:
-        for row in _rows(columns, LoadSample._fields):
-            self.on_load(LoadSample(*row))
+        if self._takes("on_load"):
+            for row in _rows(columns, LoadSample._fields):
+                self.on_load(LoadSample(*row))
+
+    def _takes(self, method: str) -> bool:
+        """Whether this listener does anything with ``method`` (no rows made for one that does not)."""
+        return method in self.__dict__ or getattr(type(self), method) is not getattr(Listener, method)
 
     def on_event(self, event: Event) -> None:
         pass

@@ -20,13 +20,28 @@ from mcap.writer import Writer
 
 class BatchWriter(Writer):
     def add_records(self, channel_id: int, data: bytes, starts: np.ndarray, log_times: np.ndarray) -> None:
-        """``data``: Message records of ``channel_id`` back to back, the m-th at ``starts[m]``, logged at ``log_times[m]``."""
-        n = len(starts)
-        if n == 0:
-            return
+        """``data``: Message records of ``channel_id`` back to back, the m-th at ``starts[m]``, logged at
+        ``log_times[m]``. A chunk is closed where ``add_message`` would close it: after the first message
+        that takes it past the writer's chunk size."""
         chunk = self._Writer__chunk_builder
         if chunk is None:
             raise ValueError("add_records needs a chunked writer")
+        starts = np.asarray(starts, np.int64)
+        log_times = np.asarray(log_times, np.int64)
+        ends = np.append(starts[1:], len(data))
+        first = 0
+        while first < len(starts):
+            # the first message after which the open chunk is past its size (add_message's test)
+            over = int(np.searchsorted(ends[first:] - starts[first] + chunk.count, self._Writer__chunk_size,
+                                       side="right"))
+            last = min(first + over + 1, len(starts))
+            self._add(chunk, channel_id, data[starts[first]:ends[last - 1]], starts[first:last] - starts[first],
+                      log_times[first:last])
+            self._Writer__maybe_finalize_chunk()
+            first = last
+
+    def _add(self, chunk, channel_id: int, data: bytes, starts: np.ndarray, log_times: np.ndarray) -> None:
+        n = len(starts)
         stats = self._Writer__statistics
         first, last = int(log_times.min()), int(log_times.max())
         stats.message_start_time = first if stats.message_count == 0 else min(first, stats.message_start_time)
@@ -38,11 +53,9 @@ class BatchWriter(Writer):
         index = chunk.message_indices.get(channel_id)
         if not index:
             index = chunk.message_indices[channel_id] = _Index(channel_id=channel_id, records=[])
-        offsets = np.asarray(starts, np.int64) + chunk.count
-        index.records.extend(zip(np.asarray(log_times, np.int64).tolist(), offsets.tolist()))
+        index.records.extend(zip(log_times.tolist(), (starts + chunk.count).tolist()))
         chunk.num_messages += n
         chunk.record_writer.write(data)
-        self._Writer__maybe_finalize_chunk()
 
 
 class _Index(MessageIndex):

@@ -110,3 +110,37 @@ def test_the_mcap_reader_reads_it_with_its_crcs(tmp_path):
         stats = reader.get_summary().statistics
     assert counts["/ema/telemetry"] == counts["/load_sim/telemetry"] == 700
     assert stats.message_count == sum(counts.values())
+
+
+def test_chunks_close_where_add_message_closes_them(tmp_path):
+    """A batch larger than what a chunk holds: the chunks end after the same messages."""
+    from mcap.writer import CompressionType, Writer
+
+    from bench.mcapbatch import BatchWriter
+
+    cls = schemas.message_classes()["LoadTelemetry"]
+    lay = pbencode.layout(cls)
+    rows = [(k, k * 1e-3, 0.5 * k, -1.0, 2.0, 10**18 + k) for k in range(1000)]
+    floats, ints = _split(lay, rows, LoadSample._fields)
+    log = ints[:, lay.ints.index("host_time_ns")]
+    publish = np.rint(floats[:, lay.floats.index("t_s")] * 1e9).astype(np.int64)
+    files = []
+    for batched in (False, True):
+        path = tmp_path / f"{batched}.mcap"
+        with open(path, "wb") as f:
+            w = (BatchWriter if batched else Writer)(f, chunk_size=1500, compression=CompressionType.ZSTD,
+                                                     enable_data_crcs=True)
+            w.start(profile="ema-bench", library="test")
+            channel = w.register_channel("/load", "protobuf", 0)
+            for a in range(0, 1000, 333):
+                if batched:
+                    data, starts = pbencode.records(lay, floats[a:a + 333], ints[a:a + 333], channel, log[a:a + 333],
+                                                    publish[a:a + 333])
+                    w.add_records(channel, data, starts, log[a:a + 333])
+                else:
+                    for row, lt, pt in zip(rows[a:a + 333], log[a:a + 333], publish[a:a + 333]):
+                        w.add_message(channel, int(lt), cls(**dict(zip(LoadSample._fields, row))).SerializeToString(),
+                                      int(pt))
+            w.finish()
+        files.append(path.read_bytes())
+    assert files[0] == files[1]
