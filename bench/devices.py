@@ -153,6 +153,7 @@ def await_process(process: DeviceProcess) -> None:
     """Until the devices' process is ready, loading meanwhile what this process will need (twice is harmless)."""
     if not process.ready:
         _load_waveform_kernels()
+        _load_wire_kernels()
         process.wait_ready()
 
 
@@ -167,6 +168,17 @@ def _load_waveform_kernels() -> None:
     t = np.zeros(2)
     ref = waveforms.reference_trace(0, np.zeros(waveforms.MAX_PARAMS), t)
     waveforms.load_trace(0, np.zeros(waveforms.MAX_PARAMS), t, ref[:, 0], ref[:, 1])
+
+
+def _load_wire_kernels() -> None:
+    """The same for the compiled loops of the host's block path (drivers/blockcodec.py, loaded by the clients
+    otherwise) and the log writer's records (bench/pbencode.py: the writer, forked after this, has them loaded)."""
+    from drivers import blockcodec
+
+    from . import pbencode
+
+    blockcodec.kernels()
+    pbencode.warm()
 
 
 def _plan_file(faults) -> str | None:
