@@ -20,6 +20,7 @@ from collections import Counter
 import numpy as np
 
 from . import metrics as m
+from .ordered import Ordered
 
 HF_WHOLE_SAMPLES = 1 << 21  # 16 MB of i_q and its spectrum: 17 min at 2 kHz, the smallest rate that has the band
 
@@ -156,7 +157,8 @@ class MetricsStream:
     """``add(block)`` the EMA's telemetry in counter order; :meth:`result` is bench.metrics.compute's."""
 
     def __init__(self, survey: Survey, reference_kind: str, reference_params: dict[str, float], gear_ratio: float,
-                 alpha_rad: float):
+                 alpha_rad: float, sample_rate_hz: float | None = None):
+        """``sample_rate_hz``: the telemetry's rate as the run knows it (the runner's); else 1/median interval."""
         if survey.n < 2:
             raise ValueError(f"expected at least 2 samples to compute metrics, but got {survey.n}")
         if reference_kind not in ("step", "sinusoid", "multistep", "triangle", "chirp"):
@@ -168,7 +170,7 @@ class MetricsStream:
         self.sat_v = self.sat_i = 0
         self.variation, self.last_iq_ref = 0.0, None
         self.crossings, self.side = 0, 0
-        rate = survey.sample_rate_hz
+        rate = survey.sample_rate_hz if sample_rate_hz is None else sample_rate_hz
         self.hf = _HfRms(survey.n, rate) if m.sees_band(rate) else None
         if reference_kind == "step":
             self.t_step = reference_params.get("start_s", 0.0)
@@ -278,6 +280,35 @@ class MetricsStream:
             return m.Metrics(rms_error_rad=err.rms, max_error_rad=err.max_abs, gain=gain, phase_lag_deg=lag, **common)
         err = self.err_window
         return m.Metrics(rms_error_rad=err.rms, max_error_rad=err.max_abs, **common)
+
+
+class LateSamples(ValueError):
+    """A sample came too late for bench/ordered.py to put it in place: the stream is not the sorted run."""
+
+
+def of_blocks(blocks, reference_kind: str, reference_params: dict[str, float], gear_ratio: float, alpha_rad: float,
+              sample_rate_hz: float | None = None) -> m.Metrics | None:
+    """bench.metrics.compute's metrics of the samples ``blocks()`` gives (a fresh iterator of column blocks
+    in arrival order each call: two passes, a :class:`Survey` then the metrics), in memory bounded whatever
+    their number; None for fewer than 2 samples. Raises :class:`LateSamples` if a sample came more than
+    bench/ordered.py's HOLD rows late (the caller sorts the whole run instead)."""
+    survey = Survey()
+    _ordered_pass(blocks(), survey.add)
+    if survey.n < 2:
+        return None
+    stream = MetricsStream(survey, reference_kind, reference_params, gear_ratio, alpha_rad, sample_rate_hz)
+    _ordered_pass(blocks(), stream.add)
+    return stream.result()
+
+
+def _ordered_pass(blocks, deliver) -> None:
+    """Every block through bench/ordered.py to ``deliver``, in sample-counter order."""
+    ordered = Ordered(deliver)
+    for block in blocks:
+        ordered.add(block)
+    ordered.finish()
+    if ordered.late:
+        raise LateSamples(f"{ordered.late} sample(s) came more than {ordered.hold} rows after their place")
 
 
 class _HfRms:

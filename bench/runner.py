@@ -25,18 +25,18 @@ from drivers.telemetry import EmaSample, LoadSample
 from profiles import envelope
 from profiles.model import Profile
 
-from . import schemas
+from . import metrics_stream, schemas
 from . import scope as scope_mod
 from .config import BenchConfig
 from .devices import Devices
 from .errors import BenchError
+from .judge import judge, metrics_for_signals
 from .listener import Broadcast, Event, Listener, RunStart
 from .metrics import Metrics
 from .recorder import Recorder
 from .runresult import EndCause, RunResult, dropped  # EndCause, RunResult: the runner's callers import them here too
 from .scope_data import with_hf
 from .signals import Interrupted, StopSignals
-from .judge import judge, metrics_for_signals
 from .spool import SampleSpool
 from .upload import upload
 
@@ -411,18 +411,24 @@ class Runner:
         return outcome.as_json(self._controller)
 
     def _metrics(self, profile: Profile) -> Metrics | None:
-        """From the samples as recorded, computed as bench sim computes them; none from a run whose
-        log failed (the CLI reports log_failed)."""
+        """From the samples as recorded, bench/metrics.py's definitions as bench sim computes them, streamed
+        over the spool in blocks (bench/metrics_stream.py) so that the end of a long run costs no more memory
+        than its middle; none from a run whose log failed (the CLI reports log_failed)."""
         if self.recorder.error is not None:
             return None
         try:
             self.recorder.sync()  # the log is well: a run whose log failed as it ended is not judged
-            data = self.spool.columns()
+            rows = self.spool.rows()
         except BenchError:
-            return None
-        if data.get("t_s") is None or len(data["t_s"]) < 2:
             return None
         model = DspParams()  # the DSP's model as read back: gear ratio and backlash for the gap metric
         gear = self.readback.get("gear_ratio", model.gear_ratio)
         alpha = self.readback.get("alpha_rad", model.alpha_rad)
-        return with_hf(metrics_for_signals(profile, data, gear, alpha, self.devices.ema.telemetry_hz), self.capture)
+        ref, rate = profile.reference, self.devices.ema.telemetry_hz
+        try:
+            measured = metrics_stream.of_blocks(lambda: self.spool.blocks(rows), ref.kind, ref.params, gear, alpha,
+                                                rate)
+        except metrics_stream.LateSamples:  # never seen: a sample 8 s late; sorted whole, as before
+            data = self.spool.columns(rows)
+            measured = metrics_for_signals(profile, data, gear, alpha, rate) if rows >= 2 else None
+        return with_hf(measured, self.capture)
