@@ -166,6 +166,15 @@ class Link:
 
     def _beat(self, period_s: float) -> None:
         self.heartbeat_priority = _raise_priority(HEARTBEAT_RT_PRIORITY)
+        from . import heartbeat  # ctypes, and llvmlite for a line that is a descriptor: on this thread, when used
+
+        native = None if self.local_echo else heartbeat.native_beat(
+            self.transport, self.codec["HOST_HEARTBEAT"], max(catalogue.HostState) + 1, period_s)
+        if native is not None:  # a file descriptor: beats that no holder of the interpreter's lock can hold up
+            self.heartbeat_priority += ", without the interpreter lock"
+            native.serve(self._hb_stop, lambda: int(self.host_state), self._beat_sent, lambda why: self._on_event(
+                TransportEvent("io_error", f"heartbeat not sent: {why}", time.time_ns())))
+            return
         counter = 0
         failing = False
         while True:
@@ -182,6 +191,13 @@ class Link:
                     self._on_event(TransportEvent("io_error", f"heartbeat not sent: {err}", time.time_ns()))
                 failing = True
             counter = (counter + 1) & 0xFF
+
+    def _beat_sent(self, time_ns: int, data: bytes) -> None:
+        """A heartbeat the compiled loop wrote (drivers/heartbeat.py), counted and shown to the taps."""
+        self.frames_tx += 1
+        frame = Frame(self.codec["HOST_HEARTBEAT"].frame_id, data, time_ns, False)
+        for tap in self._taps:
+            tap(frame)
 
     # --- the reader thread
     def start(self) -> None:

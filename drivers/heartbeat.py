@@ -1,0 +1,354 @@
+"""The host's heartbeat sent without Python's interpreter lock, where the line is a file descriptor.
+
+A Python thread that sends the heartbeat needs the interpreter's lock for each beat; a thread of ours
+holding it and preempted by another real-time process silences every beat meanwhile (340 ms seen, past
+the devices' 0.25 s watchdog: docs/RELIABILITY.md). Here the beat is a loop in machine code, compiled
+once per process from the LLVM IR below by llvmlite (numba's code generator, without numba: about
+0.09 s to import and compile, against numba's 0.2-0.4 s) and called through ctypes, which lets go of
+the lock for the call. It sleeps to absolute deadlines (``clock_nanosleep``, TIMER_ABSTIME) and sends
+each beat with one ``write()`` of a frame encoded beforehand: every counter value (0-255) for every
+host state, as the line carries it (the serial envelope, COBS with a CRC, or slcan's ASCII).
+
+One ``write()`` of a frame is atomic against the host's other writes on the same tty: the kernel
+takes the tty's ``atomic_write_lock`` for each write(2) and splits only writes above 2 kB (drivers
+hold whole frames well under that). A write that the tty takes in part (a non-blocking line whose
+far end stopped reading) is counted as a failure; the frame's rest is not written, the receiver's
+deframer drops the piece at the next delimiter.
+
+What stops the beat, as a Python beat would stop: the process stopped or frozen (the loop is one of
+its threads), the heartbeat released (a flag the loop reads at each beat), and the Python side gone
+quiet for :data:`PYTHON_SILENT_S`: a host whose interpreter is hung, not merely late, is a host gone
+quiet, and its devices must stop. A Python thread of the link (:meth:`NativeBeat.tend`) keeps that
+deadline fed, passes the host state, and hands each beat sent to the link's taps (the log records
+the heartbeats, with the time they were written).
+
+Where there is no descriptor (python-can's in-process virtual bus, an adapter's own API), or no
+llvmlite, or a platform other than Linux, :func:`native_beat` returns None and the link's Python
+thread beats as before.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import sys
+import threading
+import time
+
+from .stalls import CLOCK
+
+PYTHON_SILENT_S = 2.0  # the interpreter quiet this long (hung, not late: 0.34 s is the longest seen) stops the beat
+RING = 4096  # beats remembered for the taps between two tends: 200 s at 20 Hz
+_EINTR = 4
+_CLOCK_REALTIME, _CLOCK_MONOTONIC, _TIMER_ABSTIME = 0, 1, 1
+
+# ctl: the words the loop and Python share (int64 each)
+STOP, STATE, ALIVE_UNTIL_NS, BEATS, SENT, FAILED, LAST_ERRNO, PERIOD_NS, FD, STRIDE = range(10)
+WRITE, NANOSLEEP, GETTIME, ERRNO_AT, RING_SIZE, STATES = range(10, 16)
+CTL_WORDS = 16
+
+# i64 beat(ptr ctl, ptr frames, ptr lens, ptr ring): beats until ctl[STOP]; returns the beats made
+_IR = r"""
+define i64 @beat(ptr %ctl, ptr %frames, ptr %lens, ptr %ring) {
+entry:
+  %ts = alloca { i64, i64 }, align 8
+  %ts_sec = getelementptr { i64, i64 }, ptr %ts, i32 0, i32 0
+  %ts_nsec = getelementptr { i64, i64 }, ptr %ts, i32 0, i32 1
+  %p_write = getelementptr i64, ptr %ctl, i64 10
+  %write_i = load i64, ptr %p_write
+  %write = inttoptr i64 %write_i to ptr
+  %p_sleep = getelementptr i64, ptr %ctl, i64 11
+  %sleep_i = load i64, ptr %p_sleep
+  %sleep = inttoptr i64 %sleep_i to ptr
+  %p_gettime = getelementptr i64, ptr %ctl, i64 12
+  %gettime_i = load i64, ptr %p_gettime
+  %gettime = inttoptr i64 %gettime_i to ptr
+  %p_errno = getelementptr i64, ptr %ctl, i64 13
+  %errno_i = load i64, ptr %p_errno
+  %errno_at = inttoptr i64 %errno_i to ptr
+  %p_period = getelementptr i64, ptr %ctl, i64 7
+  %period = load i64, ptr %p_period
+  %p_fd = getelementptr i64, ptr %ctl, i64 8
+  %fd64 = load i64, ptr %p_fd
+  %fd = trunc i64 %fd64 to i32
+  %p_stride = getelementptr i64, ptr %ctl, i64 9
+  %stride = load i64, ptr %p_stride
+  %p_ringn = getelementptr i64, ptr %ctl, i64 14
+  %ringn = load i64, ptr %p_ringn
+  %p_stop = getelementptr i64, ptr %ctl, i64 0
+  %p_state = getelementptr i64, ptr %ctl, i64 1
+  %p_alive = getelementptr i64, ptr %ctl, i64 2
+  %p_beats = getelementptr i64, ptr %ctl, i64 3
+  %p_sent = getelementptr i64, ptr %ctl, i64 4
+  %p_failed = getelementptr i64, ptr %ctl, i64 5
+  %p_lasterr = getelementptr i64, ptr %ctl, i64 6
+  %r0 = call i32 %gettime(i32 1, ptr %ts)
+  %start = call i64 @ns(ptr %ts)
+  br label %next
+
+next:                                   ; the next deadline, one period on
+  %due_prev = phi i64 [ %start, %entry ], [ %due_kept, %after ]
+  %due = add i64 %due_prev, %period
+  %sec = sdiv i64 %due, 1000000000
+  %nsec = srem i64 %due, 1000000000
+  store i64 %sec, ptr %ts_sec
+  store i64 %nsec, ptr %ts_nsec
+  br label %sleep_again
+
+sleep_again:                            ; to the absolute deadline; a signal's EINTR sleeps again
+  %rs = call i32 %sleep(i32 1, i32 1, ptr %ts, ptr null)
+  %intr = icmp eq i32 %rs, 4
+  br i1 %intr, label %sleep_again, label %woke
+
+woke:
+  %stop = load atomic i64, ptr %p_stop acquire, align 8
+  %stopping = icmp ne i64 %stop, 0
+  br i1 %stopping, label %done, label %check
+
+check:                                  ; Python quiet too long: the host is hung, send nothing
+  %r1 = call i32 %gettime(i32 1, ptr %ts)
+  %now = call i64 @ns(ptr %ts)
+  %alive = load atomic i64, ptr %p_alive acquire, align 8
+  %hung = icmp sgt i64 %now, %alive
+  br i1 %hung, label %after, label %send
+
+send:
+  %k = load i64, ptr %p_beats
+  %state = load atomic i64, ptr %p_state acquire, align 8
+  %counter = and i64 %k, 255
+  %row = mul i64 %state, 256
+  %slot = add i64 %row, %counter
+  %p_len = getelementptr i64, ptr %lens, i64 %slot
+  %len = load i64, ptr %p_len
+  %offset = mul i64 %slot, %stride
+  %frame = getelementptr i8, ptr %frames, i64 %offset
+  %n = call i64 %write(i32 %fd, ptr %frame, i64 %len)
+  %k1 = add i64 %k, 1
+  store i64 %k1, ptr %p_beats
+  %whole = icmp eq i64 %n, %len
+  br i1 %whole, label %sent, label %failed
+
+sent:                                   ; the ring entry first, then the count that publishes it
+  %r2 = call i32 %gettime(i32 0, ptr %ts)
+  %wall = call i64 @ns(ptr %ts)
+  %s = load i64, ptr %p_sent
+  %at = urem i64 %s, %ringn
+  %at2 = mul i64 %at, 2
+  %p_t = getelementptr i64, ptr %ring, i64 %at2
+  store i64 %wall, ptr %p_t
+  %at3 = add i64 %at2, 1
+  %p_slot = getelementptr i64, ptr %ring, i64 %at3
+  store i64 %slot, ptr %p_slot
+  %s1 = add i64 %s, 1
+  store atomic i64 %s1, ptr %p_sent release, align 8
+  br label %after
+
+failed:
+  %e = call ptr %errno_at()
+  %ev = load i32, ptr %e
+  %ev64 = sext i32 %ev to i64
+  store i64 %ev64, ptr %p_lasterr
+  %f = load i64, ptr %p_failed
+  %f1 = add i64 %f, 1
+  store atomic i64 %f1, ptr %p_failed release, align 8
+  br label %after
+
+after:                                  ; woken more than a period late (a stall): realign, no burst
+  %r3 = call i32 %gettime(i32 1, ptr %ts)
+  %late_now = call i64 @ns(ptr %ts)
+  %lag = sub i64 %late_now, %due
+  %behind = icmp sgt i64 %lag, %period
+  %due_kept = select i1 %behind, i64 %late_now, i64 %due
+  br label %next
+
+done:
+  %made = load i64, ptr %p_beats
+  ret i64 %made
+}
+
+define internal i64 @ns(ptr %ts) {
+  %p_sec = getelementptr { i64, i64 }, ptr %ts, i32 0, i32 0
+  %p_nsec = getelementptr { i64, i64 }, ptr %ts, i32 0, i32 1
+  %sec = load i64, ptr %p_sec
+  %nsec = load i64, ptr %p_nsec
+  %s_ns = mul i64 %sec, 1000000000
+  %t = add i64 %s_ns, %nsec
+  ret i64 %t
+}
+"""
+
+_LOOP = None  # (engine, function) once compiled: one per process
+_LOOP_LOCK = threading.Lock()
+_BEAT_TYPE = ctypes.CFUNCTYPE(ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)
+
+
+def _loop():
+    """The beat loop, compiled on first use (llvmlite's MCJIT); a ctypes function that releases the lock."""
+    global _LOOP
+    with _LOOP_LOCK:
+        if _LOOP is None:
+            import llvmlite.binding as llvm
+
+            llvm.initialize_native_target()
+            llvm.initialize_native_asmprinter()
+            module = llvm.parse_assembly(_IR)
+            module.verify()
+            machine = llvm.Target.from_default_triple().create_target_machine(opt=2)
+            engine = llvm.create_mcjit_compiler(module, machine)
+            engine.finalize_object()
+            _LOOP = (engine, _BEAT_TYPE(engine.get_function_address("beat")))
+        return _LOOP[1]
+
+
+def _libc_addresses() -> tuple[int, int, int, int]:
+    libc = ctypes.CDLL(None, use_errno=True)
+    return tuple(ctypes.cast(getattr(libc, name), ctypes.c_void_p).value
+                 for name in ("write", "clock_nanosleep", "clock_gettime", "__errno_location"))
+
+
+def line_of(transport) -> tuple[int, object] | None:
+    """(the descriptor, frame encoder ``(id, data) -> bytes``) of a transport whose line is a file
+    descriptor that one write() puts a frame on: the serial envelope (pyserial or our pty), or
+    python-can's slcan over a serial line. None for any other (python-can's virtual bus, socketcan...)."""
+    serial_transport = sys.modules.get("drivers.serial_transport")  # not imported: not a serial transport
+    if serial_transport is not None and isinstance(transport, serial_transport.SerialTransport):
+        from .framing import encode_frame
+
+        fd = _fd(transport.port)
+        return None if fd is None else (fd, encode_frame)
+    bus = getattr(transport, "bus", None)
+    port = getattr(bus, "serialPortOrig", None)  # python-can's slcanBus
+    if port is None or getattr(transport, "fd", True):  # CAN FD frames: python-can's other letters; not here
+        return None
+    fd = _fd(port)
+    return None if fd is None else (fd, _slcan)
+
+
+def _fd(port) -> int | None:
+    for get in (lambda: port.master_fd, lambda: port.fileno()):  # our PtyPort; pyserial's Serial
+        try:
+            fd = get()
+        except (AttributeError, OSError, ValueError, TypeError, NotImplementedError):
+            continue
+        if isinstance(fd, int) and fd >= 0:
+            return fd
+    return None
+
+
+def _slcan(arbitration_id: int, data: bytes) -> bytes:
+    """A standard-ID data frame as python-can's slcanBus.send writes it (``t`` id dlc data, CR)."""
+    return f"t{arbitration_id:03X}{len(data):d}{data.hex().upper()}\r".encode()
+
+
+class NativeBeat:
+    """One link's heartbeat in the compiled loop: :meth:`run` on the thread that beats (it returns when
+    stopped), :meth:`tend` every period on a Python thread, :meth:`stop` to end it."""
+
+    def __init__(self, fd: int, frame_id: int, encode_data, encode_frame, states: int, period_s: float):
+        self.frame_id = frame_id
+        self.data = [encode_data(k & 0xFF, k >> 8) for k in range(states * 256)]  # slot = state * 256 + counter
+        frames = [encode_frame(frame_id, d) for d in self.data]
+        stride = max(len(f) for f in frames)
+        # ctypes' own arrays (numpy would be 0.2 s of import for a link that has none yet)
+        self.frames = ctypes.create_string_buffer(b"".join(f.ljust(stride, b"\0") for f in frames))
+        self.lens = (ctypes.c_int64 * len(frames))(*map(len, frames))
+        self.ring = (ctypes.c_int64 * (2 * RING))()
+        self.ctl = (ctypes.c_int64 * CTL_WORDS)()
+        self.fd = os.dup(fd)  # ours: the transport's number closed and reused can never take a beat
+        c = self.ctl
+        c[WRITE], c[NANOSLEEP], c[GETTIME], c[ERRNO_AT] = _libc_addresses()
+        c[PERIOD_NS], c[FD], c[STRIDE], c[RING_SIZE], c[STATES] = int(period_s * 1e9), self.fd, stride, RING, states
+        self.states = states
+        self.taken = 0  # beats handed to the taps
+        self.failures_seen = 0
+        self._loop = _loop()
+        self.feed()
+
+    def feed(self, host_state: int = 0) -> None:
+        """The Python side is alive: beats may go on for PYTHON_SILENT_S more; the host state to send."""
+        self.ctl[STATE] = min(max(int(host_state), 0), self.states - 1)
+        self.ctl[ALIVE_UNTIL_NS] = time.monotonic_ns() + int(PYTHON_SILENT_S * 1e9)
+
+    def run(self) -> int:
+        """Beat until :meth:`stop` (without the interpreter's lock); the beats made."""
+        return int(self._loop(*map(ctypes.addressof, (self.ctl, self.frames, self.lens, self.ring))))
+
+    def stop(self) -> None:
+        self.ctl[STOP] = 1
+
+    def close(self) -> None:
+        """After :meth:`run` returned: the descriptor given back."""
+        os.close(self.fd)
+
+    def serve(self, stop: threading.Event, host_state, on_sent, on_failure) -> None:
+        """Beat on this thread (without the lock) until ``stop`` is set, tended by a Python thread every
+        period: fed, given ``host_state()``, each beat written handed to ``on_sent(time_ns, data)``, a new
+        failure to ``on_failure(why)``. Returns once the loop has ended and the last beats are handed on."""
+        period_s = self.ctl[PERIOD_NS] / 1e9
+
+        def tend() -> None:
+            while True:
+                deadline = CLOCK.deadline(period_s)
+                stopping = stop.wait(period_s)
+                CLOCK.woke(deadline)  # woken late: the process did not run (drivers.stalls)
+                if stopping:
+                    self.stop()
+                    return
+                self.feed(host_state())
+                self._hand_on(on_sent, on_failure)
+
+        self.feed(host_state())
+        tender = threading.Thread(target=tend, name=f"{threading.current_thread().name} tender", daemon=True)
+        tender.start()
+        try:
+            self.run()
+        finally:
+            self.stop()
+            tender.join()
+            self.close()
+        self._hand_on(on_sent, on_failure)
+
+    def _hand_on(self, on_sent, on_failure) -> None:
+        for t_ns, data in self.sent():
+            on_sent(t_ns, data)
+        why = self.new_failure()
+        if why is not None:
+            on_failure(why)
+
+    def sent(self) -> list[tuple[int, bytes]]:
+        """(wall time ns, data) of each beat written since the last call, oldest first."""
+        upto = self.ctl[SENT]
+        first = max(self.taken, upto - RING)
+        out = []
+        for i in range(first, upto):
+            at = 2 * (i % RING)
+            out.append((self.ring[at], self.data[self.ring[at + 1]]))
+        self.taken = upto
+        return out
+
+    def new_failure(self) -> str | None:
+        """Why the latest beat was not written, if beats failed since the last call."""
+        failed = self.ctl[FAILED]
+        if failed == self.failures_seen:
+            return None
+        self.failures_seen = failed
+        return os.strerror(self.ctl[LAST_ERRNO])
+
+
+def native_beat(transport, codec, states: int, period_s: float) -> NativeBeat | None:
+    """The compiled heartbeat for ``transport``'s line, or None where it cannot be (see the module's docstring)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    line = line_of(transport)
+    if line is None:
+        return None
+    try:
+        import llvmlite.binding  # noqa: F401  (numba's dependency; absent, the Python thread beats)
+    except ImportError:
+        return None
+    fd, encode_frame = line
+    try:
+        return NativeBeat(fd, codec.frame_id, lambda counter, state: codec.encode((counter, state)), encode_frame,
+                          states, period_s)
+    except (RuntimeError, OSError):  # no executable memory (SELinux), LLVM refusing: the Python thread beats, and the
+        return None  # link's heartbeat_scheduling (in the log's identity metadata) does not say "without the lock"
