@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import signal
 import subprocess
 import sys
@@ -139,6 +140,9 @@ def soak(args) -> dict:
                 next_note += 60.0
             time.sleep(min(0.2, max(0.0, next_at - time.monotonic())))
         stdout, stderr = proc.communicate()
+        # the kernel's high-water mark of the largest process reaped under us (the bench): the end-of-run
+        # metrics take well under a sampling interval, so the samples alone can miss their peak
+        peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     finally:
         signal.signal(signal.SIGINT, previous)
     wall_s = time.monotonic() - started
@@ -147,7 +151,7 @@ def soak(args) -> dict:
                "result": {k: result.get(k) for k in ("end_cause", "detail", "passed", "samples", "dropped_samples",
                                                       "sim_time_s", "wall_time_s", "mcap")},
                "log": _inspect(result.get("mcap"), env), "samples": [asdict(s) for s in samples],
-               "telemetry_timeout_s": args.telemetry_timeout_s, "config": config}
+               "telemetry_timeout_s": args.telemetry_timeout_s, "config": config, "peak_rss_mb": peak_mb}
     return summary
 
 
@@ -193,7 +197,8 @@ def report(summary: dict, duration_s: float) -> None:
     growth = slope_mb_per_h(steady)
     print(f"bench resident memory: first {main[0][1]:.1f} MB, last {main[-1][1]:.1f} MB, peak "
           f"{max(m for _, m in main):.1f} MB; growth from half-way to 95 % of the run "
-          f"{'n/a' if growth is None else f'{growth:+.1f} MB/h'}")
+          f"{'n/a' if growth is None else f'{growth:+.1f} MB/h'}; high-water mark {summary['peak_rss_mb']:.1f} MB"
+          " (ru_maxrss: the end-of-run metrics included)")
     pids = list(dict.fromkeys(p.pid for s in samples for p in s.procs))  # in order of appearance
     root = samples[0].procs[0].pid
     label = {pid: "bench" if pid == root else f"child {pid}" for pid in pids}
