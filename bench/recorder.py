@@ -39,8 +39,8 @@ BATCH_S = 0.02  # wall time between batches at most
 BATCH_DEVICE_S = 0.05  # device time in one batch at most: as fast as possible, batches come more often
 MIN_BATCH_S = 0.002
 T_S = EmaSample._fields.index("t_s")
-PIPE_BYTES = 32 * 1024  # the kernel doubles it: about 150 samples with their frames, each way
-BACKLOG_SAMPLES = 100  # per telemetry queue; beyond it the producer waits for the sender
+PIPE_BYTES = 16 * 1024  # the kernel doubles it: about 75 samples with their frames, each way
+BACKLOG_SAMPLES = 50  # per telemetry queue; beyond it the producer waits for the sender
 BACKLOG_WAIT_S = 1.0  # and at most this long: a stuck writer is the sender's to report, not a reason to hang
 SYNC_TIMEOUT_S = 30.0
 

@@ -14,6 +14,7 @@ Real time and as fast as possible; the bounds are 0.3 s and 0.5 s of device time
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import random
 import subprocess
@@ -25,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from bench import mcaplog
+from sim_backend.virtual_ema import FAST_CHUNK_SAMPLES
 
 BOUND_S = {"--realtime": 0.3, "--fast": 0.5}
 
@@ -47,7 +49,10 @@ def trial(mode: str, target: str, at_s: float, duration_s: float) -> float | str
             time.sleep(0.1)  # the writer outlives the bench and finishes the file
         log = mcaplog.read(path, topics={"/ema/telemetry"})
         counters = [m.sample_counter for _, m in log.messages["/ema/telemetry"]]
-    killed_at = round(at_s * 1000)  # samples 0 .. killed_at - 1 were sent; the kill came before the next
+    # the plan's faults are carried out before a chunk of samples is simulated (sim_backend/virtual_ema.py): in
+    # real time a sample, as fast as possible FAST_CHUNK_SAMPLES; samples 0 .. killed_at - 1 were sent
+    chunk = 1 if mode == "--realtime" else FAST_CHUNK_SAMPLES
+    killed_at = math.ceil(round(at_s * 1000) / chunk) * chunk
     return (killed_at - (max(counters) + 1 if counters else 0)) / 1000.0
 
 
@@ -56,18 +61,22 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--duration-s", type=float, default=10.0)
     ap.add_argument("--modes", nargs="+", default=["realtime", "fast"], choices=["realtime", "fast"])
+    ap.add_argument("--targets", nargs="+", default=["group", "bench"], choices=["group", "bench"])
+    ap.add_argument("--each", action="store_true", help="also print every trial's loss")
     args = ap.parse_args()
     rng = random.Random(1)
     print(f"{'mode':12s} {'killed':7s} {'trials':>6s} {'lost, device s: median':>24s} {'max':>7s} {'bound':>6s}"
           "  runs that ended before the kill")
     for mode in [f"--{m}" for m in args.modes]:
-        for target in ("group", "bench"):
+        for target in args.targets:
             results = [trial(mode, target, round(rng.uniform(0.5, args.duration_s - 1.0), 3), args.duration_s)
                        for _ in range(args.trials)]
             lost = [r for r in results if isinstance(r, float)]
             early = [r for r in results if isinstance(r, str)]
             print(f"{mode[2:]:12s} {target:7s} {len(lost):6d} {np.median(lost):24.3f} {max(lost):7.3f}"
                   f" {BOUND_S[mode]:6.1f}  {'; '.join(early) or 'none'}", flush=True)
+            if args.each:
+                print("    each: " + " ".join(f"{r:.3f}" for r in lost), flush=True)
 
 
 if __name__ == "__main__":
