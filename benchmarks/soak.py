@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import signal
 import subprocess
 import sys
@@ -107,6 +106,18 @@ def slope_mb_per_h(points: list[tuple[float, float]]) -> float | None:
     return sum((t - mt) * (m - mm) for t, m in points) / var * 3600.0
 
 
+# `bench` as `python -m bench` runs it, noting its own peak resident memory (VmHWM) as it exits
+HWM_AT_EXIT = """
+import atexit, os, runpy, sys
+def note():
+    with open(os.environ["SOAK_HWM_FILE"], "w") as f:
+        f.write(next(line for line in open("/proc/self/status") if line.startswith("VmHWM:")))
+atexit.register(note)
+sys.argv = ["bench", *sys.argv[1:]]
+runpy.run_module("bench", run_name="__main__")
+"""
+
+
 def soak(args) -> dict:
     folder = Path(args.output_dir or tempfile.mkdtemp(prefix="soak-"))
     folder.mkdir(parents=True, exist_ok=True)
@@ -114,12 +125,13 @@ def soak(args) -> dict:
     if args.telemetry_timeout_s is not None:
         config = str(folder / "soak-bench.toml")
         Path(config).write_text(f"[run]\ntelemetry_timeout_s = {args.telemetry_timeout_s!r}\n")
-    command = [sys.executable, "-m", "bench", "run", args.profile, "--realtime", "--duration", str(args.duration),
+    hwm_file = folder / "bench-hwm"
+    command = [sys.executable, "-c", HWM_AT_EXIT, "run", args.profile, "--realtime", "--duration", str(args.duration),
                "--output-dir", str(folder), "--json"]
     if config:
         command += ["--config", config]
-    env = {**os.environ, "RERUN_ANALYTICS": "0"}
-    print(f"soak: {' '.join(command)}", file=sys.stderr)
+    env = {**os.environ, "RERUN_ANALYTICS": "0", "SOAK_HWM_FILE": str(hwm_file)}
+    print(f"soak: bench {' '.join(command[3:])}", file=sys.stderr)
     started = time.monotonic()
     proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     samples: list[Sample] = []
@@ -140,9 +152,9 @@ def soak(args) -> dict:
                 next_note += 60.0
             time.sleep(min(0.2, max(0.0, next_at - time.monotonic())))
         stdout, stderr = proc.communicate()
-        # the kernel's high-water mark of the largest process reaped under us (the bench): the end-of-run
-        # metrics take well under a sampling interval, so the samples alone can miss their peak
-        peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+        # the bench's own high-water mark, as it exits: the end-of-run metrics take well under a sampling
+        # interval, so the samples alone can miss their peak
+        peak_mb = int(hwm_file.read_text().split()[1]) / 1024 if hwm_file.exists() else None
     finally:
         signal.signal(signal.SIGINT, previous)
     wall_s = time.monotonic() - started
@@ -175,7 +187,7 @@ def _inspect(mcap: str | None, env: dict) -> dict:
 def report(summary: dict, duration_s: float) -> None:
     samples = [Sample(s["t_s"], s["load_1min"], [Proc(**p) for p in s["procs"]]) for s in summary["samples"]]
     res, log = summary["result"], summary["log"]
-    print(f"command: {' '.join(summary['command'][1:])}")
+    print(f"command: bench {' '.join(summary['command'][3:])}")
     if summary["telemetry_timeout_s"] is not None:
         print(f"  with run.telemetry_timeout_s = {summary['telemetry_timeout_s']} (not the default 0.1 s)")
     print(f"wall time {summary['wall_s']:.1f} s; exit {summary['exit_code']}; end cause {res.get('end_cause')}"
@@ -197,8 +209,9 @@ def report(summary: dict, duration_s: float) -> None:
     growth = slope_mb_per_h(steady)
     print(f"bench resident memory: first {main[0][1]:.1f} MB, last {main[-1][1]:.1f} MB, peak "
           f"{max(m for _, m in main):.1f} MB; growth from half-way to 95 % of the run "
-          f"{'n/a' if growth is None else f'{growth:+.1f} MB/h'}; high-water mark {summary['peak_rss_mb']:.1f} MB"
-          " (ru_maxrss: the end-of-run metrics included)")
+          f"{'n/a' if growth is None else f'{growth:+.1f} MB/h'}; high-water mark "
+          f"{'n/a' if summary['peak_rss_mb'] is None else format(summary['peak_rss_mb'], '.1f')} MB"
+          " (VmHWM as it exited: the end-of-run metrics included)")
     pids = list(dict.fromkeys(p.pid for s in samples for p in s.procs))  # in order of appearance
     root = samples[0].procs[0].pid
     label = {pid: "bench" if pid == root else f"child {pid}" for pid in pids}
