@@ -4,6 +4,7 @@ state as a Python beat sends them; the log's taps see each one; a thread holding
 them; an interpreter silent for good stops them; and a bench run whose interpreter is starved for 0.6 s
 no longer trips the devices' watchdog."""
 
+import errno
 import json
 import os
 import subprocess
@@ -122,6 +123,25 @@ def test_an_interpreter_silent_for_good_stops_the_beat(monkeypatch):
     finally:
         transport.shutdown()
         os.close(far)
+
+
+def test_a_write_that_fails_is_counted_and_said_once():
+    """A line whose far end is gone: each beat's write fails (EPIPE), the failure is told once with the OS's
+    reason, and nothing is handed to the taps as sent."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    beat = heartbeat.NativeBeat(write_end, HB, lambda counter, state: bytes((counter, state)),
+                                lambda frame_id, data: data, 7, 0.01)
+    os.close(write_end)  # the loop writes to its own duplicate
+    runner = threading.Thread(target=beat.run)
+    runner.start()
+    time.sleep(0.1)
+    beat.stop()
+    runner.join()
+    beat.close()
+    assert beat.sent() == []
+    assert beat.new_failure() == os.strerror(errno.EPIPE)
+    assert beat.new_failure() is None  # told once, until it fails again
 
 
 def test_the_beat_writes_to_its_own_descriptor(line):
