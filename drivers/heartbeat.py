@@ -10,10 +10,9 @@ each beat with one ``write()`` of a frame encoded beforehand: every counter valu
 host state, as the line carries it (the serial envelope, COBS with a CRC, or slcan's ASCII).
 
 One ``write()`` of a frame is atomic against the host's other writes on the same tty: the kernel
-takes the tty's ``atomic_write_lock`` for each write(2) and splits only writes above 2 kB (drivers
-hold whole frames well under that). A write that the tty takes in part (a non-blocking line whose
-far end stopped reading) is counted as a failure; the frame's rest is not written, the receiver's
-deframer drops the piece at the next delimiter.
+holds the tty's ``atomic_write_lock`` for the whole of each write(2). A write the tty takes in part
+(a non-blocking line whose far end stopped reading) is counted as a failure; the frame's rest is not
+written, and the receiver's deframer drops the piece at the next delimiter.
 
 What stops the beat, as a Python beat would stop: the process stopped or frozen (the loop is one of
 its threads), the heartbeat released (a flag the loop reads at each beat), and the Python side gone
