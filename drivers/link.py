@@ -74,12 +74,21 @@ class Link:
         self._hb_users = 0
         self._hb_stop = threading.Event()
         self._hb_thread: threading.Thread | None = None
-        self.heartbeat_priority = ""  # what the heartbeat thread's scheduling became ("SCHED_RR 11", "normal (...)")
+        self._heartbeat_priority = ""  # what the heartbeat thread's scheduling became ("SCHED_RR 11", "normal (...)")
+        self._hb_settled = threading.Event()  # set once the heartbeat thread has settled how it beats
         transport.on_event = self._on_event
 
     @property
     def name(self) -> str:
         return self.transport.name
+
+    @property
+    def heartbeat_priority(self) -> str:
+        """How the heartbeat is sent, in words ("SCHED_RR 11, without the interpreter lock"); while the beat is
+        starting, waits (at most 1 s) until it has settled that (drivers/heartbeat.py's loop, or not)."""
+        if self._hb_thread is not None:
+            self._hb_settled.wait(1.0)
+        return self._heartbeat_priority
 
     def wait_for_reader(self, max_s: float, min_s: float = 0.0) -> None:
         """Wait, at most ``max_s``, while the medium holds input this link's reader has not taken yet (and at
@@ -150,6 +159,7 @@ class Link:
             self._hb_users += 1
             if self._hb_thread is None:
                 self._hb_stop.clear()
+                self._hb_settled.clear()
                 self._hb_thread = threading.Thread(target=self._beat, args=(period_s,), name=f"heartbeat {self.name}",
                                                    daemon=True)
                 self._hb_thread.start()
@@ -165,13 +175,15 @@ class Link:
             thread.join(timeout=1.0)
 
     def _beat(self, period_s: float) -> None:
-        self.heartbeat_priority = _raise_priority(HEARTBEAT_RT_PRIORITY)
-        from . import heartbeat  # ctypes, and llvmlite for a line that is a descriptor: on this thread, when used
+        priority = _raise_priority(HEARTBEAT_RT_PRIORITY)
+        # ctypes, and llvmlite for a line that is a descriptor: imported on this thread, when used
+        from . import heartbeat
 
         native = None if self.local_echo else heartbeat.native_beat(
             self.transport, self.codec["HOST_HEARTBEAT"], max(catalogue.HostState) + 1, period_s)
+        self._heartbeat_priority = priority + (", without the interpreter lock" if native is not None else "")
+        self._hb_settled.set()
         if native is not None:  # a file descriptor: beats that no holder of the interpreter's lock can hold up
-            self.heartbeat_priority += ", without the interpreter lock"
             native.serve(self._hb_stop, lambda: int(self.host_state), self._beat_sent, lambda why: self._on_event(
                 TransportEvent("io_error", f"heartbeat not sent: {why}", time.time_ns())))
             return

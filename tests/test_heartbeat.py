@@ -227,6 +227,7 @@ def test_a_starved_interpreter_trips_the_watchdog_with_the_python_beat(tmp_path)
     code, result, err, log = _starved_run(tmp_path, "python")
     assert code == 3 and result["end_cause"] == "device_fault" and "watchdog" in result["detail"], (result, err)
     assert _longest_heartbeat_gap_s(log) > 0.25
+    assert not log.metadata["ema_identity"]["heartbeat_scheduling"].endswith("without the interpreter lock")
     assert log.complete
 
 
@@ -235,6 +236,8 @@ def test_a_starved_interpreter_does_not_trip_the_watchdog_with_the_compiled_beat
     assert code in (0, 1) and result["end_cause"] == "complete", (result, err)
     assert result["samples"] == 4000 and result["dropped_samples"] == 0
     assert _longest_heartbeat_gap_s(log) < 0.25  # the devices' watchdog
+    for device in ("ema", "load_sim"):  # the log says how the beat was sent
+        assert log.metadata[f"{device}_identity"]["heartbeat_scheduling"].endswith("without the interpreter lock")
     assert log.complete
 
 
