@@ -4,8 +4,8 @@ A Python thread that sends the heartbeat needs the interpreter's lock for each b
 holding it and preempted by another real-time process silences every beat meanwhile (340 ms seen, past
 the devices' 0.25 s watchdog: docs/RELIABILITY.md). Here the beat is a loop in machine code, compiled
 once per process from the LLVM IR below by llvmlite (numba's code generator, without numba: about
-0.09 s to import and compile, against numba's 0.2-0.4 s) and called through ctypes, which lets go of
-the lock for the call. It sleeps to absolute deadlines (``clock_nanosleep``, TIMER_ABSTIME) and sends
+0.03 s to import and compile, where numba's import alone is 0.2-0.4 s) and called through ctypes,
+which lets go of the lock for the call. It sleeps to absolute deadlines (``clock_nanosleep``, TIMER_ABSTIME) and sends
 each beat with one ``write()`` of a frame encoded beforehand: every counter value (0-255) for every
 host state, as the line carries it (the serial envelope, COBS with a CRC, or slcan's ASCII).
 
@@ -17,7 +17,7 @@ written, and the receiver's deframer drops the piece at the next delimiter.
 What stops the beat, as a Python beat would stop: the process stopped or frozen (the loop is one of
 its threads), the heartbeat released (a flag the loop reads at each beat), and the Python side gone
 quiet for :data:`PYTHON_SILENT_S`: a host whose interpreter is hung, not merely late, is a host gone
-quiet, and its devices must stop. A Python thread of the link (:meth:`NativeBeat.tend`) keeps that
+quiet, and its devices must stop. A Python thread of the link (:meth:`NativeBeat.serve`'s) keeps that
 deadline fed, passes the host state, and hands each beat sent to the link's taps (the log records
 the heartbeats, with the time they were written).
 
@@ -38,15 +38,14 @@ from .stalls import CLOCK
 
 PYTHON_SILENT_S = 2.0  # the interpreter quiet this long (hung, not late: 0.34 s is the longest seen) stops the beat
 RING = 4096  # beats remembered for the taps between two tends: 200 s at 20 Hz
-_EINTR = 4
-_CLOCK_REALTIME, _CLOCK_MONOTONIC, _TIMER_ABSTIME = 0, 1, 1
 
 # ctl: the words the loop and Python share (int64 each)
 STOP, STATE, ALIVE_UNTIL_NS, BEATS, SENT, FAILED, LAST_ERRNO, PERIOD_NS, FD, STRIDE = range(10)
 WRITE, NANOSLEEP, GETTIME, ERRNO_AT, RING_SIZE, STATES = range(10, 16)
 CTL_WORDS = 16
 
-# i64 beat(ptr ctl, ptr frames, ptr lens, ptr ring): beats until ctl[STOP]; returns the beats made
+# i64 beat(ptr ctl, ptr frames, ptr lens, ptr ring): beats until ctl[STOP]; returns the beats made.
+# Linux's numbers: CLOCK_REALTIME 0, CLOCK_MONOTONIC 1, TIMER_ABSTIME 1, EINTR 4; a timespec is two i64.
 _IR = r"""
 define i64 @beat(ptr %ctl, ptr %frames, ptr %lens, ptr %ring) {
 entry:
@@ -240,11 +239,10 @@ def _slcan(arbitration_id: int, data: bytes) -> bytes:
 
 
 class NativeBeat:
-    """One link's heartbeat in the compiled loop: :meth:`run` on the thread that beats (it returns when
-    stopped), :meth:`tend` every period on a Python thread, :meth:`stop` to end it."""
+    """One link's heartbeat in the compiled loop: :meth:`serve` on the thread that beats (the loop, tended
+    by a Python thread, until told to stop); :meth:`run`, :meth:`feed`, :meth:`sent` its parts."""
 
     def __init__(self, fd: int, frame_id: int, encode_data, encode_frame, states: int, period_s: float):
-        self.frame_id = frame_id
         self.data = [encode_data(k & 0xFF, k >> 8) for k in range(states * 256)]  # slot = state * 256 + counter
         frames = [encode_frame(frame_id, d) for d in self.data]
         stride = max(len(f) for f in frames)
