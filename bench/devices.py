@@ -199,13 +199,14 @@ def await_process(process: DeviceProcess) -> None:
 def _load_wire_kernels() -> None:
     """The compiled loops of the host's block path (drivers/blockcodec.py, loaded by the clients otherwise) and
     the log writer's records (bench/pbencode.py: the writer, forked after this, has them loaded). Nothing of
-    the simulation: that is the devices' process's."""
-    from drivers import blockcodec
+    the simulation: that is the devices' process's. And the links' heartbeat loop (drivers/heartbeat.py)."""
+    from drivers import blockcodec, heartbeat
 
     from . import pbencode
 
     blockcodec.kernels()
     pbencode.warm()
+    heartbeat.prepare()
 
 
 def _plan_file(faults) -> str | None:

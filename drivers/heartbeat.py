@@ -198,6 +198,12 @@ def _loop():
         return _LOOP[1]
 
 
+def prepare() -> None:
+    """Compile the beat loop now (about 0.035 s, once per process): ``bench run`` does it while it waits for the
+    devices' process, so that the links' heartbeats start at once under the run's START."""
+    _loop()
+
+
 def _libc_addresses() -> tuple[int, int, int, int]:
     libc = ctypes.CDLL(None, use_errno=True)
     return tuple(ctypes.cast(getattr(libc, name), ctypes.c_void_p).value
