@@ -242,8 +242,8 @@ def stream(path: str, listener: Listener, speed: float = 0.0, start: Head | None
             ends.append(message)
 
     ema, load = Ordered(on_ema), Ordered(on_load)
-    log = mcaplog.read(path, topics=set(), handlers={"/events": on_event, "/metrics": lambda _t, m: metrics.append(m)},
-                       blocks={TELEMETRY[0]: ema.add, TELEMETRY[1]: load.add}, columns=set(TELEMETRY))
+    mcaplog.read(path, topics=set(), handlers={"/events": on_event, "/metrics": lambda _t, m: metrics.append(m)},
+                 blocks={TELEMETRY[0]: ema.add, TELEMETRY[1]: load.add}, columns=set(TELEMETRY))
     ema.finish()
     load.finish()
     if not out.ema_count:
@@ -253,7 +253,6 @@ def stream(path: str, listener: Listener, speed: float = 0.0, start: Head | None
     end = _end_of(start.info, ends, metrics)
     if end is not None:
         listener.on_end(end)
-    del log
     return out
 
 
