@@ -153,14 +153,14 @@ class RerunSink(Listener):
                 for device, identity in _take(self._identities):
                     self._send_identity(device, identity)
                 ema, load = _take(self._ema), _take(self._load)
+                if self._paced:  # taken: no longer waiting, even if sending them fails (a replay must not hang)
+                    with self._sent:
+                        self._waiting_rows -= sum(len(c["t_s"]) for c in (*ema, *load) if type(c) is dict)
+                        self._sent.notify_all()
                 for columns in _in_order(ema, EMA_FIELDS):
                     self._send_ema(columns)
                 for columns in _in_order(load, LOAD_FIELDS):
                     self._send_load(columns)
-                if self._paced:
-                    with self._sent:
-                        self._waiting_rows -= sum(len(c["t_s"]) for c in (*ema, *load) if type(c) is dict)
-                        self._sent.notify_all()
                 self._send_events(_take(self._events))
                 for end in _take(self._ends):
                     self._send_end(end)

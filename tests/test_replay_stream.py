@@ -129,3 +129,27 @@ def test_a_log_without_telemetry_is_one_line(tmp_path):
                              env={"RERUN_ANALYTICS": "0"})
     assert res.exit_code == 2 and "holds no EMA telemetry" in res.output and len(res.output.strip().splitlines()) == 1
     assert not (tmp_path / "x.rrd").exists()
+
+
+def test_a_replay_to_a_stream_that_stopped_goes_on_to_its_end(tmp_path):
+    """The viewer went away (every send fails): the replay's blocks, held back while the sender is behind,
+    are still taken off the queue, so the replay ends instead of waiting for ever."""
+    import threading
+
+    from bench import rerun_sink
+
+    synthetic_log(tmp_path / "long.mcap", 2 * rerun_sink.MAX_WAITING_ROWS)
+    warnings = []
+    sink = rerun_sink.RerunSink("save", str(tmp_path / "out.rrd"), info=replay.head(str(tmp_path / "long.mcap")).info,
+                                warn=warnings.append, paced_by_sender=True)
+
+    def gone(_columns):
+        raise ConnectionError("the viewer went away")
+
+    sink._send_ema = sink._send_load = gone
+    done = threading.Thread(target=lambda: replay.stream(str(tmp_path / "long.mcap"), sink), daemon=True)
+    done.start()
+    done.join(timeout=30)
+    sink.close()
+    assert not done.is_alive(), "the replay waited for a sender that could not send"
+    assert warnings and "stopped" in warnings[0]
