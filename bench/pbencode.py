@@ -14,7 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+
+from drivers import aot
+from profiles.jit import njit
 
 DOUBLE, VARINT = 1, 0  # protobuf wire types this encoder writes
 _DOUBLE_TYPES = {1}  # FieldDescriptor.TYPE_DOUBLE
@@ -68,17 +70,35 @@ def records(lay: Layout, floats: np.ndarray, ints: np.ndarray, channel_id: int, 
     n = floats.shape[0]
     out = np.empty(n * (RECORD_HEADER + _MAX_FIELD * len(lay.names)), np.uint8)
     starts = np.empty(n, np.int64)
-    size = _records(np.ascontiguousarray(floats, np.float64), np.ascontiguousarray(ints, np.int64), lay.tags,
+    size = _kernel()(np.ascontiguousarray(floats, np.float64), np.ascontiguousarray(ints, np.int64), lay.tags,
                     lay.tag_len, lay.wire, lay.column, channel_id, np.ascontiguousarray(log_times, np.int64),
                     np.ascontiguousarray(publish_times, np.int64), out, starts)
     return out[:size].tobytes(), starts
 
 
+# The loop ahead of time (drivers/aot.py), so that the bench's set-up needs no numba.
+KERNELS = aot.KernelSet("pbencode", home=__name__, module=__name__, functions=("_records",), warm="_warm_jit",
+                        sources=("bench/pbencode.py",))
+
+
+def _kernel():
+    return KERNELS.choose("_records", _records)
+
+
 def warm() -> None:
-    """Load the compiled loop now (from numba's cache: tens of ms), not at the first batch of a run."""
+    """Load the compiled loop now (from its build, or numba's cache: tens of ms), not at the first batch of a run."""
+    _example(records)
+
+
+def _warm_jit() -> None:
+    """``_records`` through numba once, with the argument types :func:`records` passes (the build's)."""
+    _example(records)
+
+
+def _example(call) -> None:
     lay = Layout(("x",), np.zeros((1, 2), np.uint8), np.ones(1, np.int64), np.ones(1, np.int64), np.zeros(1, np.int64),
                  ("x",), ())
-    records(lay, np.zeros((1, 1)), np.zeros((1, 0), np.int64), 1, np.zeros(1, np.int64), np.zeros(1, np.int64))
+    call(lay, np.zeros((1, 1)), np.zeros((1, 0), np.int64), 1, np.zeros(1, np.int64), np.zeros(1, np.int64))
 
 
 @njit(cache=True)

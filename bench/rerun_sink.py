@@ -69,7 +69,9 @@ class RerunSink(Listener):
             if mode == "save":
                 self.rec.save(target, default_blueprint=bp)
             elif mode == "serve":
-                sink = rr.GrpcServerSink(bind_ip=bind_ip, port=int(target) if target else 9876)
+                # rerun-sdk 0.47 renamed GrpcServerSink (its URL's path is /relay there, /proxy before)
+                server = getattr(rr, "RelayServerSink", None) or rr.GrpcServerSink
+                sink = server(bind_ip=bind_ip, port=int(target) if target else 9876)
                 self.rec.set_sinks(sink, default_blueprint=bp)
                 self.url = sink.uri
             elif mode == "connect":

@@ -15,6 +15,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import aot
+
 MAX_SIGNALS = 8
 _KINDS = {"unsigned": 0, "signed": 1, "f32": 2, "f64": 3}
 _kernels = None
@@ -51,14 +53,23 @@ def tables(codec) -> Tables:
     return t
 
 
+# The loops ahead of time (drivers/aot.py), so that the host's set-up needs no numba.
+KERNELS = aot.KernelSet("block", home=__name__, module="drivers._blockkernels",
+                        functions=("deframe", "enframe", "decode"), warm="warm", sources=("drivers/_blockkernels.py",))
+
+
 def kernels():
-    """The compiled loops (compiled once, then from numba's cache)."""
+    """The compiled loops: from their build when there is a fresh one, else numba's (compiled once, then
+    from its cache)."""
     global _kernels
     if _kernels is None:
-        from . import _blockkernels
+        built = KERNELS.load()
+        if built is None:
+            from . import _blockkernels
 
-        _kernels = _blockkernels
-        _blockkernels.warm()
+            _blockkernels.warm()
+            built = _blockkernels
+        _kernels = built
     return _kernels
 
 

@@ -10,8 +10,8 @@ without numba (profiles/traces.py; tests/test_traces.py holds the two equal).
 import math
 
 import numpy as np
-from numba import njit
 
+from .jit import njit
 from .kinds import (  # noqa: F401  (re-exported: the simulation's kernels read them here)
     LOAD_DAMPER,
     LOAD_KINDS,

@@ -7,7 +7,7 @@ at the motor side (delta = theta - eta*theta_s, motor radians).
 
 import math
 
-from numba import njit
+from profiles.jit import njit
 
 from . import jit_cache  # noqa: F401  (stale cached kernels dropped before numba can load them)
 

@@ -32,7 +32,8 @@ Runs at the position-loop rate; returns i_q* in A (before the drive's current li
 import math
 
 import numpy as np
-from numba import njit
+
+from profiles.jit import njit
 
 (
     GEN_X,  # reference generator: flap angle, rate, acceleration (rad, rad/s, rad/s²)

@@ -25,7 +25,8 @@ flap's, and the gear stiffness cancels out of the gap's own dynamics.
 import math
 
 import numpy as np
-from numba import njit
+
+from profiles.jit import njit
 
 from . import jit_cache  # noqa: F401  (stale cached kernels dropped before numba can load them)
 from .backlash import smooth_stiffness, smooth_torque_inverse, smooth_torque_of_tau, tau, tau_rate

@@ -8,7 +8,8 @@ splitmix64 generator, not numba's global one, for the same reason.
 import math
 
 import numpy as np
-from numba import njit
+
+from profiles.jit import njit
 
 from . import jit_cache  # noqa: F401  (stale cached kernels dropped before numba can load them)
 

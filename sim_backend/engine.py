@@ -11,12 +11,13 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
+from drivers import aot
 from profiles import waveforms
+from profiles.jit import njit
 from profiles.model import CONTROLLERS
 
-from . import binv, cnftsmc, dsp, pid, plant
+from . import binv, cnftsmc, dsp, jit_cache, pid, plant
 from .params import SimParams
 
 # Logged channels: one row per logged current-loop period, at the device's time t_s.
@@ -217,6 +218,22 @@ def _run(p, m, x, d, c, rng, ctrl_kind, ref_kind, ref_p, load_kind, load_p, load
     return row
 
 
+# The kernel ahead of time (drivers/aot.py): what it depends on is what numba's cache checks (jit_cache.py).
+KERNELS = aot.KernelSet("sim", home=__name__, module=__name__, functions=("_run",), warm="_warm",
+                        sources=(*(f"{d}/*.py" for d in jit_cache.KERNEL_DIRS), *jit_cache.KERNEL_FILES))
+
+
+def _kernel():
+    """``_run`` from the build when there is a fresh one (no numba in this process), else numba's."""
+    return KERNELS.choose("_run", _run)
+
+
+def _warm() -> None:
+    """``_run`` through numba once, with the argument types :class:`Simulation` passes (the build's)."""
+    sim = Simulation(SimParams(), "pid", Scenario(0, np.zeros(waveforms.MAX_PARAMS)))
+    _run(*sim._args(0, 1, np.empty((N_LOG, 1))))
+
+
 @dataclass(frozen=True)
 class Scenario:
     """What to run: reference and load as kind codes plus parameter arrays (a profile's upload)."""
@@ -334,12 +351,13 @@ class Simulation:
         return max(1, CHUNK_RK4_STEPS // int(self.params.substeps))
 
     def _call(self, k0: int, n_periods: int, log: np.ndarray) -> int:
+        return _kernel()(*self._args(k0, n_periods, log))
+
+    def _args(self, k0: int, n_periods: int, log: np.ndarray) -> tuple:
         s = self.scenario
-        return _run(
-            self._p, self._m, self._x, self._d, self._c, self._rng, self._ctrl_kind,
-            s.reference_kind, s.reference_params, self.load_kind, self.load_params,
-            s.load_table_nm, s.load_table_rate_hz, k0, n_periods, log, self.log_every, self._n_smooth,
-        )
+        return (self._p, self._m, self._x, self._d, self._c, self._rng, self._ctrl_kind,
+                s.reference_kind, s.reference_params, self.load_kind, self.load_params,
+                s.load_table_nm, s.load_table_rate_hz, k0, n_periods, log, self.log_every, self._n_smooth)
 
     def set_load(self, kind: int, params: np.ndarray) -> None:
         """Change the load torque from the next period on (a load simulator that stops or faults)."""

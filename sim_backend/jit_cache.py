@@ -10,12 +10,12 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-_KERNEL_DIRS = ("sim_backend", "profiles")
-_KERNEL_FILES = ("drivers/dsp_params.py",)  # the DSP's fields lead the kernel's parameter tuple
+KERNEL_DIRS = ("sim_backend", "profiles")
+KERNEL_FILES = ("drivers/dsp_params.py",)  # the DSP's fields lead the kernel's parameter tuple
 
 
 def _kernel_sources(root: Path) -> list[Path]:
-    return sorted([p for d in _KERNEL_DIRS for p in (root / d).glob("*.py")] + [root / f for f in _KERNEL_FILES])
+    return sorted([p for d in KERNEL_DIRS for p in (root / d).glob("*.py")] + [root / f for f in KERNEL_FILES])
 
 
 def ensure_fresh(root: Path | None = None) -> bool:
@@ -32,7 +32,7 @@ def ensure_fresh(root: Path | None = None) -> bool:
             return False
     except OSError:
         pass
-    for d in _KERNEL_DIRS:
+    for d in KERNEL_DIRS:
         for cached in (root / d / "__pycache__").glob("*.nb[ic]"):
             cached.unlink(missing_ok=True)
     try:

@@ -7,7 +7,8 @@ output is limited in the direction of the error). Gains and their derivation: do
 """
 
 import numpy as np
-from numba import njit
+
+from profiles.jit import njit
 
 from . import jit_cache  # noqa: F401  (stale cached kernels dropped before numba can load them)
 

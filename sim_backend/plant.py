@@ -10,7 +10,8 @@ zone, short ones split at the contact instant in a period where it changes branc
 import math
 
 import numpy as np
-from numba import njit
+
+from profiles.jit import njit
 
 from . import jit_cache  # noqa: F401  (stale cached kernels dropped before numba can load them)
 

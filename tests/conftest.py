@@ -11,6 +11,15 @@ settings.register_profile("bench", deadline=None)
 settings.load_profile("bench")
 
 
+@pytest.fixture(scope="session", autouse=True)
+def kernels_built():
+    """Every kernel set built ahead of time before the first test (drivers/aot.py): each run of the suite takes
+    the same path, and no builder starts in the background meanwhile."""
+    from bench import kernel_sets
+
+    kernel_sets.build_all()
+
+
 @pytest.fixture(autouse=True)
 def no_leaked_threads():
     """Fail a test that leaves a link, heartbeat or device thread running (python-can's conftest habit)."""

@@ -160,4 +160,5 @@ def test_serve_binds_the_loopback_only(tmp_path):
     res = CliRunner().invoke(cli, ["run", "step", "--duration", "0.3", "--rerun", "serve:19877", "--json",
                                    "--output-dir", str(tmp_path)], env={"RERUN_ANALYTICS": "0"})
     assert res.exit_code in (0, 1), res.output
-    assert "rerun+http://127.0.0.1:19877/proxy" in res.stderr
+    # the server's URL: /proxy up to rerun-sdk 0.46, /relay from 0.47
+    assert re.search(r"rerun\+http://127\.0\.0\.1:19877/(proxy|relay)", res.stderr), res.stderr
