@@ -3,8 +3,9 @@
 A Python thread that sends the heartbeat needs the interpreter's lock for each beat; a thread of ours
 holding it and preempted by another real-time process silences every beat meanwhile (340 ms seen, past
 the devices' 0.25 s watchdog: docs/RELIABILITY.md). Here the beat is a loop in machine code, compiled
-once per process from the LLVM IR below by llvmlite (numba's code generator, without numba: about
-0.03 s to import and compile, where numba's import alone is 0.2-0.4 s) and called through ctypes,
+from the LLVM IR below by llvmlite (numba's code generator, without numba: about 0.04 s to import and
+compile, where numba's import alone is 0.2-0.4 s) the first time, and kept as a shared library that later
+processes load in a millisecond (``__pycache__/aot``, named by the IR); it is called through ctypes,
 which lets go of the lock for the call. It sleeps to absolute deadlines (``clock_nanosleep``, TIMER_ABSTIME) and sends
 each beat with one ``write()`` of a frame encoded beforehand: every counter value (0-255) for every
 host state, as the line carries it (the serial envelope, COBS with a CRC, or slcan's ASCII).
@@ -28,11 +29,17 @@ thread beats as before.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import hashlib
+import importlib.util
 import os
+import subprocess
 import sys
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 from .stalls import CLOCK
 
@@ -175,32 +182,62 @@ define internal i64 @ns(ptr %ts) {
 }
 """
 
-_LOOP = None  # (engine, function) once compiled: one per process
+_LOOP = None  # (engine or library, function) once loaded: one per process
 _LOOP_LOCK = threading.Lock()
 _BEAT_TYPE = ctypes.CFUNCTYPE(ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)
 
 
+def _library_path() -> Path:
+    """Where the loop is kept compiled between processes: named by its IR, so an edit is a new file."""
+    key = hashlib.sha256(f"{_IR}|{sys.platform}|{os.uname().machine}".encode()).hexdigest()[:16]
+    return Path(__file__).resolve().parent / "__pycache__" / "aot" / f"heartbeat-{key}.so"
+
+
 def _loop():
-    """The beat loop, compiled on first use (llvmlite's MCJIT); a ctypes function that releases the lock."""
+    """The beat loop, a ctypes function that releases the lock: from the shared library a first process
+    compiled (loaded in about a millisecond), else compiled now by llvmlite's MCJIT (about 0.04 s) and kept
+    as that library for the next (an object file linked by the C compiler; without one, every process
+    compiles it)."""
     global _LOOP
     with _LOOP_LOCK:
         if _LOOP is None:
-            import llvmlite.binding as llvm
-
-            llvm.initialize_native_target()
-            llvm.initialize_native_asmprinter()
-            module = llvm.parse_assembly(_IR)
-            module.verify()
-            machine = llvm.Target.from_default_triple().create_target_machine(opt=2)
-            engine = llvm.create_mcjit_compiler(module, machine)
-            engine.finalize_object()
-            _LOOP = (engine, _BEAT_TYPE(engine.get_function_address("beat")))
+            path = _library_path()
+            try:
+                library = ctypes.CDLL(str(path))
+                _LOOP = (library, _BEAT_TYPE(("beat", library)))
+            except OSError:  # not built yet (or damaged: built again below)
+                _LOOP = _compiled(path)
         return _LOOP[1]
 
 
+def _compiled(path: Path):
+    import llvmlite.binding as llvm
+
+    llvm.initialize_native_target()
+    llvm.initialize_native_asmprinter()
+    module = llvm.parse_assembly(_IR)
+    module.verify()
+    target = llvm.Target.from_default_triple()
+    engine = llvm.create_mcjit_compiler(module, target.create_target_machine(opt=2))
+    engine.finalize_object()
+    with contextlib.suppress(OSError, subprocess.SubprocessError):
+        _keep(target.create_target_machine(opt=2, reloc="pic", codemodel="default").emit_object(module), path)
+    return engine, _BEAT_TYPE(engine.get_function_address("beat"))
+
+
+def _keep(obj: bytes, path: Path) -> None:
+    """The loop's object code linked into ``path`` (atomically: a reader sees the whole library or none)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=path.parent, prefix=".heartbeat-") as tmp:
+        Path(tmp, "beat.o").write_bytes(obj)
+        subprocess.run([os.environ.get("CC", "cc"), "-shared", "-o", "beat.so", "beat.o"], cwd=tmp, check=True,
+                       stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=30)
+        os.replace(Path(tmp, "beat.so"), path)
+
+
 def prepare() -> None:
-    """Compile the beat loop now (about 0.035 s, once per process): ``bench run`` does it while it waits for the
-    devices' process, so that the links' heartbeats start at once under the run's START."""
+    """Load the beat loop now (compiled by the first process, about 0.04 s, then a library to load): ``bench run``
+    does it while it waits for the devices' process, so that the links' heartbeats start at once under START."""
     _loop()
 
 
@@ -345,13 +382,11 @@ def native_beat(transport, codec, states: int, period_s: float) -> NativeBeat | 
     line = line_of(transport)
     if line is None:
         return None
-    try:
-        import llvmlite.binding  # noqa: F401  (numba's dependency; absent, the Python thread beats)
-    except ImportError:
+    if _LOOP is None and importlib.util.find_spec("llvmlite") is None:  # numba's dependency; absent, Python beats
         return None
     fd, encode_frame = line
     try:
         return NativeBeat(fd, codec.frame_id, lambda counter, state: codec.encode((counter, state)), encode_frame,
                           states, period_s)
-    except (RuntimeError, OSError):  # no executable memory (SELinux), LLVM refusing: the Python thread beats, and the
+    except (RuntimeError, OSError, ImportError):  # no executable memory (SELinux), LLVM refusing: the Python thread beats, and the
         return None  # link's heartbeat_scheduling (in the log's identity metadata) does not say "without the lock"

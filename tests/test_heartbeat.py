@@ -13,6 +13,7 @@ import threading
 import time
 import tty
 from itertools import pairwise
+from pathlib import Path
 
 import pytest
 from run_helpers import ENV, wait_for_file
@@ -248,3 +249,23 @@ def _longest_heartbeat_gap_s(log) -> float:
         t = sorted(t for b, rx, fid, _, t in log.frames() if fid == HB and not rx and b == bus)
         longest = max([longest, *((b - a) / 1e9 for a, b in pairwise(t))])
     return longest
+
+
+def test_the_loop_compiled_once_is_a_library_the_next_process_loads_without_llvmlite(tmp_path):
+    """The first process compiles the IR (llvmlite) and keeps it linked as a shared library named by the IR;
+    a later one loads that (no llvmlite); a damaged library is compiled and kept again."""
+    root = Path(__file__).resolve().parent.parent
+    code = ("import sys\nfrom drivers import heartbeat\nheartbeat._library_path = lambda: __import__('pathlib').Path("
+            f"{str(tmp_path / 'beat.so')!r})\nheartbeat.prepare()\n"
+            "print(type(heartbeat._LOOP[0]).__name__, 'llvmlite' in sys.modules)\n")
+
+    def run() -> list[str]:
+        out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+        return out.stdout.split()
+
+    assert run() == ["ExecutionEngine", "True"] and (tmp_path / "beat.so").exists()
+    assert run() == ["CDLL", "False"]
+    (tmp_path / "beat.so").write_bytes(b"damaged")
+    assert run() == ["ExecutionEngine", "True"]
+    assert run() == ["CDLL", "False"]
