@@ -12,7 +12,10 @@ SPECS = ("sim_backend.engine:sim", "drivers.blockcodec:block", "bench.pbencode:p
 
 
 def build_all() -> list:
-    """Build each set whose sources changed since its last build (a few seconds each; nothing if none did)."""
+    """Build each set whose sources changed since its last build (a few seconds each; nothing if none did), and
+    the project's bytecode."""
     if not aot.enabled():
         return []
-    return [aot.find(*spec.split(":")).build() for spec in SPECS]
+    built = [aot.find(*spec.split(":")).build() for spec in SPECS]
+    aot.compile_bytecode()  # as the background builder does
+    return built

@@ -14,6 +14,11 @@ JIT's bit for bit (tests/test_aot.py, on every controller and load kind). A buil
 compiler, say) is not retried for the same key: the kernels stay numba's JIT, as before there were
 builds. ``EMA_BENCH_AOT=0`` turns builds off altogether.
 
+The builder also leaves the project's bytecode (``compileall`` of each package beside the kernels'): where
+``PYTHONDONTWRITEBYTECODE`` is set, as on this project's machines, Python reads ``.pyc`` files but never
+writes them, and every process would compile every module of ours from its source again (about 0.1 s of
+``bench run``'s start-up, docs/PERFORMANCE.md).
+
 A compiled module does not choose among argument types as numba's dispatcher does, so each function
 here checks its arguments' types against the build's (a few microseconds a call; each call is a chunk,
 a read or a batch) and hands a call that differs to numba's version, counted in :data:`FALLBACKS`.
@@ -388,7 +393,17 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     path = _build(kernels, locked=args.locked)
     print(f"{kernels.name}: {path} ({time.perf_counter() - started:.1f} s)")
+    compile_bytecode(kernels.root)
     return 0
+
+
+def compile_bytecode(root: Path = ROOT) -> None:
+    """Each package's ``.pyc`` files under ``root`` that are missing or older than their source (see above)."""
+    import compileall
+
+    for package in sorted(p for p in root.iterdir() if (p / "__init__.py").is_file()):
+        with contextlib.suppress(OSError):
+            compileall.compile_dir(package, quiet=2, workers=1)
 
 
 def find(module_name: str, name: str) -> KernelSet:

@@ -216,6 +216,8 @@ def test_a_missing_build_is_asked_for_once_built_in_the_background_and_then_load
     assert not aot.request_build(kernels, key), "a second builder while one runs"
     assert _wait_for(lambda: kernels.path(key).exists() and not aot._lock_path(kernels, key).exists()), (
         (kernels.folder() / "tiny-build.log").read_text())
+    # and the bytecode, which Python does not write itself under PYTHONDONTWRITEBYTECODE
+    assert _wait_for(lambda: list((root / "tiny" / "__pycache__").glob(f"k.{sys.implementation.cache_tag}.pyc")))
     out = subprocess.run(
         [sys.executable, "-c", "import sys, numpy as np\nimport tiny.k as k\nb = k.KERNELS.load()\n"
          "print(b.scaled(np.arange(3.0), 2.0), 'numba' in sys.modules)"],
