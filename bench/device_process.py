@@ -8,15 +8,27 @@ are loaded and its devices answer. Its stdin is the bench's lifeline: ``stop`` e
 end of file without it (the bench was killed) lets the devices' heartbeat watchdog make them safe
 before the child exits. The child runs in a session of its own, so Ctrl-C or a signal to the
 bench's process group reaches only the bench, which then stops the devices over the wire.
+
+The child is forked from the bench when the bench has no thread but its main one (as at a run's start,
+where :func:`start` is called): it then has the bench's modules already, and skips an interpreter's start
+and their imports (about 0.15 s of the run's start-up, docs/PERFORMANCE.md); it runs the same command,
+``bench sim-device --managed``, through the same CLI, and leaves with ``os._exit``, so nothing of the
+bench's (its exit handlers, its buffers) runs twice. With other threads running (a fork keeps none of
+them, and any lock they hold stays held), or with ``EMA_BENCH_DEVICE_START=spawn``, it is a new
+interpreter as before.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import signal
 import subprocess
 import sys
 import threading
+import time
+import traceback
 from pathlib import Path
 
 from drivers.pty import PtyPort, open_pty
@@ -25,6 +37,7 @@ from .errors import BenchError
 
 READY = "ready"
 STOP = "stop"
+START_ENV = "EMA_BENCH_DEVICE_START"  # "spawn": always a new interpreter (else forked when the bench can be)
 READY_TIMEOUT_S = 120.0  # a cold numba cache compiles the kernels first (about 10 s on a quiet machine)
 EXIT_TIMEOUT_S = 5.0
 
@@ -74,8 +87,8 @@ class DeviceProcess:
         self._ready = False
         self.cpu_s: float | None = None  # the child's CPU time (user + system), once it has ended
 
-    def _spawn(self, ptys: dict[str, PtyPort]) -> subprocess.Popen:
-        args = [sys.executable, "-m", "bench", "sim-device", "--managed", "--realtime" if self.realtime else "--fast"]
+    def _spawn(self, ptys: dict[str, PtyPort]):
+        args = ["sim-device", "--managed", "--realtime" if self.realtime else "--fast"]
         fds = []
         for name, pty in ptys.items():
             args += ["--pty-fd", f"{name}={pty.master_fd}:{pty.slave_fd}"]
@@ -83,6 +96,9 @@ class DeviceProcess:
         args += self.rig_args
         if self.fault_plan is not None:
             args += ["--inject", self.fault_plan]
+        if forkable():
+            return _fork(args, fds)
+        args = [sys.executable, "-m", "bench", *args]
         root = str(Path(__file__).resolve().parent.parent)  # the child runs this very code, installed or not
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
         return subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=fds, env=env,
@@ -150,3 +166,105 @@ class DeviceProcess:
         except (OSError, ValueError):
             pass
         self.proc.stdout.close()
+
+
+def forkable() -> bool:
+    """Whether the devices' process can be forked from this one: on Linux, with no thread but the main one."""
+    return (os.environ.get(START_ENV, "fork") != "spawn" and hasattr(os, "fork") and sys.platform.startswith("linux")
+            and threading.active_count() == 1 and threading.current_thread() is threading.main_thread())
+
+
+class _Forked:
+    """A forked child, with what :class:`DeviceProcess` uses of ``subprocess.Popen``'s interface."""
+
+    def __init__(self, pid: int, stdin_fd: int, stdout_fd: int):
+        self.pid = pid
+        self.returncode: int | None = None
+        self.stdin = open(stdin_fd, "w", buffering=1)  # noqa: SIM115  (the child's stdin, line by line)
+        self.stdout = open(stdout_fd)  # noqa: SIM115
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            try:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:  # reaped elsewhere
+                self.returncode = -1
+                return self.returncode
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(f"bench sim-device (pid {self.pid})", timeout)
+            time.sleep(0.002)
+        return self.returncode
+
+    def kill(self) -> None:
+        if self.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.pid, signal.SIGKILL)
+
+
+def _fork(args: list[str], keep_fds: list[int]) -> _Forked:
+    """``bench sim-device ARGS`` in a child forked from this process: its stdin and stdout pipes to ours."""
+    in_r, in_w = os.pipe()
+    out_r, out_w = os.pipe()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    pid = os.fork()
+    if pid == 0:  # the child: never returns
+        try:
+            os.setsid()
+            os.dup2(in_r, 0)
+            os.dup2(out_w, 1)
+            _close_all_but({0, 1, 2, *keep_fds})
+            _child(args)
+        finally:
+            os._exit(1)
+    os.close(in_r)
+    os.close(out_w)
+    return _Forked(pid, in_w, out_r)
+
+
+def _close_all_but(keep: set[int]) -> None:
+    """What the bench had open is not the devices' (as ``close_fds`` for a spawned child)."""
+    for name in os.listdir("/proc/self/fd"):
+        fd = int(name)
+        if fd not in keep:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+def _child(args: list[str]) -> None:
+    """The forked child's life: the signals and standard streams of a new process, then the command; its exit
+    code as that command's would be. Only ``os._exit`` ends it."""
+    code = 1
+    try:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_DFL)
+        with contextlib.suppress(ValueError):
+            signal.set_wakeup_fd(-1)
+        # the bench's streams may be a test runner's buffers: the child's are its descriptors
+        sys.stdin = open(0, closefd=False)  # noqa: SIM115
+        sys.stdout = open(1, "w", buffering=1, closefd=False)  # noqa: SIM115
+        sys.stderr = open(2, "w", buffering=1, closefd=False)  # noqa: SIM115
+        from .cli import cli
+
+        try:
+            cli.main(args=args, prog_name="bench", standalone_mode=True)
+            code = 0
+        except SystemExit as end:
+            code = end.code if isinstance(end.code, int) else (0 if end.code is None else 1)
+    except BaseException:
+        with contextlib.suppress(Exception):
+            traceback.print_exc()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(code)

@@ -54,10 +54,14 @@ import os, sys, time
 _OUT = os.environ.get("BENCH_PHASES_OUT")
 if _OUT:
     import importlib.abc, importlib.machinery
-    _fd = os.open(_OUT, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     _PID = os.getpid()
     def _stamp(what):
-        os.write(_fd, f"{time.monotonic():.6f} {os.getpid()} {what}\n".encode())
+        # opened each time: a child forked from the bench (bench/device_process.py) has its descriptors closed
+        fd = os.open(_OUT, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            os.write(fd, f"{time.monotonic():.6f} {os.getpid()} {what}\n".encode())
+        finally:
+            os.close(fd)
     _stamp("interpreter " + " ".join(sys.argv[1:4] if len(sys.argv) > 1 else sys.orig_argv[1:5]))
     _PHASES = %(phases)r
     _HEAVY = set(%(heavy)r)
