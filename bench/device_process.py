@@ -37,6 +37,7 @@ from .errors import BenchError
 
 READY = "ready"
 STOP = "stop"
+PROCESS_NAME = b"sim-device"  # a forked child's name (/proc/PID/comm, what top shows): its command line is the bench's
 START_ENV = "EMA_BENCH_DEVICE_START"  # "spawn": always a new interpreter (else forked when the bench can be)
 READY_TIMEOUT_S = 120.0  # a cold numba cache compiles the kernels first (about 10 s on a quiet machine)
 EXIT_TIMEOUT_S = 5.0
@@ -239,6 +240,27 @@ def _close_all_but(keep: set[int]) -> None:
                 os.close(fd)
 
 
+def _name(name: bytes) -> None:
+    """This process's name as the kernel shows it (prctl PR_SET_NAME), so that ps -o comm and top tell it apart."""
+    import ctypes
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(15, ctypes.c_char_p(name), 0, 0, 0)
+
+
+def is_devices_process(pid: int) -> bool:
+    """Whether ``pid`` is a devices' process of ``bench run``: spawned (``bench sim-device`` on its command line)
+    or forked (its name)."""
+    try:
+        with open(f"/proc/{pid}/comm", "rb") as f:
+            if f.read().strip() == PROCESS_NAME:
+                return True
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return b"sim-device" in f.read()
+    except OSError:
+        return False
+
+
 def _child(args: list[str]) -> None:
     """The forked child's life: the signals and standard streams of a new process, then the command; its exit
     code as that command's would be. Only ``os._exit`` ends it."""
@@ -249,6 +271,7 @@ def _child(args: list[str]) -> None:
             signal.signal(sig, signal.SIG_DFL)
         with contextlib.suppress(ValueError):
             signal.set_wakeup_fd(-1)
+        _name(PROCESS_NAME)
         # the bench's streams may be a test runner's buffers: the child's are its descriptors
         sys.stdin = open(0, closefd=False)  # noqa: SIM115
         sys.stdout = open(1, "w", buffering=1, closefd=False)  # noqa: SIM115

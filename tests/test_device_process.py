@@ -8,7 +8,7 @@ import time
 import pytest
 
 from bench import mcaplog
-from bench.device_process import DeviceProcess, rig_assignments
+from bench.device_process import DeviceProcess, is_devices_process, rig_assignments
 from bench.errors import BenchError
 from drivers.pty import open_pty
 from run_helpers import host_states, spawn_run, wait_for_file
@@ -28,7 +28,7 @@ def children(pid: int) -> list[int]:
                 cmdline = f.read()
         except OSError:  # ended meanwhile
             continue
-        if ppid == pid and b"sim-device" in cmdline:
+        if ppid == pid and (b"sim-device" in cmdline or is_devices_process(int(entry))):
             out.append(int(entry))
     return out
 
@@ -164,3 +164,49 @@ def test_told_to_stop_the_device_process_ends_by_itself_and_close_reaps_it(tmp_p
     finally:
         process.close()
     assert process.cpu_s is not None and process.cpu_s > 0
+
+
+@pytest.mark.parametrize("how", ["fork", "spawn", "spawn because a thread runs"])
+def test_the_devices_process_is_forked_when_it_can_be_and_says_the_same_either_way(tmp_path, monkeypatch, capfd, how):
+    """Forked from a bench with no other thread (bench/device_process.py); a new interpreter otherwise. Either way
+    a child that cannot start says why in one line on the bench's stderr, and exits 2."""
+    import subprocess
+    import threading
+
+    if how == "spawn":
+        monkeypatch.setenv("EMA_BENCH_DEVICE_START", "spawn")
+    release = threading.Event()
+    other = threading.Thread(target=release.wait, daemon=True) if how.endswith("runs") else None
+    if other is not None:
+        other.start()
+    try:
+        pty = open_pty()
+        try:
+            process = DeviceProcess({"ema": pty}, fault_plan=str(tmp_path / "no-such-plan.toml"))
+        finally:
+            pty.close()
+    finally:
+        release.set()
+    assert isinstance(process.proc, subprocess.Popen) == (how != "fork")
+    with pytest.raises(BenchError, match="ended before it was ready"):
+        process.wait_ready(timeout_s=60)
+    assert process.proc.returncode == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no-such-plan.toml" in err[0], err
+
+
+def test_a_forked_devices_process_is_named_and_in_a_session_of_its_own():
+    pty = open_pty()
+    try:
+        process = DeviceProcess({"ema": pty})
+    finally:
+        pty.close()
+    try:
+        process.wait_ready(timeout_s=60)
+        assert is_devices_process(process.pid)
+        with open(f"/proc/{process.pid}/comm") as f:
+            assert f.read().strip() == "sim-device"
+        assert os.getsid(process.pid) == process.pid != os.getsid(0)
+    finally:
+        process.close()
+    assert process.proc.returncode == 0 and process.cpu_s is not None

@@ -9,6 +9,7 @@ import re
 import pytest
 
 from bench import mcaplog
+from bench.device_process import is_devices_process
 from drivers.stalls import RunningClock
 from run_helpers import freeze, process_tree, spawn_run, wait_for_file
 
@@ -95,7 +96,7 @@ def _freeze_a_run(tmp_path, which: str, seconds: float):
     proc = spawn_run(tmp_path, "--duration", "4", env=DEFAULT_TIMEOUT)
     path = wait_for_file(tmp_path, proc=proc, min_bytes=150_000)
     tree = process_tree(proc.pid)
-    devices = [p for p in tree[1:] if _cmdline(p).count("sim-device")]
+    devices = [p for p in tree[1:] if is_devices_process(p)]
     assert devices, "the devices run in a process of their own (the default)"
     frozen = {"all": tree, "devices": devices, "bench": [p for p in tree if p not in devices]}[which]
     device_policy = os.sched_getscheduler(devices[0])
@@ -105,14 +106,6 @@ def _freeze_a_run(tmp_path, which: str, seconds: float):
     # in real time the devices' process is scheduled as the bench is (SCHED_RR where allowed): load cannot starve it
     assert (device_policy == os.SCHED_RR) == log.metadata["host"]["scheduling"].startswith("SCHED_RR")
     return proc.returncode, json.loads(out), err, log
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as f:
-            return f.read().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
 
 
 def test_a_freeze_of_the_whole_machine_is_not_a_fault(tmp_path):

@@ -17,10 +17,11 @@ INTERRUPTED_AT = """
 import os, signal, sys
 signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal, whatever the test runner inherited
 target = sys.argv.pop(1)
+bench_pid = os.getpid()  # a Ctrl-C to the bench: not to the devices' process forked from it (in its own session)
 
 class Interrupt:
     def find_spec(self, name, path=None, module=None):
-        if name == target:
+        if name == target and os.getpid() == bench_pid:
             sys.meta_path.remove(self)
             os.kill(os.getpid(), signal.SIGINT)
         return None
