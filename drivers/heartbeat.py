@@ -16,9 +16,10 @@ holds the tty's ``atomic_write_lock`` for the whole of each write(2). A write th
 written, and the receiver's deframer drops the piece at the next delimiter.
 
 What stops the beat, as a Python beat would stop: the process stopped or frozen (the loop is one of
-its threads), the heartbeat released (a flag the loop reads at each beat), and the Python side gone
-quiet for :data:`PYTHON_SILENT_S`: a host whose interpreter is hung, not merely late, is a host gone
-quiet, and its devices must stop. A Python thread of the link (:meth:`NativeBeat.serve`'s) keeps that
+its threads), the heartbeat released (a flag the loop reads at least every 5 ms: it sleeps to each
+beat's deadline in slices, so that a release at a run's end does not wait up to a period for it), and
+the Python side gone quiet for :data:`PYTHON_SILENT_S`: a host whose interpreter is hung, not merely
+late, is a host gone quiet, and its devices must stop. A Python thread of the link (:meth:`NativeBeat.serve`'s) keeps that
 deadline fed, passes the host state, and hands each beat sent to the link's taps (the log records
 the heartbeats, with the time they were written).
 
@@ -94,13 +95,21 @@ entry:
 next:                                   ; the next deadline, one period on
   %due_prev = phi i64 [ %start, %entry ], [ %due_kept, %after ]
   %due = add i64 %due_prev, %period
-  %sec = sdiv i64 %due, 1000000000
-  %nsec = srem i64 %due, 1000000000
+  br label %slice
+
+slice:                                  ; to the deadline in slices of at most 5 ms: a stop is seen within one
+  %r4 = call i32 %gettime(i32 1, ptr %ts)
+  %now0 = call i64 @ns(ptr %ts)
+  %slice_end = add i64 %now0, 5000000
+  %short = icmp slt i64 %due, %slice_end
+  %until = select i1 %short, i64 %due, i64 %slice_end
+  %sec = sdiv i64 %until, 1000000000
+  %nsec = srem i64 %until, 1000000000
   store i64 %sec, ptr %ts_sec
   store i64 %nsec, ptr %ts_nsec
   br label %sleep_again
 
-sleep_again:                            ; to the absolute deadline; a signal's EINTR sleeps again
+sleep_again:                            ; to the slice's absolute end; a signal's EINTR sleeps again
   %rs = call i32 %sleep(i32 1, i32 1, ptr %ts, ptr null)
   %intr = icmp eq i32 %rs, 4
   br i1 %intr, label %sleep_again, label %woke
@@ -108,7 +117,11 @@ sleep_again:                            ; to the absolute deadline; a signal's E
 woke:
   %stop = load atomic i64, ptr %p_stop acquire, align 8
   %stopping = icmp ne i64 %stop, 0
-  br i1 %stopping, label %done, label %check
+  br i1 %stopping, label %done, label %due_yet
+
+due_yet:                                ; the slice ended at the deadline: beat; else sleep on
+  %reached = icmp eq i64 %until, %due
+  br i1 %reached, label %check, label %slice
 
 check:                                  ; Python quiet too long: the host is hung, send nothing
   %r1 = call i32 %gettime(i32 1, ptr %ts)
