@@ -59,6 +59,10 @@ def start(config, rig=None) -> "DeviceProcess | None":
     hardware, so that it loads while the bench does (None when the devices run elsewhere)."""
     if not (config.simulation and config["backend.devices"] == "process"):
         return None
+    if forkable():  # what both sides need, imported once before the fork rather than twice after it, side by side
+        import numpy  # noqa: F401
+
+        from drivers import link, serial_transport  # noqa: F401
     return DeviceProcess(device_lines(config), rig, realtime=config["backend.realtime"])
 
 
