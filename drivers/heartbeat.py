@@ -246,6 +246,10 @@ def _keep(obj: bytes, path: Path) -> None:
         subprocess.run([os.environ.get("CC", "cc"), "-shared", "-o", "beat.so", "beat.o"], cwd=tmp, check=True,
                        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=30)
         os.replace(Path(tmp, "beat.so"), path)
+    for old in path.parent.glob("heartbeat-*.so"):  # an earlier IR's
+        if old != path:
+            with contextlib.suppress(OSError):
+                old.unlink()
 
 
 def prepare() -> None:
