@@ -142,6 +142,48 @@ def enframe(ids, blob, offsets, out):
     return p
 
 
+@njit(cache=True)
+def encode(ids, values, length, count, start, bits, kind, scale, offset, scaled, lo, hi, blob, offsets):
+    """Frame ``i``'s data bytes from ``values[i, :count]``, as drivers/codec.py's generated encode writes them
+    (``round`` half to even of ``(x - offset) / scale``, saturated at the raw range; a float's IEEE bits), into
+    ``blob[offsets[i]:offsets[i + 1]]``. Returns the first frame it cannot encode as that encode would (a value
+    that is not finite, or beyond a float32's range: the generated encode raises for it), else -1."""
+    f32 = np.zeros(1, np.float32)
+    f32_bits = f32.view(np.uint32)
+    f64 = np.zeros(1, np.float64)
+    f64_bits = f64.view(np.uint64)
+    for i in range(ids.size):
+        fid = ids[i]
+        v = np.uint64(0)
+        for k in range(count[fid]):
+            x = values[i, k]
+            nbits = bits[fid, k]
+            mask = np.uint64(0xFFFFFFFFFFFFFFFF) if nbits >= 64 else (np.uint64(1) << np.uint64(nbits)) - np.uint64(1)
+            if kind[fid, k] == 2:  # float32: struct's pack refuses a finite value that rounds to infinity
+                f32[0] = x
+                if np.isinf(f32[0]) and not np.isinf(x):
+                    return i
+                r = np.uint64(f32_bits[0])
+            elif kind[fid, k] == 3:
+                f64[0] = x
+                r = f64_bits[0]
+            else:
+                y = (x - offset[fid, k]) / scale[fid, k] if scaled[fid, k] else x
+                if not np.isfinite(y):
+                    return i
+                y = np.rint(y)  # Python's round(): half to even
+                if y < lo[fid, k]:
+                    y = lo[fid, k]
+                elif y > hi[fid, k]:
+                    y = hi[fid, k]
+                r = np.uint64(np.int64(y))  # two's complement, as Python's & on a negative int
+            v |= (r & mask) << np.uint64(start[fid, k])
+        p = offsets[i]
+        for j in range(length[fid]):
+            blob[p + j] = np.uint8((v >> np.uint64(8 * j)) & np.uint64(0xFF))
+    return -1
+
+
 def warm() -> None:
     """Load the loops now, for the argument types the block path passes (a read's bytes and a send's data are
     read-only buffers: np.frombuffer), at the host's set-up and not under its first read of a run."""
@@ -151,3 +193,5 @@ def warm() -> None:
     z, zf = np.zeros((0x800, 8), np.int64), np.zeros((0x800, 8))
     decode(ids, data, lens, np.zeros(0x800, np.int64), np.full(0x800, -1, np.int64), z, z, z, zf, zf,
            np.zeros((0x800, 8), np.bool_), np.zeros((1, 8)), np.zeros(1, np.bool_))
+    encode(ids, np.zeros((1, 8)), np.zeros(0x800, np.int64), np.zeros(0x800, np.int64), z, z, z, zf, zf,
+           np.zeros((0x800, 8), np.bool_), zf, zf, np.zeros(8, np.uint8), np.array([0, 8]))

@@ -19,7 +19,7 @@ from . import catalogue
 from .codec import Codec, MessageCodec
 from .errors import CodecError, TransportError
 from .stalls import CLOCK
-from .transport import Frame, FrameBlock, Transport, TransportEvent
+from .transport import Frame, FrameBlock, Transport, TransportEvent, frames_of
 
 FrameHandler = Callable[[tuple, Frame], None]  # (decoded values, raw frame)
 RawTap = Callable[[Frame], None]  # every frame, rx and tx (``frame.is_rx`` tells which)
@@ -179,6 +179,17 @@ class Link:
         if self._taps:
             now = time.time_ns()
             for frame_id, data in frames:
+                frame = Frame(frame_id, data, now, False)
+                for tap in self._taps:
+                    tap(frame)
+
+    def send_blob(self, ids, blob, offsets) -> None:
+        """Frames encoded at once (drivers/blockcodec.py ``encode``), in one write where the medium allows."""
+        self.transport.send_blob(ids, blob, offsets)
+        self.frames_tx += len(ids)
+        if self._taps:
+            now = time.time_ns()
+            for frame_id, data in frames_of(ids, blob, offsets):
                 frame = Frame(frame_id, data, now, False)
                 for tap in self._taps:
                     tap(frame)

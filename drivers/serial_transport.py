@@ -80,6 +80,15 @@ class SerialTransport(Transport):
             self._report("io_error", f"send: {err}")
             raise TransportError(f"{self.name}: cannot send: {err}") from err
 
+    def _send_blob(self, ids, blob, offsets) -> None:
+        if len(ids) < BLOCK_MIN_FRAMES:
+            return super()._send_blob(ids, blob, offsets)
+        try:
+            self.port.write(blockcodec.enframe_blob(ids, blob, offsets))  # data of at most 8 bytes: the codec's
+        except (serial.SerialException, OSError) as err:
+            self._report("io_error", f"send: {err}")
+            raise TransportError(f"{self.name}: cannot send: {err}") from err
+
     def _recv_internal(self, timeout: float | None) -> Frame | None:
         if self._pending:
             return self._pending.popleft()

@@ -90,6 +90,14 @@ class Transport(ABC):
         with self._send_lock:
             self._send_many(frames)
 
+    def send_blob(self, ids, blob, offsets) -> None:
+        """Frames (``ids[i]``, ``blob[offsets[i]:offsets[i + 1]]``) in order (drivers/blockcodec.py's ``encode``
+        gives them so); one write where the medium allows."""
+        if self._closed:
+            raise TransportError(f"{self.name}: send on a closed transport")
+        with self._send_lock:
+            self._send_blob(ids, blob, offsets)
+
     def recv(self, timeout: float | None = None) -> Frame | None:
         """The next frame, or None once ``timeout`` seconds pass (None: wait for ever)."""
         if self._closed:
@@ -150,9 +158,19 @@ class Transport(ABC):
         for arbitration_id, data in frames:
             self._send(arbitration_id, data)
 
+    def _send_blob(self, ids, blob, offsets) -> None:
+        self._send_many(frames_of(ids, blob, offsets))
+
     @abstractmethod
     def _recv_internal(self, timeout: float | None) -> Frame | None:
         """Wait at most ``timeout`` for one frame; may return None early (the base loops)."""
 
     @abstractmethod
     def _shutdown(self) -> None: ...
+
+
+def frames_of(ids, blob, offsets) -> list[tuple[int, bytes]]:
+    """A blob of frames (:meth:`Transport.send_blob`) as (id, data) pairs."""
+    data = blob.tobytes()
+    bounds = offsets.tolist()
+    return [(i, data[bounds[k]:bounds[k + 1]]) for k, i in enumerate(ids.tolist())]

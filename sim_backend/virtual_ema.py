@@ -15,7 +15,7 @@ import threading
 
 import numpy as np
 
-from drivers import catalogue
+from drivers import blockcodec, catalogue
 from drivers.catalogue import FRAME_D, DeviceType, Fault, ProfileField, State, StopCause
 from drivers.device_params import EMA_DEVICE_PARAMS as DEVICE_PARAMS
 from drivers.errors import TransportError
@@ -69,6 +69,13 @@ class VirtualEma(VirtualDevice):
         self.scope = ScopeServer(self)  # the capture buffer (docs/protocol.md, "Scope")
         codec = self.link.codec
         self._tlm = [codec[n] for n in ("EMA_TLM_A", "EMA_TLM_B", "EMA_TLM_C")]
+        self._tlm_ids = [m.frame_id for m in self._tlm]
+        self._tables = blockcodec.tables(codec)
+        # each frame's channels after its counter or sequence, as _send_each puts them (D: any controller's)
+        self._tlm_columns = [[COL[c] for c in cols] for cols in (
+            ("theta_s_rad", "theta_s_ref_rad"), ("theta_rad", "omega_rad_s", "omega_s_rad_s"),
+            ("i_q_a", "i_q_ref_a", "i_d_a", "voltage_saturated", "current_saturated"),
+            ("u_q_v", "u_d_v", "ctrl_a", "ctrl_b"))]
         self._frame_d = {controller: codec[name] for controller, name in FRAME_D.items()}
         Simulation(self.rig, "pid", Scenario(0, np.zeros(waveforms.MAX_PARAMS)))  # load the compiled kernel now
 
@@ -203,9 +210,9 @@ class VirtualEma(VirtualDevice):
                 self.set_state(State.STOPPING)
                 self.set_state(State.SAFE, StopCause.COMPLETE)
 
-    def _telemetry_rows(self, sim: Simulation, log: np.ndarray) -> list:
-        """The telemetry samples of a chunk: every _every-th period when the log has them all (a capture)."""
-        return (log[:, ::self._every] if sim.log_every == 1 and self._every > 1 else log).T.tolist()
+    def _telemetry_rows(self, sim: Simulation, log: np.ndarray) -> np.ndarray:
+        """The telemetry samples of a chunk, a row each: every _every-th period when the log has them all (a capture)."""
+        return np.ascontiguousarray((log[:, ::self._every] if sim.log_every == 1 and self._every > 1 else log).T)
 
     def _feed_scope(self, sim: Simulation, log: np.ndarray, counter: int, fault: Fault | None) -> None:
         """The chunk's periods into the capture: up to the trip sample if one tripped (the trigger sample of
@@ -311,7 +318,49 @@ class VirtualEma(VirtualDevice):
                 self._pace(t0 + counter * period_s)
         self.trip(Fault.WATCHDOG)
 
-    def _send_telemetry(self, rows: list, counter: int, d_codec, trip_a: float, travel: float) -> Fault | None:
+    def _send_telemetry(self, rows: np.ndarray, counter: int, d_codec, trip_a: float, travel: float) -> Fault | None:
+        """Four frames per sample (A, B, C, D), up to and including a sample that trips; the fault, if one did."""
+        inj = self.injector
+        if (not (inj.drop_samples or self.inject["drop_every"] or self.inject["mute"])
+                and not (rows.shape[0] and inj.muted(rows[0, COL["t_s"]]))):  # no planned fault leaves any out
+            sent = self._send_block(rows, counter, d_codec, trip_a, travel)
+            if sent is not False:
+                return sent
+        return self._send_each(rows.tolist(), counter, d_codec, trip_a, travel)
+
+    def _send_block(self, rows: np.ndarray, counter: int, d_codec, trip_a: float, travel: float) -> Fault | None | bool:
+        """:meth:`_send_each`'s frames, encoded and enveloped in compiled code (drivers/blockcodec.py); False if
+        a value is one only the generated encode can say what is wrong with (it raises), and nothing was sent."""
+        fault = None
+        over_current = np.abs(rows[:, COL["i_q_a"]]) > trip_a
+        tripped = np.flatnonzero(over_current | (np.abs(rows[:, COL["theta_s_rad"]]) > travel))
+        if tripped.size:  # the samples up to the first that trips, that one included
+            j = int(tripped[0])
+            fault = Fault.OVERCURRENT if over_current[j] else Fault.OVER_TRAVEL
+            self._tripped_row = j
+            rows = rows[:j + 1]
+        n = rows.shape[0]
+        k = counter + np.arange(n)
+        seq = k & 0xFF
+        values = np.zeros((n, 4, blockcodec.MAX_SIGNALS))
+        for frame, columns in enumerate(self._tlm_columns):
+            for m, col in enumerate(columns):
+                values[:, frame, m + 1] = rows[:, col]
+        values[:, 0, 0] = k & 0xFFFF
+        values[:, 1:, 0] = seq[:, None]
+        values[:, 2, 4:6] = np.trunc(values[:, 2, 4:6])  # the saturation flags, as int() of the sample's
+        ids = np.tile(np.array([*self._tlm_ids, d_codec.frame_id], np.int64), n)
+        blob, offsets, bad = blockcodec.encode(self._tables, ids, values.reshape(4 * n, -1))
+        if bad >= 0:
+            return False
+        try:
+            self.link.send_blob(ids, blob, offsets)
+        except TransportError:
+            self.tx_errors += 1
+        return fault
+
+    def _send_each(self, rows: list, counter: int, d_codec, trip_a: float, travel: float) -> Fault | None:
+        """Frame by frame through the generated encode: where planned faults leave samples or frames out."""
         a, b, c = self._tlm[0].encode, self._tlm[1].encode, self._tlm[2].encode
         d = d_codec.encode
         ia, ib, ic, idd = self._tlm[0].frame_id, self._tlm[1].frame_id, self._tlm[2].frame_id, d_codec.frame_id

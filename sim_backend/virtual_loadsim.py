@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivers import catalogue
+from drivers import blockcodec, catalogue
 from drivers.catalogue import DeviceType, Fault, ProfileField, State, StopCause
 from drivers.device_params import LOAD_SIM_DEVICE_PARAMS as DEVICE_PARAMS
 from drivers.errors import TransportError
@@ -32,6 +32,7 @@ class VirtualLoadSim(VirtualDevice):
     def __init__(self, link: Link | Transport, *, serial_number: int = 0x10AD0001, **kwargs):
         super().__init__(link, dict(DEVICE_DEFAULTS), serial_number=serial_number, **kwargs)
         self._tlm = self.link.codec["LOAD_TLM"]
+        self._tables = blockcodec.tables(self.link.codec)
         self._total = 0
         self.samples_sent = 0
 
@@ -77,19 +78,36 @@ class VirtualLoadSim(VirtualDevice):
             bus.send(can.Message(arbitration_id=0x20000080, is_error_frame=True, is_extended_id=True,
                                  data=bytes(8)))
 
-    def publish(self, rows: list, counter: int) -> bool:
-        """Send telemetry for a simulated chunk; False once the load is off (stopped, faulted, schedule over)."""
-        if self.state != State.RUNNING:
-            return False
-        if self.off_bus:  # still applying torque, but nothing reaches the bus
-            self.samples_sent = counter + len(rows)
-            return True
+    def _send_block(self, rows: np.ndarray, counter: int) -> tuple[int, bool] | None:
+        """:meth:`_send_each`'s frames encoded and enveloped in compiled code (drivers/blockcodec.py); None, with
+        nothing sent, if a value is one the generated encode raises for."""
+        torque = rows[:, COL["load_torque_nm"]]
+        over = np.flatnonzero(np.abs(torque) > self.params["torque_limit_nm"])
+        if over.size:
+            rows, torque = rows[:over[0] + 1], torque[:over[0] + 1]
+        n = rows.shape[0]
+        values = np.zeros((n, blockcodec.MAX_SIGNALS))
+        values[:, 0] = (counter + np.arange(n)) & 0xFFFF
+        values[:, 1] = values[:, 2] = torque  # an ideal torque source: the measured torque is the commanded one
+        values[:, 3] = rows[:, COL["theta_s_true_rad"]]
+        ids = np.full(n, self._tlm.frame_id, np.int64)
+        blob, offsets, bad = blockcodec.encode(self._tables, ids, values)
+        if bad >= 0:
+            return None
+        try:
+            self.link.send_blob(ids, blob, offsets)
+        except TransportError:
+            self.tx_errors += 1
+        return n, bool(over.size)
+
+    def _send_each(self, rows: list, counter: int) -> tuple[int, bool]:
+        """Frame by frame through the generated encode: the samples sent, and whether the last was over the limit."""
         encode, frame_id = self._tlm.encode, self._tlm.frame_id
         torque, theta = COL["load_torque_nm"], COL["theta_s_true_rad"]
         limit = self.params["torque_limit_nm"]
         frames = []
         over = False
-        for j, r in enumerate(rows[: max(self._total - counter, 0)]):
+        for j, r in enumerate(rows):
             # An ideal torque source in simulation: the measured torque is the commanded one.
             frames.append((frame_id, encode(((counter + j) & 0xFFFF, r[torque], r[torque], r[theta]))))
             if abs(r[torque]) > limit:
@@ -99,7 +117,21 @@ class VirtualLoadSim(VirtualDevice):
             self.link.send_encoded(frames)
         except TransportError:
             self.tx_errors += 1
-        self.samples_sent = counter + len(frames)
+        return len(frames), over
+
+    def publish(self, rows: np.ndarray, counter: int) -> bool:
+        """Send telemetry for a simulated chunk; False once the load is off (stopped, faulted, schedule over)."""
+        if self.state != State.RUNNING:
+            return False
+        if self.off_bus:  # still applying torque, but nothing reaches the bus
+            self.samples_sent = counter + len(rows)
+            return True
+        rows = rows[: max(self._total - counter, 0)]
+        sent = self._send_block(rows, counter)
+        if sent is None:  # a value only the generated encode can say what is wrong with: frame by frame
+            sent = self._send_each(rows.tolist(), counter)
+        n, over = sent
+        self.samples_sent = counter + n
         if over:
             self.trip(Fault.OVER_TORQUE)
             return False

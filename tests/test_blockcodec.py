@@ -94,3 +94,29 @@ def test_following_stops_where_the_frame_by_frame_path_is_needed():
 @given(st.lists(st.tuples(st.integers(0, 0x7FF), st.binary(min_size=0, max_size=8)), min_size=1, max_size=50))
 def test_enframe_writes_what_encode_frame_writes(items):
     assert blockcodec.enframe(items) == b"".join(encode_frame(i, d) for i, d in items)
+
+
+_VALUES = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64), st.integers(-2**40, 2**40).map(float),
+                    st.floats(-5.0, 5.0), st.sampled_from([0.5, -0.5, 1.5, 2.5, -2.5, 0.0, -0.0, 3.4e38, 3.5e38]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([m for m in MESSAGES if blockcodec.tables(CODEC).count[m.frame_id] >= 0]),
+                          st.lists(_VALUES, min_size=8, max_size=8)), min_size=1, max_size=40))
+def test_encode_writes_the_generated_encodes_bytes_or_hands_the_frame_back(items):
+    """Rounding half to even, saturation at the raw range, float32's own rounding: the same bytes as the
+    generated encode; where that raises (not finite, beyond float32), the first such frame is handed back."""
+    from drivers.errors import CodecError
+
+    ids = np.array([m.frame_id for m, _ in items], np.int64)
+    values = np.array([v for _, v in items])
+    blob, offsets, bad = blockcodec.encode(blockcodec.tables(CODEC), ids, values)
+    expected_bad = -1
+    for i, (m, v) in enumerate(items):
+        try:
+            data = m.encode(tuple(v[:len(m.signals)]))
+        except CodecError:
+            expected_bad = i
+            break
+        assert blob[offsets[i]:offsets[i + 1]].tobytes() == data, (m.name, v)
+    assert bad == expected_bad
