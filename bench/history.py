@@ -75,10 +75,13 @@ def record_of(path: str | Path, measured: tuple[dict, bool] | None = None) -> Ru
     again); a triangle or a chirp is still read (streamed, bench/runsummary.py), for the backlash width or
     the bandwidth.
     """
-    from .derived import derived_metrics
     from .mcaplog import read
     from .rundata import profile_of
-    from .runsummary import summarize  # streamed: a long log indexed in bounded memory
+
+    def summarize(path):  # streamed: a long log indexed in bounded memory; imported only for the runs that need it
+        from .runsummary import summarize
+
+        return summarize(path)
 
     path = Path(path).resolve()
     if measured is None:
@@ -107,6 +110,8 @@ def record_of(path: str | Path, measured: tuple[dict, bool] | None = None) -> Ru
     }
     numbers = {k: v for k, v in numbers.items() if v is not None}
     if run is not None:
+        from .derived import derived_metrics  # numpy's analyses (a step's index at a run's end needs none)
+
         numbers.update(derived_metrics(run))
     return RunRecord(values, numbers)
 

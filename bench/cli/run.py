@@ -30,17 +30,31 @@ from . import EXIT_ABORTED, EXIT_FAILED, EXIT_PASSED
 from .options import transport_options
 
 
-def git_commit() -> str:
+def git_commit_started():
+    """The commit this code is (``-dirty`` with changes), from two git commands started now: the answer, taken
+    later, is the returned callable's (``bench run`` lets them run while it prepares the run)."""
     root = Path(__file__).resolve().parents[2]
     try:
-        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5)
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    if out.returncode != 0:
-        return "unknown"
-    return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+        out, dirty = (subprocess.Popen(["git", "-C", str(root), *args], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                       stderr=subprocess.DEVNULL, text=True)
+                      for args in (("rev-parse", "HEAD"), ("status", "--porcelain", "--untracked-files=no")))
+    except OSError:
+        return lambda: "unknown"
+
+    known: list[str] = []
+
+    def answer() -> str:
+        if not known:
+            try:
+                head, changes = out.communicate(timeout=5)[0], dirty.communicate(timeout=5)[0]
+                known.append("unknown" if out.returncode != 0 else head.strip() + ("-dirty" if changes.strip() else ""))
+            except subprocess.SubprocessError:
+                out.kill()
+                dirty.kill()
+                known.append("unknown")
+        return known[0]
+
+    return answer
 
 
 def software_version() -> str:
@@ -185,6 +199,8 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
     early = start_devices(config, rig) if inject_path is None else None
     if early is not None:
         reap.callback(early.close)
+    commit = git_commit_started()  # after the fork: the devices' process does not inherit the two git commands
+    reap.callback(commit)  # collected, whatever ends the command
     try:
         from ..devices import await_process, open_devices
         from ..recorder import Recorder
@@ -211,7 +227,7 @@ def run(profile: str, controller: str | None, assignments: tuple[str, ...], para
         rerun_mode, rerun_target = parse_mode(rerun_spec)
         path = run_path(config, prof.name, controller)
         # two git commands and a package lookup, while the devices' process is still loading
-        software = {"software_version": software_version(), "git_commit": git_commit()}
+        software = {"software_version": software_version(), "git_commit": commit()}
         if early is not None:  # the log is begun once the devices answer: a run whose log exists is under way
             await_process(early)
     except BaseException:
