@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import errno
 import hashlib
 import importlib.util
 import os
@@ -318,6 +319,7 @@ class NativeBeat:
         self.states = states
         self.taken = 0  # beats handed to the taps
         self.failures_seen = 0
+        self.skipped = 0  # beats not written because the line was full for the moment (EAGAIN)
         self._loop = _loop()
         self.feed()
 
@@ -384,11 +386,17 @@ class NativeBeat:
         return out
 
     def new_failure(self) -> str | None:
-        """Why the latest beat was not written, if beats failed since the last call."""
+        """Why the latest beat was not written, if beats failed since the last call. A line that is full for the
+        moment (EAGAIN: the far end has not read yet) is not a failure: its beats are skipped and counted in
+        :attr:`skipped` (a Python beat would have waited for room; a far end that reads no more trips its own
+        watchdog, which the host sees)."""
         failed = self.ctl[FAILED]
         if failed == self.failures_seen:
             return None
-        self.failures_seen = failed
+        new, self.failures_seen = failed - self.failures_seen, failed
+        if self.ctl[LAST_ERRNO] in (errno.EAGAIN, errno.EWOULDBLOCK):
+            self.skipped += new
+            return None
         return os.strerror(self.ctl[LAST_ERRNO])
 
 

@@ -269,3 +269,39 @@ def test_the_loop_compiled_once_is_a_library_the_next_process_loads_without_llvm
     (tmp_path / "beat.so").write_bytes(b"damaged")
     assert run() == ["ExecutionEngine", "True"]
     assert run() == ["CDLL", "False"]
+
+
+def test_a_line_full_for_the_moment_skips_beats_and_is_not_a_failure():
+    """A non-blocking line whose far end has not read yet (EAGAIN): the beats are skipped and counted, not told as
+    a failure (which ends a run), and they are written again once there is room."""
+    import fcntl
+
+    read_end, write_end = os.pipe()
+    fcntl.fcntl(write_end, fcntl.F_SETFL, fcntl.fcntl(write_end, fcntl.F_GETFL) | os.O_NONBLOCK)
+    filled = 0
+    try:
+        while True:
+            filled += os.write(write_end, b"\x00" * 4096)
+    except BlockingIOError:
+        pass
+    beat = heartbeat.NativeBeat(write_end, HB, lambda counter, state: bytes((counter, state)),
+                                lambda frame_id, data: data, 7, 0.005)
+    runner = threading.Thread(target=beat.run)
+    runner.start()
+    try:
+        deadline = time.monotonic() + 5
+        while beat.ctl[heartbeat.FAILED] < 3 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert beat.new_failure() is None and beat.skipped >= 3
+        while filled > 0:  # room again
+            filled -= len(os.read(read_end, 65536))
+        deadline = time.monotonic() + 5
+        while not beat.sent() and time.monotonic() < deadline:
+            time.sleep(0.005)
+    finally:
+        beat.stop()
+        runner.join()
+        beat.close()
+        os.close(read_end)
+        os.close(write_end)
+    assert beat.ctl[heartbeat.SENT] > 0
