@@ -220,7 +220,12 @@ def _fork(args: list[str], keep_fds: list[int]) -> _Forked:
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(Exception):
             stream.flush()
-    pid = os.fork()
+    try:
+        pid = os.fork()
+    except OSError:  # no process to be had (EAGAIN, ENOMEM): nothing of the pipes kept
+        for fd in (in_r, in_w, out_r, out_w):
+            os.close(fd)
+        raise
     if pid == 0:  # the child: never returns
         try:
             os.setsid()

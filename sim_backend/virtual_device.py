@@ -13,7 +13,7 @@ import math
 import threading
 from typing import Any
 
-from drivers import catalogue
+from drivers import blockcodec, catalogue
 from drivers.catalogue import (
     NO_DETAIL, AbortReason, AccessStatus, Command, CommandStatus, DeviceType, Fault, ParamOp, ProfileField, State,
     StopCause, f32,
@@ -65,6 +65,7 @@ class VirtualDevice:
         self.run_token: int | None = None
         self.last_heartbeat = CLOCK.now()
         self.tx_errors = 0
+        self._tables = blockcodec.tables(self.link.codec)  # the catalogue's layout, for telemetry sent in blocks
         self.off_bus = False  # a planned fault (bus_off): the node neither sends nor hears
         self._lock = threading.RLock()
         self._closed = threading.Event()
@@ -157,6 +158,19 @@ class VirtualDevice:
             self.link.send(message, values)
         except TransportError:
             self.tx_errors += 1  # a device does not crash on a full or broken bus
+
+    def _send_values(self, ids, values) -> bool:
+        """Frames ``ids`` from their signals' ``values`` (a row each), encoded and enveloped at once in compiled code
+        (drivers/blockcodec.py); False, with nothing sent, if a value is one only the generated encode can say
+        what is wrong with (the caller then sends frame by frame, and that encode raises as it always did)."""
+        blob, offsets, bad = blockcodec.encode(self._tables, ids, values)
+        if bad >= 0:
+            return False
+        try:
+            self.link.send_blob(ids, blob, offsets)
+        except TransportError:
+            self.tx_errors += 1  # a device does not crash on a full or broken bus
+        return True
 
     def send_status(self) -> None:
         self._send(self._m("STATUS"), (int(self.state), int(self.fault), *FIRMWARE_VERSION, self.boot_counter,

@@ -70,7 +70,6 @@ class VirtualEma(VirtualDevice):
         codec = self.link.codec
         self._tlm = [codec[n] for n in ("EMA_TLM_A", "EMA_TLM_B", "EMA_TLM_C")]
         self._tlm_ids = [m.frame_id for m in self._tlm]
-        self._tables = blockcodec.tables(codec)
         # each frame's channels after its counter or sequence, as _send_each puts them (D: any controller's)
         self._tlm_columns = [[COL[c] for c in cols] for cols in (
             ("theta_s_rad", "theta_s_ref_rad"), ("theta_rad", "omega_rad_s", "omega_s_rad_s"),
@@ -350,14 +349,7 @@ class VirtualEma(VirtualDevice):
         values[:, 1:, 0] = seq[:, None]
         values[:, 2, 4:6] = np.trunc(values[:, 2, 4:6])  # the saturation flags, as int() of the sample's
         ids = np.tile(np.array([*self._tlm_ids, d_codec.frame_id], np.int64), n)
-        blob, offsets, bad = blockcodec.encode(self._tables, ids, values.reshape(4 * n, -1))
-        if bad >= 0:
-            return False
-        try:
-            self.link.send_blob(ids, blob, offsets)
-        except TransportError:
-            self.tx_errors += 1
-        return fault
+        return fault if self._send_values(ids, values.reshape(4 * n, -1)) else False
 
     def _send_each(self, rows: list, counter: int, d_codec, trip_a: float, travel: float) -> Fault | None:
         """Frame by frame through the generated encode: where planned faults leave samples or frames out."""

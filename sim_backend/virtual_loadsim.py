@@ -32,7 +32,6 @@ class VirtualLoadSim(VirtualDevice):
     def __init__(self, link: Link | Transport, *, serial_number: int = 0x10AD0001, **kwargs):
         super().__init__(link, dict(DEVICE_DEFAULTS), serial_number=serial_number, **kwargs)
         self._tlm = self.link.codec["LOAD_TLM"]
-        self._tables = blockcodec.tables(self.link.codec)
         self._total = 0
         self.samples_sent = 0
 
@@ -90,14 +89,8 @@ class VirtualLoadSim(VirtualDevice):
         values[:, 0] = (counter + np.arange(n)) & 0xFFFF
         values[:, 1] = values[:, 2] = torque  # an ideal torque source: the measured torque is the commanded one
         values[:, 3] = rows[:, COL["theta_s_true_rad"]]
-        ids = np.full(n, self._tlm.frame_id, np.int64)
-        blob, offsets, bad = blockcodec.encode(self._tables, ids, values)
-        if bad >= 0:
+        if not self._send_values(np.full(n, self._tlm.frame_id, np.int64), values):
             return None
-        try:
-            self.link.send_blob(ids, blob, offsets)
-        except TransportError:
-            self.tx_errors += 1
         return n, bool(over.size)
 
     def _send_each(self, rows: list, counter: int) -> tuple[int, bool]:
