@@ -77,7 +77,7 @@ def records(lay: Layout, floats: np.ndarray, ints: np.ndarray, channel_id: int, 
 
 
 # The loop ahead of time (drivers/aot.py), so that the bench's set-up needs no numba.
-KERNELS = aot.KernelSet("pbencode", home=__name__, module=__name__, functions=("_records",), warm="_warm_jit",
+KERNELS = aot.KernelSet("pbencode", home=__name__, module=__name__, functions=("_records",), warm="warm",
                         sources=("bench/pbencode.py",))
 
 
@@ -86,19 +86,11 @@ def _kernel():
 
 
 def warm() -> None:
-    """Load the compiled loop now (from its build, or numba's cache: tens of ms), not at the first batch of a run."""
-    _example(records)
-
-
-def _warm_jit() -> None:
-    """``_records`` through numba once, with the argument types :func:`records` passes (the build's)."""
-    _example(records)
-
-
-def _example(call) -> None:
+    """Load the compiled loop now (from its build, or numba's cache: tens of ms), not at the first batch of a run;
+    while a build runs (drivers/aot.py), the call goes through numba and gives the build its argument types."""
     lay = Layout(("x",), np.zeros((1, 2), np.uint8), np.ones(1, np.int64), np.ones(1, np.int64), np.zeros(1, np.int64),
                  ("x",), ())
-    call(lay, np.zeros((1, 1)), np.zeros((1, 0), np.int64), 1, np.zeros(1, np.int64), np.zeros(1, np.int64))
+    records(lay, np.zeros((1, 1)), np.zeros((1, 0), np.int64), 1, np.zeros(1, np.int64), np.zeros(1, np.int64))
 
 
 @njit(cache=True)

@@ -11,8 +11,8 @@ calls numba's versions; later processes import the build, an extension module ma
 What decides a build (:meth:`KernelSet.key`): the text of the kernels' source files, the Python ABI and
 the installed numba. The build is for a generic x86-64 (pycc's default), and the results equal the
 JIT's bit for bit (tests/test_aot.py, on every controller and load kind). A build that failed (no C
-compiler, say) is not retried for the same key: the kernels stay numba's JIT, as before there were
-builds. ``EMA_BENCH_AOT=0`` turns builds off altogether.
+compiler, say), or one that would not load, is not retried for the same key: the kernels stay numba's
+JIT, as before there were builds, and the reason is in ``__pycache__/aot/NAME-KEY.failed``. ``EMA_BENCH_AOT=0`` turns builds off altogether.
 
 The builder also leaves the project's bytecode (``compileall`` of each package beside the kernels'): where
 ``PYTHONDONTWRITEBYTECODE`` is set, as on this project's machines, Python reads ``.pyc`` files but never
@@ -128,7 +128,7 @@ class KernelSet:
             if path.exists():
                 try:
                     built = _Built(self, _import(self.module_name(key), path))
-                except Exception as exc:  # a damaged file: say so once, build it again
+                except Exception as exc:  # a damaged file: removed, and noted as these sources' failed build
                     _note_failure(self, key, f"the build at {path} would not load: {exc!r}")
                     with contextlib.suppress(OSError):
                         path.unlink()
@@ -330,7 +330,7 @@ def _build(kernels: KernelSet, locked: bool = False) -> Path:
         for chosen in [k for k in _chosen if k[0] == kernels.name]:
             del _chosen[chosen]
         return path
-    except BaseException:
+    except Exception:  # an interrupted build (Ctrl-C, SystemExit) is not a failed one: it may be tried again
         _note_failure(kernels, key, traceback.format_exc())
         raise
     finally:

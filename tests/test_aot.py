@@ -286,3 +286,18 @@ def test_the_builds_argument_types_are_what_a_simulation_passes():
     assert len(built._run._checks) == len(types) == 18
     sim = Simulation(SimParams(), "pid", Scenario(0, np.zeros(waveforms.MAX_PARAMS)))
     assert all(check(a) for check, a in zip(built._run._checks, sim._args(0, 1, np.empty((engine.N_LOG, 1)))))
+
+
+def test_an_interrupted_build_is_not_noted_as_failed(tiny, monkeypatch):
+    root, module = tiny
+    kernels = module.KERNELS
+
+    def interrupted(*args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(aot, "_compile", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        kernels.build()
+    key = kernels.key()
+    assert not aot._failed_path(kernels, key).exists() and not aot._lock_path(kernels, key).exists()
+    assert aot._take_lock(kernels, key)  # it may be tried again
