@@ -128,8 +128,9 @@ def _managed(transports: dict, rig: SimParams, realtime: bool, plan) -> None:
 
 
 def _say_cpu_time() -> None:
-    times = os.times()
+    # the process's CPU clock, not os.times(): its 10 ms ticks give a forked child, which imports little, 0.00 s
+    cpu_s = time.process_time()
     try:  # what the devices cost, for the bench's benchmarks (bench/device_process.py: cpu_s)
-        sys.stdout.write(f"cpu_s {times.user + times.system:.6f}\n")
+        sys.stdout.write(f"cpu_s {cpu_s:.6f}\n")
     except OSError:  # the bench is gone
         pass
