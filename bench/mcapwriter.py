@@ -3,7 +3,9 @@
 :class:`McapSink` does the writing; :func:`serve` runs it in the recorder's child process, fed
 batches of items over a pipe. A chunk is closed and flushed to the file once it spans
 ``FLUSH_DEVICE_S`` of device time (so a kill of everything loses a bounded stretch of the run, in
-real time and as fast as possible alike), and at least every ``FLUSH_S`` of wall time. When the pipe
+real time and as fast as possible alike), and at least every ``FLUSH_S`` of wall time. Each batch is
+answered ("written") once it is in the file or in that open chunk: the recorder sends the next one
+only then, so that no more than one batch waits here (bench/recorder.py). When the pipe
 ends without a ``close`` (the bench was killed), the sink still finishes the file: it is then
 complete up to the last batch received.
 """
@@ -31,7 +33,7 @@ from .mcapbatch import BatchWriter
 from .signals import STOP_SIGNALS
 
 FLUSH_S = 0.5  # wall time: events and frames reach the disk this often when no telemetry flows
-FLUSH_DEVICE_S = 0.1  # device time spanned by one chunk of telemetry at most
+FLUSH_DEVICE_S = 0.05  # device time spanned by one chunk of telemetry at most: as fast as possible, every batch
 TOPICS = {"/frames": "RawFrames", "/load_sim/telemetry": "LoadTelemetry", "/commands": "Command", "/events": "Event",
           "/metrics": "Metrics"}
 # the EMA's topics: their message type names the controller's terms (bench/schemas.py), so they are registered
@@ -329,17 +331,16 @@ def _loop(sink: McapSink, conn, status: dict, start_cpu: float) -> None:
         if message is not None:
             kind, payload = message
             sink.write_batch(payload)
-            if kind in ("sync", "close"):
-                sink.flush()
-                last_flush = time.monotonic()
-                status.update(messages_written=sink.messages_written, frames_written=sink.frames_written,
-                              cpu_s=time.process_time() - start_cpu)
-                if kind == "close":
-                    return
-                conn.send(("synced", status))
-        if sink.chunk_span_s >= FLUSH_DEVICE_S or time.monotonic() - last_flush >= FLUSH_S:
+        if (message is not None and message[0] in ("sync", "close")) or sink.chunk_span_s >= FLUSH_DEVICE_S \
+                or time.monotonic() - last_flush >= FLUSH_S:
             sink.flush()
             last_flush = time.monotonic()
+        if message is not None:
+            status.update(messages_written=sink.messages_written, frames_written=sink.frames_written,
+                          cpu_s=time.process_time() - start_cpu)
+            if kind == "close":
+                return
+            conn.send(({"batch": "written", "sync": "synced"}[kind], status))
 
 
 def write_error(err: BaseException) -> str:

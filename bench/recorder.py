@@ -3,10 +3,12 @@
 Producers (link taps, sample listeners, the runner) only append to a queue. A sender thread hands
 the queue over in batches, every ``BATCH_S``, to a child process that turns the items into
 protobuf messages and MCAP records (bench/mcapwriter.py): the serialising runs on the other core,
-not under the acquisition's GIL. The child closes and flushes a chunk at least every 0.5 s, so a
-bench killed with its writer loses at most that (plus a batch): ``bench inspect`` and ``bench
-recover`` read such a file (bench/mcaplog.py). If only the bench is killed, the child finishes the
-file.
+not under the acquisition's GIL. The child answers each batch once it is written, and the sender
+hands over the next only then: at most one batch is in the child's hands and not yet on disk. So
+what a bench killed with its writer loses is bounded by the queues' bound (``BACKLOG_SAMPLES``), one
+batch and the child's open chunk (bench/mcapwriter.py's ``FLUSH_DEVICE_S``), whatever the machine's
+load: ``bench inspect`` and ``bench recover`` read such a file (bench/mcaplog.py). If only the bench
+is killed, the child finishes the file.
 
 Topics: ``/frames`` (every raw frame, both directions, batched per bus per writer cycle: a
 ``RawFrames`` message holds parallel arrays), ``/ema/telemetry``, ``/load_sim/telemetry``
@@ -40,7 +42,7 @@ BATCH_S = 0.02  # wall time between batches at most
 BATCH_DEVICE_S = 0.05  # device time in one batch at most: as fast as possible, batches come more often
 MIN_BATCH_S = 0.002
 T_S = EmaSample._fields.index("t_s")
-PIPE_BYTES = 16 * 1024  # the kernel doubles it: about 75 samples with their frames, each way
+PIPE_BYTES = 16 * 1024  # the kernel doubles it; a batch waits for the last one's answer in any case
 BACKLOG_SAMPLES = 50  # per telemetry queue; beyond it the producer waits for the sender
 BACKLOG_WAIT_S = 1.0  # and at most this long: a stuck writer is the sender's to report, not a reason to hang
 SYNC_TIMEOUT_S = 30.0
@@ -98,6 +100,7 @@ class Recorder(Listener):
         self.on_ema = self.on_ema_columns = self._bounded(self._ema)
         self.on_load = self.on_load_columns = self._bounded(self._load)
         self._send_lock = threading.Lock()
+        self._unanswered = False  # a batch was handed over and the writer has not yet said it is written
         self._stop = threading.Event()
         self._wake = threading.Event()  # the sender's alarm: stop, or a queue past its bound
         self._taken = threading.Condition()  # notified after every batch taken: producers held back wait on it
@@ -239,8 +242,6 @@ class Recorder(Listener):
             try:
                 with self._send_lock:
                     span_s = self._send("batch")
-                    if self._conn.poll(0):  # the writer speaks unasked only when it failed
-                        self._expect("nothing")
             except OSError:
                 self._fail(self._writer_gone())
                 return
@@ -250,7 +251,11 @@ class Recorder(Listener):
             wait_s = min(BATCH_S, max(MIN_BATCH_S, wait_s * BATCH_DEVICE_S / span_s)) if span_s > 0 else BATCH_S
 
     def _send(self, kind: str) -> float:
-        """Hand over what is queued (call with ``_send_lock`` held); returns the device time it spans."""
+        """Hand over what is queued (call with ``_send_lock`` held), once the writer has said that the last
+        batch is written (or failed: raises BenchError); returns the device time it spans."""
+        if self._unanswered:
+            self._unanswered = False
+            self._status = self._expect("written")
         # plain tuples: pickling a NamedTuple costs five times as much
         batch = {"other": _take(self._queue), "ema": _samples_of(_take(self._ema)),
                  "load": _samples_of(_take(self._load)),
@@ -259,6 +264,7 @@ class Recorder(Listener):
             self._taken.notify_all()
         if kind != "batch" or batch["other"] or _count(batch["ema"]) or _count(batch["load"]) or batch["frames"]:
             self._conn.send_bytes(pickle.dumps((kind, batch), protocol=pickle.HIGHEST_PROTOCOL))
+            self._unanswered = kind == "batch"
         ema = batch["ema"]
         if type(ema) is dict:
             return float(ema["t_s"][-1] - ema["t_s"][0]) if len(ema["t_s"]) > 1 else 0.0

@@ -1,6 +1,6 @@
 """kill -9 at random moments of a run: how much of the run does the log lose, against the device's counter?
 
-    python benchmarks/kill9.py [--trials 20] [--duration-s 10]
+    python benchmarks/kill9.py [--trials 20] [--duration-s 10] [--burners N]
 
 Each trial runs ``bench run step`` in a process group of its own, with a fault plan that makes the
 virtual EMA (in the devices' own process, or on a thread of the bench's with ``backend.devices =
@@ -8,7 +8,8 @@ virtual EMA (in the devices' own process, or on a thread of the bench's with ``b
 writer) or to the bench alone (the writer then finishes the file). The sample counter at the kill is
 known exactly; the loss is that minus the samples in the log, in device time (with the devices in their
 own process, the samples on the line at the kill are lost with the bench).
-Real time and as fast as possible; the bounds are 0.3 s and 0.5 s of device time (issue 10).
+Real time and as fast as possible; the bounds are 0.3 s and 0.5 s of device time (issue 10). With
+``--burners N``, N busy processes run beside: a starved machine fills every queue on the way to the disk.
 """
 
 from __future__ import annotations
@@ -63,8 +64,19 @@ def main() -> None:
     ap.add_argument("--modes", nargs="+", default=["realtime", "fast"], choices=["realtime", "fast"])
     ap.add_argument("--targets", nargs="+", default=["group", "bench"], choices=["group", "bench"])
     ap.add_argument("--each", action="store_true", help="also print every trial's loss")
+    ap.add_argument("--burners", type=int, default=0, help="busy processes beside")
     args = ap.parse_args()
     rng = random.Random(1)
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.burners)]
+    try:
+        trials(args, rng)
+    finally:
+        for proc in burners:
+            proc.kill()
+            proc.wait()
+
+
+def trials(args, rng: random.Random) -> None:
     print(f"{'mode':12s} {'killed':7s} {'trials':>6s} {'lost, device s: median':>24s} {'max':>7s} {'bound':>6s}"
           "  runs that ended before the kill")
     for mode in [f"--{m}" for m in args.modes]:

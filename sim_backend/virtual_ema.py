@@ -34,7 +34,7 @@ from .virtual_scope import ScopeServer
 
 # Firmware defaults of the parameters that are the device's own, not the simulation's.
 DEVICE_DEFAULTS = {name: spec[0] for name, spec in DEVICE_PARAMS.items()}
-FAST_CHUNK_SAMPLES = 50  # as fast as possible: samples per compiled call (abort latency 50 ms of device time)
+FAST_CHUNK_SAMPLES = 100  # as fast as possible: samples per compiled call and write (abort latency 100 ms of device time)
 RUN_AHEAD_BYTES = 2048  # about 35 samples of four frames: 35 ms of device time in flight on the line
 WATCHDOG_RAMP_S = 0.02  # heartbeat timeout while running: i_q*'s limit to zero over this, then power stage off
 
