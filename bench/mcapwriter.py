@@ -44,6 +44,11 @@ EMA_FIELDS, LOAD_FIELDS = EmaSample._fields, LoadSample._fields
 INT_FIELDS = {"sample_counter", "host_time_ns", "voltage_saturated", "current_saturated"}  # the samples' integers
 
 
+def sample_dtype(fields: tuple) -> np.dtype:
+    """A batch's samples as one structured array: each field at its own type (host ns exact)."""
+    return np.dtype([(f, "<i8" if f in INT_FIELDS else "<f8") for f in fields])
+
+
 class DiskQuota(io.RawIOBase):
     """A file that takes at most ``limit`` bytes, then fails as a full disk does (ENOSPC): the fault
     plan's "log's disk filling", and the tests of a logging failure."""
@@ -126,8 +131,8 @@ class McapSink:
 
     def write_batch(self, batch: dict) -> None:
         """``batch``: {"frames": {bus: [(id, data, host ns, is_rx, interface ns)]}, "ema": samples, "load": samples,
-        "other": [item]}; samples are rows (tuples in EmaSample's, LoadSample's order) or a block of columns
-        (field -> array, bench/listener.py's on_ema_columns)."""
+        "other": [item]}; samples are rows (tuples in EmaSample's, LoadSample's order), a block of columns
+        (field -> array, bench/listener.py's on_ema_columns) or a structured array (``sample_dtype``)."""
         if self._full_at_s is not None and _count(batch["ema"]) and _column(batch["ema"], EMA_FIELDS, "t_s")[-1] >= self._full_at_s:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         for item in batch["other"]:
@@ -147,8 +152,8 @@ class McapSink:
         """One message per sample, the batch's records built at once (bench/pbencode.py)."""
         _, names = self._type(topic)  # the logged names, in the sample's field order
         lay = self._layouts[topic]
-        if not isinstance(samples, dict):  # rows: one conversion, each field at its own type (host ns exact)
-            samples = np.array(samples, dtype=[(f, "<i8" if f in INT_FIELDS else "<f8") for f in fields])
+        if not isinstance(samples, (dict, np.ndarray)):  # rows: one conversion, each field at its own type
+            samples = np.array(samples, dtype=sample_dtype(fields))
         columns = dict(zip(names, (samples[f] for f in fields)))
         floats = np.column_stack([np.asarray(columns[n], np.float64) for n in lay.floats])
         ints = np.column_stack([np.asarray(columns[n], np.int64) for n in lay.ints])
@@ -194,8 +199,8 @@ class McapSink:
             self._add("/metrics", cls["Metrics"](passed=passed, end_cause=cause, **fields), t_ns)
 
     def _write_frames(self, bus: str, frames: list[tuple]) -> None:
-        """``frames``: each (id, data, host ns, is_rx, interface ns), or a read's block of received ones
-        ("block", ids, data rows, lengths, host ns: bench/recorder.py)."""
+        """``frames``: each (id, data, host ns, is_rx, interface ns), or reads' blocks of received ones
+        ("block", ids, data rows, lengths, host ns: one for all, or an array of one a frame: bench/recorder.py)."""
         ids, data, times, is_rx, interface_times, sent = [], [], [], [], [], []
         for frame in frames:
             if frame[0] == "block":
@@ -205,7 +210,7 @@ class McapSink:
                 width = rows.shape[1]
                 ids += block_ids.tolist()
                 data += [raw[width * i:width * i + length] for i, length in enumerate(lengths.tolist())]
-                times += [t_ns] * n
+                times += t_ns.tolist() if isinstance(t_ns, np.ndarray) else [t_ns] * n
                 is_rx += [True] * n
                 interface_times += [0] * n
             else:
@@ -260,13 +265,13 @@ class McapSink:
 
 
 def _count(samples) -> int:
-    """Samples in a batch's rows or columns."""
+    """Samples in a batch's rows, columns or structured array."""
     return len(samples["t_s"]) if isinstance(samples, dict) else len(samples)
 
 
 def _column(samples, fields: tuple, name: str):
-    """One field of a batch's rows or columns."""
-    if isinstance(samples, dict):
+    """One field of a batch's rows, columns or structured array."""
+    if isinstance(samples, (dict, np.ndarray)):
         return samples[name]
     k = fields.index(name)
     return [row[k] for row in samples]

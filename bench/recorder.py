@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 
 from drivers.link import Link
-from drivers.telemetry import EmaSample
+from drivers.telemetry import EmaSample, LoadSample
 from drivers.transport import FrameBlock
 
 from . import mcapwriter, start_method
@@ -257,18 +257,18 @@ class Recorder(Listener):
             self._unanswered = False
             self._status = self._expect("written")
         # plain tuples: pickling a NamedTuple costs five times as much
-        batch = {"other": _take(self._queue), "ema": _samples_of(_take(self._ema)),
-                 "load": _samples_of(_take(self._load)),
-                 "frames": {bus: [_frames_of(f) for f in _take(q)] for bus, q in self._frames.items()}}
+        batch = {"other": _take(self._queue), "ema": _samples_of(_take(self._ema), EmaSample._fields),
+                 "load": _samples_of(_take(self._load), LoadSample._fields),
+                 "frames": {bus: _frames_of(_take(q)) for bus, q in self._frames.items()}}
         with self._taken:
             self._taken.notify_all()
-        if kind != "batch" or batch["other"] or _count(batch["ema"]) or _count(batch["load"]) or batch["frames"]:
+        if kind != "batch" or batch["other"] or len(batch["ema"]) or len(batch["load"]) or batch["frames"]:
             self._conn.send_bytes(pickle.dumps((kind, batch), protocol=pickle.HIGHEST_PROTOCOL))
             self._unanswered = kind == "batch"
         ema = batch["ema"]
-        if type(ema) is dict:
-            return float(ema["t_s"][-1] - ema["t_s"][0]) if len(ema["t_s"]) > 1 else 0.0
-        return ema[-1][T_S] - ema[0][T_S] if len(ema) > 1 else 0.0
+        if len(ema) < 2:
+            return 0.0
+        return float(ema["t_s"][-1] - ema["t_s"][0]) if type(ema) is not list else ema[-1][T_S] - ema[0][T_S]
 
     # --- lifetime
     @property
@@ -313,37 +313,52 @@ def _samples(queue: collections.deque) -> int:
     return sum(len(item["t_s"]) if type(item) is dict else 1 for item in list(queue))
 
 
-def _count(value) -> int:
-    return len(value["t_s"]) if type(value) is dict else len(value)
-
-
-def _samples_of(items: list):
-    """Samples as rows (plain tuples: pickling a NamedTuple costs five times as much), or, once a block is among
-    them, as one block of columns in arrival order."""
+def _samples_of(items: list, fields: tuple):
+    """Samples as rows (plain tuples: pickling a NamedTuple costs five times as much), or, once a block of
+    columns is among them, as one structured array in arrival order (mcapwriter.sample_dtype): one buffer
+    to pickle, where a dict of columns costs eight times as much."""
     if not any(type(item) is dict for item in items):
         return [tuple(s) for s in items]
     import numpy as np
 
-    parts, rows = [], []
+    out = np.empty(sum(len(item["t_s"]) if type(item) is dict else 1 for item in items), mcapwriter.sample_dtype(fields))
+    at, rows = 0, []
     for item in items + [None]:
         if type(item) is dict or item is None:
-            if rows:  # rows between blocks: made a block of their own
-                parts.append({f: np.array(c) for f, c in zip(type(rows[0])._fields, zip(*rows))})
-                rows = []
+            if rows:  # rows between blocks, in their place
+                out[at:at + len(rows)] = np.array(rows, dtype=out.dtype)
+                at, rows = at + len(rows), []
             if item is not None:
-                parts.append(item)
+                k = len(item["t_s"])
+                for f in fields:
+                    out[f][at:at + k] = item[f]
+                at += k
         else:
-            rows.append(item)
-    if len(parts) == 1:
-        return {f: np.ascontiguousarray(v) for f, v in parts[0].items()}
-    return {f: np.concatenate([p[f] for p in parts]) for f in parts[0]}
+            rows.append(tuple(item))
+    return out
 
 
-def _frames_of(item) -> tuple:
-    """A frame as a plain tuple; a read's block of them as ("block", ids, data, lengths, host ns)."""
-    if isinstance(item, FrameBlock):
-        return ("block", item.ids, item.data, item.lens, item.host_time_ns)
-    return tuple(item)
+def _frames_of(items: list) -> list:
+    """Frames as plain tuples; reads' blocks of them, one after another, as one ("block", ids, data, lengths,
+    host ns a frame): a few arrays to pickle a batch, however many reads it holds."""
+    import numpy as np
+
+    out, blocks = [], []
+    for item in items + [None]:
+        if isinstance(item, FrameBlock):
+            blocks.append(item)
+            continue
+        if len(blocks) == 1:
+            (b,) = blocks
+            out.append(("block", b.ids, b.data, b.lens, b.host_time_ns))
+        elif blocks:
+            out.append(("block", np.concatenate([b.ids for b in blocks]), np.concatenate([b.data for b in blocks]),
+                        np.concatenate([b.lens for b in blocks]),
+                        np.repeat(np.array([b.host_time_ns for b in blocks], np.int64), [len(b.ids) for b in blocks])))
+        blocks = []
+        if item is not None:
+            out.append(tuple(item))
+    return out
 
 
 def _take(queue: collections.deque) -> list:

@@ -1,4 +1,5 @@
-"""The recorder's hand-over to its writer (bench/recorder.py, bench/mcapwriter.py): one batch outstanding.
+"""The recorder's hand-over to its writer (bench/recorder.py, bench/mcapwriter.py): one batch outstanding, and
+what a batch is made of.
 
 The writer answers each batch once it is written, and the recorder hands over the next only then, so
 that a kill of the bench and its writer together loses at most the queues' bound, one batch and the
@@ -8,9 +9,13 @@ open chunk (docs/RELIABILITY.md, "One batch outstanding"), whatever the machine'
 import pickle
 import threading
 
-from bench import mcaplog
+import numpy as np
+
+from bench import mcaplog, mcapwriter
+from bench import recorder as recorder_mod
 from bench.recorder import BACKLOG_SAMPLES, Recorder
 from drivers.telemetry import EmaSample
+from drivers.transport import Frame, FrameBlock
 
 SAMPLES = 20 * BACKLOG_SAMPLES
 
@@ -72,3 +77,45 @@ def test_the_writers_answers_keep_the_counts_current_without_a_sync(tmp_path):
     finally:
         recorder.close()
     assert 0 < before_close <= SAMPLES  # batches answered before the close, no sync asked
+
+
+def _columns(first: int, k: int) -> dict:
+    rows = [_sample(i) for i in range(first, first + k)]
+    return {f: np.array(c) for f, c in zip(EmaSample._fields, zip(*rows))}
+
+
+def test_a_batch_of_blocks_and_rows_is_one_array_in_arrival_order_every_value_exact(tmp_path):
+    """A read's block of columns, rows assembled frame by frame between them: one structured array a batch,
+    each field at its own type (host ns past a float's 2**53 exact)."""
+    items = [_columns(0, 7), _sample(7), _sample(8), _columns(9, 5), _sample(14)]
+    batch = recorder_mod._samples_of(items, EmaSample._fields)
+    assert batch.dtype == mcapwriter.sample_dtype(EmaSample._fields) and len(batch) == 15
+    expected = [_sample(k) for k in range(15)]
+    assert [tuple(row) for row in batch.tolist()] == [tuple(s) for s in expected]
+    assert recorder_mod._samples_of([_sample(0), _sample(1)], EmaSample._fields) == [tuple(_sample(0)), tuple(_sample(1))]
+    # and through the writer, into the log
+    recorder = Recorder(tmp_path / "run.mcap")
+    try:
+        for item in items:
+            recorder.on_ema(item)
+    finally:
+        recorder.close()
+    log = mcaplog.read(tmp_path / "run.mcap", topics={"/ema/telemetry"})
+    got = [(m.sample_counter, m.t_s, m.host_time_ns) for _, m in log.messages["/ema/telemetry"]]
+    assert got == [(s.sample_counter, s.t_s, s.host_time_ns) for s in expected]
+
+
+def test_reads_blocks_are_merged_and_each_frame_keeps_its_reads_time():
+    def block(ids, t_ns):
+        ids = np.array(ids, np.int64)
+        data = np.zeros((len(ids), 8), np.uint8)
+        data[:, 0] = ids % 256
+        return FrameBlock(ids, data, np.full(len(ids), 1, np.int64), t_ns)
+
+    sent = Frame(0x10, b"\x01", 50, False)
+    out = recorder_mod._frames_of([block([1, 2], 100), block([3], 200), sent, block([4, 5, 6], 300)])
+    assert len(out) == 3 and out[1] == tuple(sent)
+    kind, ids, data, lens, times = out[0]
+    assert kind == "block" and ids.tolist() == [1, 2, 3] and data[:, 0].tolist() == [1, 2, 3]
+    assert lens.tolist() == [1, 1, 1] and times.tolist() == [100, 100, 200]
+    assert out[2][1].tolist() == [4, 5, 6] and out[2][4] == 300  # a block alone keeps its one time
