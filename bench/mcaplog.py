@@ -64,6 +64,11 @@ def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = Non
 
     The file is walked record by record over a memory map: chunks are decompressed and their
     records parsed here; indexes and the summary are skipped (they only repeat what the chunks hold).
+    Except: with ``topics`` (and no ``keep_raw`` or ``on_raw``), a closed file whose summary's CRC holds
+    names its channels up front, and a chunk whose message indexes show none of the topics read is
+    not decompressed: its messages are counted from those indexes (``skipped``), and its bytes are
+    still in the data section's CRC, so damage there is still found (as the data section's, not the
+    chunk's). Indexing a run's events reads a few chunks, not all (bench/history.py).
     """
     path = Path(path)
     log = RunLog(path)
@@ -81,6 +86,7 @@ def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = Non
         topics = set(topics) | set(columns) | set(blocks)
     state = _ChunkState(log, DecoderFactory(), topics, keep_raw, handlers or {}, on_raw, set(columns), blocks)
     state.until_data = until_data
+    state.skip_by_index = topics is not None and not keep_raw and on_raw is None and _summary_channels(buf, state)
     collecting = gc.isenabled()
     gc.disable()  # a million decoded messages: the collector's passes over them would cost more than the read
     try:
@@ -154,11 +160,16 @@ def _record(buf, op: int, body: int, end: int, start: int, state: "_ChunkState",
         (n,) = struct.unpack_from("<Q", buf, pos)
         if pos + 8 + n > end:
             raise ValueError(f"its records ({n} bytes) run past the record's end")
-        data = state.decompress(compression, buf[pos + 8:pos + 8 + n], uncompressed_size)
-        if crc and zlib.crc32(data) != crc:
-            log.corruption.append(f"chunk at byte {start}: CRC mismatch (its messages are skipped)")
-            return False
-        state.records(data)
+        counts = state.unwanted(buf, end) if state.skip_by_index else None
+        if counts is not None:  # none of its channels is read: counted from its indexes, not decompressed
+            for channel_id, count in counts.items():
+                state.skipped[channel_id] = state.skipped.get(channel_id, 0) + count
+        else:
+            data = state.decompress(compression, buf[pos + 8:pos + 8 + n], uncompressed_size)
+            if crc and zlib.crc32(data) != crc:
+                log.corruption.append(f"chunk at byte {start}: CRC mismatch (its messages are skipped)")
+                return False
+            state.records(data)
         if log.time_range_ns is not None:
             t_start, t_end = min(t_start, log.time_range_ns[0]), max(t_end, log.time_range_ns[1])
         log.time_range_ns = (t_start, t_end)
@@ -199,6 +210,29 @@ def _record(buf, op: int, body: int, end: int, start: int, state: "_ChunkState",
     return False
 
 
+def _summary_channels(buf, state: "_ChunkState") -> bool:
+    """Register the schemas and channels of a closed file's summary, if its CRC holds (False: no such summary)."""
+    footer = len(buf) - len(MAGIC) - 9 - 20  # the Footer record: summary start, summary offset start, CRC
+    if footer < len(MAGIC) or buf[len(buf) - len(MAGIC):] != MAGIC or buf[footer] != 0x02:
+        return False
+    try:
+        summary_start, _, crc = struct.unpack_from("<QQI", buf, footer + 9)
+        if not summary_start or not crc or zlib.crc32(memoryview(buf)[summary_start:footer + 9 + 16]) != crc:
+            return False
+        records, off = [], summary_start
+        while off + 9 <= footer:
+            op, length = _HEADER.unpack_from(buf, off)
+            records.append((op, off + 9))
+            off += 9 + length
+        for wanted_op in (0x03, 0x04):  # schemas before the channels that name them
+            for op, body in records:
+                if op == wanted_op:
+                    (state._schema if op == 0x03 else state._channel)(buf, body)
+    except (struct.error, UnicodeDecodeError, ValueError, IndexError):
+        return False
+    return True
+
+
 def _map(buf, pos: int) -> dict[str, str]:
     (n,) = struct.unpack_from("<I", buf, pos)
     out, p, stop = {}, pos + 4, pos + 4 + n
@@ -231,6 +265,22 @@ class _ChunkState:
         self.columns = columns if not keep_raw and on_raw is None else frozenset()
         self.gathers: dict[int, tuple] = {}  # channel id -> (topic, pbcolumns.Gather)
         self.data_crc = 0  # CRC of the file before the current record
+        self.skip_by_index = False  # a chunk none of whose channels is read is counted from its indexes (read())
+
+    def unwanted(self, buf, pos: int) -> dict[int, int] | None:
+        """Messages per channel of the chunk that ends at ``pos``, from the message index records after it, if
+        none of those channels is read; else (or if the chunk has no such indexes) None."""
+        counts, size = {}, len(buf)
+        while pos + 9 + 6 <= size:
+            op, length = _HEADER.unpack_from(buf, pos)
+            if op != 0x07 or pos + 9 + length > size:
+                break
+            channel_id, n = struct.unpack_from("<HI", buf, pos + 9)  # then (log time, offset) pairs, 16 bytes each
+            counts[channel_id] = counts.get(channel_id, 0) + n // 16
+            pos += 9 + length
+        if not counts or any(c in self.wanted or c in self.gathers or c not in self.log.channels for c in counts):
+            return None
+        return counts
 
     def decompress(self, compression: str, data, uncompressed_size: int) -> bytes:
         if compression == "zstd":

@@ -133,3 +133,52 @@ def test_inspect_streams_the_telemetry(run_file, monkeypatch):
     summary = json.loads(res.stdout)
     assert summary["telemetry_samples"] == 1000 and summary["dropped_samples"] == 0
     assert set(kept) <= {"/events"}
+
+
+def _decompressions(monkeypatch) -> list:
+    calls = []
+    original = mcaplog._ChunkState.decompress
+    monkeypatch.setattr(mcaplog._ChunkState, "decompress", lambda self, *a: (calls.append(1), original(self, *a))[1])
+    return calls
+
+
+def _events(log) -> list:
+    return [(t, m.SerializeToString()) for t, m in log.messages["/events"]]
+
+
+def test_reading_one_topic_of_a_closed_log_skips_the_chunks_that_hold_none_of_it(run_file, monkeypatch):
+    """The chunks' message indexes say which channels each holds: a chunk without the topic is counted, not read."""
+    calls = _decompressions(monkeypatch)
+    whole = mcaplog.read(run_file)
+    read_all = len(calls)
+    events = mcaplog.read(run_file, topics={"/events"})
+    assert read_all == len(_chunks(run_file)) and 0 < len(calls) - read_all < read_all / 2, (read_all, len(calls))
+    assert events.counts == whole.counts and _events(events) == _events(whole) and events.end_cause == whole.end_cause
+    assert events.time_range_ns == whole.time_range_ns and events.metadata == whole.metadata
+    assert events.complete and not events.corruption and not events.error
+
+
+def test_a_flipped_byte_in_a_skipped_chunk_is_still_found(run_file, tmp_path, monkeypatch):
+    whole = mcaplog.read(run_file)
+    times = {t for t, _ in whole.messages["/events"]}
+    quiet = next(c for c in _chunks(run_file)
+                 if not any(c.message_start_time <= t <= c.message_end_time for t in times))  # holds no event
+    bad = tmp_path / "bad.mcap"
+    data = bytearray(open(run_file, "rb").read())
+    data[quiet.chunk_start_offset + quiet.chunk_length - 10] ^= 0x01
+    bad.write_bytes(bytes(data))
+    log = mcaplog.read(bad, topics={"/events"})
+    assert any("data section" in c for c in log.corruption), log.corruption
+    assert _events(log) == _events(whole)
+
+
+def test_a_log_cut_short_is_read_chunk_by_chunk_whatever_the_topics(run_file, tmp_path, monkeypatch):
+    """No summary to name the channels up front: every chunk is read, as before."""
+    cut = tmp_path / "cut.mcap"
+    data = open(run_file, "rb").read()
+    cut.write_bytes(data[: len(data) * 3 // 4])
+    calls = _decompressions(monkeypatch)
+    whole = mcaplog.read(cut)
+    read_all = len(calls)
+    events = mcaplog.read(cut, topics={"/events"})
+    assert len(calls) == 2 * read_all and events.counts == whole.counts and events.truncated
