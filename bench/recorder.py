@@ -46,6 +46,7 @@ PIPE_BYTES = 16 * 1024  # the kernel doubles it; a batch waits for the last one'
 BACKLOG_SAMPLES = 50  # per telemetry queue; beyond it the producer waits for the sender
 BACKLOG_WAIT_S = 1.0  # and at most this long: a stuck writer is the sender's to report, not a reason to hang
 SYNC_TIMEOUT_S = 30.0
+OUTSTANDING = 1  # batches handed to the writer and not yet answered, at most (2: +13 % loaded, but kill -9 lost up to 0.43 s)
 
 
 class Recorder(Listener):
@@ -100,7 +101,7 @@ class Recorder(Listener):
         self.on_ema = self.on_ema_columns = self._bounded(self._ema)
         self.on_load = self.on_load_columns = self._bounded(self._load)
         self._send_lock = threading.Lock()
-        self._unanswered = False  # a batch was handed over and the writer has not yet said it is written
+        self._unanswered = 0  # batches handed over that the writer has not yet said are written
         self._stop = threading.Event()
         self._wake = threading.Event()  # the sender's alarm: stop, or a queue past its bound
         self._taken = threading.Condition()  # notified after every batch taken: producers held back wait on it
@@ -253,8 +254,8 @@ class Recorder(Listener):
     def _send(self, kind: str) -> float:
         """Hand over what is queued (call with ``_send_lock`` held), once the writer has said that the last
         batch is written (or failed: raises BenchError); returns the device time it spans."""
-        if self._unanswered:
-            self._unanswered = False
+        while self._unanswered >= (OUTSTANDING if kind == "batch" else 1):
+            self._unanswered -= 1
             self._status = self._expect("written")
         # plain tuples: pickling a NamedTuple costs five times as much
         batch = {"other": _take(self._queue), "ema": _samples_of(_take(self._ema), EmaSample._fields),
@@ -264,7 +265,7 @@ class Recorder(Listener):
             self._taken.notify_all()
         if kind != "batch" or batch["other"] or len(batch["ema"]) or len(batch["load"]) or batch["frames"]:
             self._conn.send_bytes(pickle.dumps((kind, batch), protocol=pickle.HIGHEST_PROTOCOL))
-            self._unanswered = kind == "batch"
+            self._unanswered += kind == "batch"
         ema = batch["ema"]
         if len(ema) < 2:
             return 0.0
