@@ -345,7 +345,10 @@ def _loop(sink: McapSink, conn, status: dict, start_cpu: float) -> None:
                           cpu_s=time.process_time() - start_cpu)
             if kind == "close":
                 return
-            conn.send(({"batch": "written", "sync": "synced"}[kind], status))
+            try:
+                conn.send(({"batch": "written", "sync": "synced"}[kind], status))
+            except OSError:  # the bench is gone (killed while this batch was written): finish the file
+                return
 
 
 def write_error(err: BaseException) -> str:

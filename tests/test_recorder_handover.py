@@ -119,3 +119,31 @@ def test_reads_blocks_are_merged_and_each_frame_keeps_its_reads_time():
     assert kind == "block" and ids.tolist() == [1, 2, 3] and data[:, 0].tolist() == [1, 2, 3]
     assert lens.tolist() == [1, 1, 1] and times.tolist() == [100, 100, 200]
     assert out[2][1].tolist() == [4, 5, 6] and out[2][4] == 300  # a block alone keeps its one time
+
+
+class _GoneBench:
+    """The writer's end of the pipe when the bench was killed while a batch was being written: the batch
+    arrived, and the answer finds no one (as a killed process's closed socket does)."""
+
+    def __init__(self, batch):
+        self._messages = [pickle.dumps(("batch", batch))]
+
+    def poll(self, timeout=None):
+        return bool(self._messages)
+
+    def recv_bytes(self):
+        if not self._messages:
+            raise EOFError
+        return self._messages.pop(0)
+
+    def send(self, message):
+        raise BrokenPipeError(32, "Broken pipe")
+
+
+def test_a_bench_killed_while_its_batch_is_written_leaves_the_writer_to_finish_the_file(tmp_path):
+    sink = mcapwriter.McapSink(tmp_path / "run.mcap", "ema-bench")
+    batch = {"other": [], "ema": [tuple(_sample(k)) for k in range(10)], "load": [], "frames": {}}
+    mcapwriter._loop(sink, _GoneBench(batch), {}, 0.0)  # returns: the answer's broken pipe is the bench's end
+    sink.finish()
+    log = mcaplog.read(tmp_path / "run.mcap")
+    assert log.complete and log.counts["/ema/telemetry"] == 10
