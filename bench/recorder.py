@@ -243,6 +243,8 @@ class Recorder(Listener):
             try:
                 with self._send_lock:
                     span_s = self._send("batch")
+                    if not self._unanswered and self._conn.poll(0):  # unasked, the writer speaks only of a failure
+                        self._expect("nothing")
             except OSError:
                 self._fail(self._writer_gone())
                 return

@@ -6,8 +6,11 @@ that a kill of the bench and its writer together loses at most the queues' bound
 open chunk (docs/RELIABILITY.md, "One batch outstanding"), whatever the machine's load.
 """
 
+import os
 import pickle
+import signal
 import threading
+import time
 
 import numpy as np
 
@@ -147,3 +150,19 @@ def test_a_bench_killed_while_its_batch_is_written_leaves_the_writer_to_finish_t
     sink.finish()
     log = mcaplog.read(tmp_path / "run.mcap")
     assert log.complete and log.counts["/ema/telemetry"] == 10
+
+
+def test_a_writer_that_dies_while_nothing_is_queued_is_noticed_within_a_cycle(tmp_path):
+    """With no batch outstanding there is no answer to wait for: the sender still looks for the writer's end."""
+    recorder = Recorder(tmp_path / "run.mcap")
+    told = []
+    recorder.on_failure = told.append
+    try:
+        os.kill(recorder._process.pid, signal.SIGKILL)
+        deadline = time.monotonic() + 5.0
+        while recorder.error is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert recorder.error is not None and "killed by signal 9" in recorder.error
+        assert told and "could not be written" in told[0]
+    finally:
+        recorder.close()
