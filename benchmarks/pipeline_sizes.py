@@ -26,11 +26,11 @@ import time
 
 import bench.mcapwriter as writer
 import bench.recorder as recorder_mod
-import sim_backend.virtual_ema as virtual_ema
 from bench.config import load_config
 from bench.devices import open_devices
 from bench.runner import Runner
 from profiles import model
+from sim_backend import virtual_ema
 from sim_backend.params import SimParams
 
 SIZES = {"C": (virtual_ema, "FAST_CHUNK_SAMPLES", int), "R": (virtual_ema, "RUN_AHEAD_BYTES", int),

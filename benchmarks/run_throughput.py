@@ -33,7 +33,8 @@ def one(tree: Path, duration_s: float) -> tuple[float, float]:
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
         out = subprocess.run([sys.executable, "-m", "bench", "run", "step", "--duration", str(duration_s), "--fast",
-                              "--json", "--output-dir", tmp], capture_output=True, text=True, env=env, cwd=tmp)
+                              "--json", "--output-dir", tmp], capture_output=True, text=True, env=env, cwd=tmp,
+                             check=False)  # a run that fails says so in its JSON
         wall = time.perf_counter() - t
     result = json.loads(out.stdout)
     if result["end_cause"] != "complete":
