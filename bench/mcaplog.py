@@ -203,11 +203,16 @@ def _record(buf, op: int, body: int, end: int, start: int, state: "_ChunkState",
             log.corruption.append(f"data section (bytes 0 to {start}): CRC mismatch")
     elif op == 0x02:  # Footer: summary start, summary offset start, CRC of the summary and the footer's fields
         summary_start, _, crc = struct.unpack_from("<QQI", buf, body)
-        if crc and zlib.crc32(memoryview(buf)[summary_start or start:body + 16]) != crc:
+        if not _summary_holds(buf, summary_start or start, body, crc):
             log.corruption.append(f"summary (bytes {summary_start or start} to {end}): CRC mismatch")
         log.complete = True
         return True
     return False
+
+
+def _summary_holds(buf, first: int, footer_body: int, crc: int) -> bool:
+    """The Footer's CRC (0: none written) against the summary from ``first`` up to the Footer's CRC field."""
+    return not crc or zlib.crc32(memoryview(buf)[first:footer_body + 16]) == crc
 
 
 def _summary_channels(buf, state: "_ChunkState") -> bool:
@@ -217,7 +222,7 @@ def _summary_channels(buf, state: "_ChunkState") -> bool:
         return False
     try:
         summary_start, _, crc = struct.unpack_from("<QQI", buf, footer + 9)
-        if not summary_start or not crc or zlib.crc32(memoryview(buf)[summary_start:footer + 9 + 16]) != crc:
+        if not summary_start or not crc or not _summary_holds(buf, summary_start, footer + 9, crc):
             return False
         records, off = [], summary_start
         while off + 9 <= footer:

@@ -29,6 +29,8 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 from drivers.link import Link
 from drivers.telemetry import EmaSample, LoadSample
 from drivers.transport import FrameBlock
@@ -322,8 +324,6 @@ def _samples_of(items: list, fields: tuple):
     to pickle, where a dict of columns costs eight times as much."""
     if not any(type(item) is dict for item in items):
         return [tuple(s) for s in items]
-    import numpy as np
-
     out = np.empty(sum(len(item["t_s"]) if type(item) is dict else 1 for item in items), mcapwriter.sample_dtype(fields))
     at, rows = 0, []
     for item in items + [None]:
@@ -344,8 +344,6 @@ def _samples_of(items: list, fields: tuple):
 def _frames_of(items: list) -> list:
     """Frames as plain tuples; reads' blocks of them, one after another, as one ("block", ids, data, lengths,
     host ns a frame): a few arrays to pickle a batch, however many reads it holds."""
-    import numpy as np
-
     out, blocks = [], []
     for item in items + [None]:
         if isinstance(item, FrameBlock):
