@@ -45,7 +45,8 @@ class _Stop(Exception):
 
 
 def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = None, handlers=None,
-         on_raw=None, columns: set[str] = frozenset(), blocks=None, until_data: bool = False) -> RunLog:
+         on_raw=None, columns: set[str] = frozenset(), blocks=None, until_data: bool = False,
+         limit: int | None = None) -> RunLog:
     """Every intact record of the file; a truncated tail or a damaged record is reported in the RunLog
     (``truncated``, ``corruption``, ``error``), not raised.
     ``topics``: decode and keep only these (the others are still counted in ``skipped``).
@@ -59,7 +60,8 @@ def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = Non
     thousand rows, in the order logged) handed over and not kept: a pass over a long log in bounded
     memory (bench/runsummary.py). A block topic also in ``columns`` is decoded by the compiled walk
     (a chunk a block): five times faster, for numba's 150 MB or so.
-    ``until_data``: stop at the first chunk: the header and what the recorder writes before the run (the
+    ``limit``: read the file's first ``limit`` bytes only (bench recover's copy up to the end a journal's
+    progress noted, bench/journal.py); ``until_data``: stop at the first chunk: the header and what the recorder writes before the run (the
     run's description, its metadata and attachments), for the cost of those alone.
 
     The file is walked record by record over a memory map: chunks are decompressed and their
@@ -86,7 +88,9 @@ def read(path: str | Path, keep_raw: bool = False, topics: set[str] | None = Non
         topics = set(topics) | set(columns) | set(blocks)
     state = _ChunkState(log, DecoderFactory(), topics, keep_raw, handlers or {}, on_raw, set(columns), blocks)
     state.until_data = until_data
-    state.skip_by_index = topics is not None and not keep_raw and on_raw is None and _summary_channels(buf, state)
+    state.limit = limit
+    state.skip_by_index = (topics is not None and not keep_raw and on_raw is None and limit is None
+                          and _summary_channels(buf, state))
     collecting = gc.isenabled()
     gc.disable()  # a million decoded messages: the collector's passes over them would cost more than the read
     try:
@@ -114,6 +118,8 @@ def _walk(buf, state: "_ChunkState", log: RunLog) -> None:
 def _walk_records(buf, view: memoryview, state: "_ChunkState", log: RunLog) -> None:
     end = len(buf)
     finished = end >= 2 * len(MAGIC) and buf[end - len(MAGIC):] == MAGIC  # the writer wrote its closing magic
+    if state.limit is not None and state.limit < end:
+        end, finished = state.limit, False
     off = len(MAGIC)
     header = _HEADER.unpack_from
     crc = zlib.crc32(view[:off])  # of the data section so far, for DataEnd: one pass as the walk goes

@@ -2,12 +2,13 @@
 
 :class:`McapSink` does the writing; :func:`serve` runs it in the recorder's child process, fed
 batches of items over a pipe. A chunk is closed and flushed to the file once it spans
-``FLUSH_DEVICE_S`` of device time (so a kill of everything loses a bounded stretch of the run, in
-real time and as fast as possible alike), and at least every ``FLUSH_S`` of wall time. Each batch is
+``FLUSH_DEVICE_S`` of device time, and at least every ``FLUSH_S`` of wall time; after each flush the
+journal's progress notes how many of the recorder's items the file now holds (bench/journal.py), so
+that what a kill of everything finds in the open chunk is recovered from the journal. Each batch is
 answered ("written") once it is in the file or in that open chunk: the recorder sends the next one
 only then, so that no more than one batch waits here (bench/recorder.py). When the pipe
-ends without a ``close`` (the bench was killed), the sink still finishes the file: it is then
-complete up to the last batch received.
+ends without a ``close`` (the bench was killed), the sink writes the journal's records after the last
+batch received and finishes the file: it then holds everything the recorder was given.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import errno
 import io
 import os
 import pickle
+import shutil
 import signal
 import time
 from pathlib import Path
@@ -28,12 +30,13 @@ from drivers.link import default_codec
 from drivers.telemetry import EmaSample, LoadSample
 from drivers.transport import Frame
 
-from . import pbencode, schemas
+from . import journal, pbencode, schemas
+from .batch import of_records, sample_dtype
 from .mcapbatch import BatchWriter
 from .signals import STOP_SIGNALS
 
 FLUSH_S = 0.5  # wall time: events and frames reach the disk this often when no telemetry flows
-FLUSH_DEVICE_S = 0.05  # device time spanned by one chunk of telemetry at most: as fast as possible, every batch
+FLUSH_DEVICE_S = 0.4  # device time spanned by one chunk of telemetry at most (a kill's loss is the journal's to bound)
 TOPICS = {"/frames": "RawFrames", "/load_sim/telemetry": "LoadTelemetry", "/commands": "Command", "/events": "Event",
           "/metrics": "Metrics"}
 # the EMA's topics: their message type names the controller's terms (bench/schemas.py), so they are registered
@@ -41,14 +44,6 @@ TOPICS = {"/frames": "RawFrames", "/load_sim/telemetry": "LoadTelemetry", "/comm
 CONTROLLER_TOPICS = {"/ema/telemetry": schemas.telemetry_type, "/ema/scope": schemas.scope_type}
 QUIET = {"HOST_HEARTBEAT", "EMA_SCOPE_FLOW"}  # the heartbeat every 50 ms, ISO-TP flow control: raw frames only
 EMA_FIELDS, LOAD_FIELDS = EmaSample._fields, LoadSample._fields
-INT_FIELDS = {"sample_counter", "host_time_ns", "voltage_saturated", "current_saturated"}  # the samples' integers
-
-
-def sample_dtype(fields: tuple) -> np.dtype:
-    """A batch's samples as one structured array: each field at its own type (host ns exact)."""
-    return np.dtype([(f, "<i8" if f in INT_FIELDS else "<f8") for f in fields])
-
-
 class DiskQuota(io.RawIOBase):
     """A file that takes at most ``limit`` bytes, then fails as a full disk does (ENOSPC): the fault
     plan's "log's disk filling", and the tests of a logging failure."""
@@ -86,11 +81,17 @@ class DiskQuota(io.RawIOBase):
 
 
 class McapSink:
-    def __init__(self, path: Path, library: str, quota_bytes: int | None = None, full_at_s: float | None = None):
+    def __init__(self, path: Path | None, library: str, quota_bytes: int | None = None, full_at_s: float | None = None,
+                 file=None):
         """``quota_bytes``, ``full_at_s``: the disk fills after that many bytes, or at that device time
-        (fault injection: a plan's ``disk_full``)."""
+        (fault injection: a plan's ``disk_full``). ``file``: an open binary file to write instead of ``path``
+        (left open by ``finish``: bench/mcaprecover.py's)."""
         self._full_at_s = full_at_s
-        self._file = open(path, "wb") if quota_bytes is None else io.BufferedWriter(DiskQuota(path, quota_bytes))
+        self._owns_file = file is None
+        if file is not None:
+            self._file = file
+        else:
+            self._file = open(path, "wb") if quota_bytes is None else io.BufferedWriter(DiskQuota(path, quota_bytes))
         # data CRCs: a flipped byte anywhere before the summary is found (bench/mcaplog.py)
         self._writer = BatchWriter(self._file, chunk_size=4 * 2**20, compression=CompressionType.ZSTD,
                               enable_data_crcs=True)
@@ -108,6 +109,26 @@ class McapSink:
         self.frames_written = 0
         self._chunk_t0_s: float | None = None  # device time of the first sample in the open chunk
         self._chunk_t1_s = 0.0
+
+    @property
+    def writer(self) -> BatchWriter:
+        return self._writer
+
+    def tell(self) -> int:
+        """The file's length so far (after ``flush``: every record before it whole, at a record's boundary)."""
+        return self._file.tell()
+
+    @property
+    def controller(self) -> str | None:
+        return self._controller
+
+    def channel_of(self, topic: str, schema_name: str) -> int | None:
+        """This file's channel of ``topic`` if its messages are of type ``schema_name`` (bench recover's copy)."""
+        if topic in CONTROLLER_TOPICS and topic not in self._channels:
+            return None
+        channel = self._channels.get(topic)
+        cls = self._types[topic][0] if topic in self._types else self._classes.get(TOPICS.get(topic, ""))
+        return channel if channel is not None and cls is not None and cls.DESCRIPTOR.full_name == schema_name else None
 
     @property
     def chunk_span_s(self) -> float:
@@ -254,7 +275,8 @@ class McapSink:
         try:
             self._writer.finish()
         finally:
-            self._file.close()
+            if self._owns_file:
+                self._file.close()
 
     def abandon(self) -> None:
         """After a failed write: close the file as it is (what reached the disk is read up to the cut)."""
@@ -278,13 +300,16 @@ def _column(samples, fields: tuple, name: str):
 
 
 def serve(path: str, library: str, conn, parent_end=None, quota_bytes: int | None = None,
-          full_at_s: float | None = None) -> None:
+          full_at_s: float | None = None, journal_dir: str | None = None) -> None:
     """The child process: batches from ``conn`` until ``close`` or the end of the pipe.
 
     It ignores SIGINT, SIGTERM and SIGHUP (blocked by the parent across the start): the bench closes
     the log after a stop signal. It still ends with the bench: the pipe's end finishes the file.
     A write that fails (no space, an I/O error) is reported at once as ``failed`` with the OS's
     reason, and the file is left as it is: every record before the failing one stays readable.
+    With ``journal_dir`` (bench/journal.py): each flush is noted in its progress, and when the pipe ends
+    without a ``close`` the journal's records after the last batch are written before the file is
+    finished, and the journal is then deleted.
     """
     for signum in STOP_SIGNALS:
         signal.signal(signum, signal.SIG_IGN)
@@ -297,10 +322,14 @@ def serve(path: str, library: str, conn, parent_end=None, quota_bytes: int | Non
     final = "closed"
     try:
         sink = McapSink(Path(path), library, quota_bytes, full_at_s)
+        progress = _Marks(sink, Path(journal_dir) if journal_dir else None, status)
         sink.flush()  # the header on disk before anything moves: a log that cannot be written stops the run
+        progress.flushed()
         conn.send(("ready", status))
         pbencode.warm()  # while the run is being set up, before its first batch
-        _loop(sink, conn, status, start_cpu)
+        if not _loop(sink, conn, status, start_cpu, progress):
+            progress.write_tail()  # the bench was killed: what it journaled and never handed over
+            final = "journaled"
     except Exception as err:  # reported to the parent, which turns it into one line
         status["error"] = write_error(err)
         final = "failed"
@@ -317,13 +346,44 @@ def serve(path: str, library: str, conn, parent_end=None, quota_bytes: int | Non
         status.update(cpu_s=time.process_time() - start_cpu)
         if sink is not None:
             status.update(messages_written=sink.messages_written, frames_written=sink.frames_written)
+        if final == "journaled":  # the file is finished with the journal's tail: the journal is redundant
+            progress.remove()
+            final = "closed"
         try:
             conn.send((final, status))
         except (OSError, EOFError):
             pass
 
 
-def _loop(sink: McapSink, conn, status: dict, start_cpu: float) -> None:
+class _Marks:
+    """The writer's side of the journal (bench/journal.py): the records the file holds, noted at each flush."""
+
+    def __init__(self, sink: McapSink, directory: Path | None, status: dict):
+        self.sink, self.directory, self.status = sink, directory, status
+        self.through = 0  # records in the batches written so far
+        self._progress = journal.Progress(directory) if directory is not None else None
+        status["durable"] = 0
+
+    def flushed(self) -> None:
+        """After ``sink.flush()``: the records so far are in the file, which ends at a record's boundary."""
+        if self._progress is not None:
+            self._progress.mark(self.through, self.sink.tell(), self.sink.controller)
+        self.status["durable"] = self.through
+
+    def write_tail(self) -> None:
+        if self.directory is not None:
+            tail = of_records(journal.records(self.directory, self.through))
+            self.sink.write_batch(tail)
+
+    def remove(self) -> None:
+        if self._progress is not None:
+            self._progress.close()
+            shutil.rmtree(self.directory, ignore_errors=True)
+
+
+def _loop(sink: McapSink, conn, status: dict, start_cpu: float, marks: _Marks | None = None) -> bool:
+    """Batches until ``close`` (True), or until the bench is gone (False): finish what we have."""
+    marks = marks or _Marks(sink, None, status)
     last_flush = time.monotonic()
     while True:
         if not conn.poll(FLUSH_S / 5):
@@ -332,23 +392,25 @@ def _loop(sink: McapSink, conn, status: dict, start_cpu: float) -> None:
             try:
                 message = pickle.loads(conn.recv_bytes())
             except (EOFError, OSError):
-                return  # the bench is gone: finish what we have
+                return False
         if message is not None:
             kind, payload = message
             sink.write_batch(payload)
+            marks.through = payload.get("through", marks.through)
         if (message is not None and message[0] in ("sync", "close")) or sink.chunk_span_s >= FLUSH_DEVICE_S \
                 or time.monotonic() - last_flush >= FLUSH_S:
             sink.flush()
+            marks.flushed()
             last_flush = time.monotonic()
         if message is not None:
             status.update(messages_written=sink.messages_written, frames_written=sink.frames_written,
                           cpu_s=time.process_time() - start_cpu)
             if kind == "close":
-                return
+                return True
             try:
                 conn.send(({"batch": "written", "sync": "synced"}[kind], status))
             except OSError:  # the bench is gone (killed while this batch was written): finish the file
-                return
+                return False
 
 
 def write_error(err: BaseException) -> str:

@@ -4,11 +4,12 @@ Producers (link taps, sample listeners, the runner) only append to a queue. A se
 the queue over in batches, every ``BATCH_S``, to a child process that turns the items into
 protobuf messages and MCAP records (bench/mcapwriter.py): the serialising runs on the other core,
 not under the acquisition's GIL. The child answers each batch once it is written, and the sender
-hands over the next only then: at most one batch is in the child's hands and not yet on disk. So
-what a bench killed with its writer loses is bounded by the queues' bound (``BACKLOG_SAMPLES``), one
-batch and the child's open chunk (bench/mcapwriter.py's ``FLUSH_DEVICE_S``), whatever the machine's
-load: ``bench inspect`` and ``bench recover`` read such a file (bench/mcaplog.py). If only the bench
-is killed, the child finishes the file.
+hands over the next only then: at most one batch is in the child's hands and not yet on disk.
+Each item is also appended, as it is queued, to the run's journal beside the log (bench/journal.py),
+so that batches and chunks can be large (half the CPU of small ones) and a kill still loses nothing the
+recorder was given: a bench killed with its writer leaves a log cut at a chunk, which ``bench recover``
+completes from the journal; a bench killed alone leaves the child to write the journal's tail and
+finish the file. A log closed whole takes its journal with it.
 
 Topics: ``/frames`` (every raw frame, both directions, batched per bus per writer cycle: a
 ``RawFrames`` message holds parallel arrays), ``/ema/telemetry``, ``/load_sim/telemetry``
@@ -29,23 +30,20 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
-
 from drivers.link import Link
-from drivers.telemetry import EmaSample, LoadSample
-from drivers.transport import FrameBlock
+from drivers.telemetry import EmaSample
 
-from . import mcapwriter, start_method
+from . import batch, journal, mcapwriter, start_method
 from .errors import BenchError
 from .listener import Event, Listener, RunEnd, RunStart
 from .signals import STOP_SIGNALS
 
 BATCH_S = 0.02  # wall time between batches at most
-BATCH_DEVICE_S = 0.05  # device time in one batch at most: as fast as possible, batches come more often
+BATCH_DEVICE_S = 0.4  # device time in one batch at most: as fast as possible, batches come more often
 MIN_BATCH_S = 0.002
 T_S = EmaSample._fields.index("t_s")
 PIPE_BYTES = 16 * 1024  # the kernel doubles it; a batch waits for the last one's answer in any case
-BACKLOG_SAMPLES = 50  # per telemetry queue; beyond it the producer waits for the sender
+BACKLOG_SAMPLES = 400  # per telemetry queue; beyond it the producer waits for the sender
 BACKLOG_WAIT_S = 1.0  # and at most this long: a stuck writer is the sender's to report, not a reason to hang
 SYNC_TIMEOUT_S = 30.0
 OUTSTANDING = 1  # batches handed to the writer and not yet answered, at most (2: +13 % loaded, but kill -9 lost up to 0.43 s)
@@ -76,8 +74,15 @@ class Recorder(Listener):
             # a small pipe: batches wait in the queues, whose bound holds the devices back (see _bounded)
             with socket.socket(fileno=os.dup(end.fileno())) as sock:
                 sock.setsockopt(socket.SOL_SOCKET, option, PIPE_BYTES)
+        try:  # every item on disk as it is queued: what a kill finds in the queues and the writer is not lost
+            self._journal: journal.Journal | None = journal.Journal(journal.beside(self.path))
+        except OSError as err:
+            raise BenchError(f"the run log '{self.path}' could not be written: its journal "
+                             f"'{journal.beside(self.path)}': {mcapwriter.write_error(err)}; nothing moved") from err
+        self.journal_error: str | None = None
         self._process = ctx.Process(target=mcapwriter.serve, name="ema-bench recorder", daemon=True,
-                                    args=(str(self.path), library, child_conn, self._conn, quota_bytes, full_at_s))
+                                    args=(str(self.path), library, child_conn, self._conn, quota_bytes, full_at_s,
+                                          str(self._journal.directory)))
         # The writer ignores the stop signals (a Ctrl-C reaches the whole process group): the bench
         # closes the log. Blocked across the start (a fork, or spawn's fork and exec: the mask is
         # inherited through both), so that none reaches the child before it ignores them.
@@ -94,14 +99,17 @@ class Recorder(Listener):
             self._conn.close()
             self.discard()
             raise
-        # one queue per kind, appended to by bound methods: the acquisition path pays one append
+        # one queue per kind, appended to with the journal's record (see _journaled): the acquisition path
+        # pays the record's encoding, one write and one append
+        self._lock = threading.Lock()  # the journal's order is the queues': a batch holds records 0 .. through - 1
         self._queue: collections.deque = collections.deque()  # events, metadata, attachments, metrics
+        self._put_other = self._journaled("other", self._queue)
         self._frames: dict[str, collections.deque] = {}
         self._ema: collections.deque = collections.deque()
         self._load: collections.deque = collections.deque()
         # the listener's on_ema and on_load: bound appends (see _bounded), set per instance
-        self.on_ema = self.on_ema_columns = self._bounded(self._ema)
-        self.on_load = self.on_load_columns = self._bounded(self._load)
+        self.on_ema = self.on_ema_columns = self._bounded(self._ema, self._journaled("ema", self._ema))
+        self.on_load = self.on_load_columns = self._bounded(self._load, self._journaled("load", self._load))
         self._send_lock = threading.Lock()
         self._unanswered = 0  # batches handed over that the writer has not yet said are written
         self._stop = threading.Event()
@@ -168,16 +176,45 @@ class Recorder(Listener):
     # --- producers: any thread, never blocking
     def attach(self, link: Link, bus: str) -> None:
         """Record every frame that crosses ``link``, both directions."""
-        append = self._frames.setdefault(bus, collections.deque()).append
-        link.add_tap(append, block_tap=append)  # a read's frames as one block where the link reads blocks
+        put = self._journaled(("frames", bus), self._frames.setdefault(bus, collections.deque()))
+        link.add_tap(put, block_tap=put)  # a read's frames as one block where the link reads blocks
+
+    def _journaled(self, key, queue: collections.deque):
+        """An append to ``queue`` of an item, after its record in the journal (bench/journal.py). A journal
+        that cannot be written fails the run as the log would (a full disk): a run that cannot be
+        recorded must not move."""
+        append = queue.append
+        encode = journal.encode
+
+        def put(item) -> None:
+            record = encode(key, item) if self._journal is not None else None
+            lost = None
+            with self._lock:
+                if record is not None and self._journal is not None:
+                    try:
+                        self._journal.append(record)
+                    except OSError as err:
+                        lost = self._journal_lost(err)
+                append(item)
+            if lost:
+                self._fail(lost)
+        return put
+
+    def _journal_lost(self, err: OSError) -> str:
+        """Under ``_lock``: no more journal (what it holds stays); the reason, for ``_fail`` once unlocked."""
+        self.journal_error = mcapwriter.write_error(err)
+        self._journal.close()
+        self._journal = None
+        return f"its journal '{journal.beside(self.path)}' could not be written: {self.journal_error}"
 
     # on_ema(sample) and on_load(sample): see _bounded
 
-    def _bounded(self, queue: collections.deque):
-        """An append that waits while ``queue`` holds more than BACKLOG_SAMPLES: back-pressure on the
-        link's reader, so that a device running as fast as possible runs no further ahead of the log
-        than that (a kill then loses little). In real time the writer keeps up and it never waits."""
-        append = queue.append
+    def _bounded(self, queue: collections.deque, put):
+        """``put`` (to ``queue``), then a wait while ``queue`` holds more than BACKLOG_SAMPLES: back-pressure
+        on the link's reader, so that a device running as fast as possible runs no further ahead of the
+        log than that (memory; the journal keeps what a kill would find here). In real time the writer
+        keeps up and it never waits."""
+        append = put
 
         def add(sample) -> None:
             """A sample, or a block of them (columns: bench/listener.py's on_ema_columns)."""
@@ -200,27 +237,27 @@ class Recorder(Listener):
     def on_start(self, start: RunStart) -> None:
         """The run's controller names the EMA's message types (bench/schemas.py); told before START."""
         if start.controller:
-            self._queue.append(("controller", start.controller))
+            self._put_other(("controller", start.controller))
 
     def on_event(self, event: Event) -> None:
-        self._queue.append(("event", event.source, event.kind, event.detail, event.state, event.host_time_ns,
+        self._put_other(("event", event.source, event.kind, event.detail, event.state, event.host_time_ns,
                             event.t_s))
 
     def on_end(self, end: RunEnd) -> None:
         """The metrics as the runner judged them (none: a run that measured nothing logs none)."""
         if end.metrics:
-            self._queue.append(("metrics", dict(end.metrics), end.passed, end.end_cause, time.time_ns()))
+            self._put_other(("metrics", dict(end.metrics), end.passed, end.end_cause, time.time_ns()))
 
     def metadata(self, name: str, data: dict) -> None:
-        self._queue.append(("metadata", name, {str(k): str(v) for k, v in data.items()}))
+        self._put_other(("metadata", name, {str(k): str(v) for k, v in data.items()}))
 
     def attachment(self, name: str, media_type: str, data: bytes) -> None:
-        self._queue.append(("attachment", name, media_type, bytes(data), time.time_ns()))
+        self._put_other(("attachment", name, media_type, bytes(data), time.time_ns()))
 
     def scope(self, meta: dict, t_s, channels: dict) -> None:
         """The scope's capture (bench/scope_data.py): its description as metadata, each sample on ``/ema/scope``."""
         self.metadata("scope", meta)
-        self._queue.append(("scope", [float(t) for t in t_s], {k: [float(v) for v in vals] for k, vals in channels.items()},
+        self._put_other(("scope", [float(t) for t in t_s], {k: [float(v) for v in vals] for k, vals in channels.items()},
                             time.time_ns()))
 
     def sync(self) -> None:
@@ -261,16 +298,26 @@ class Recorder(Listener):
         while self._unanswered >= (OUTSTANDING if kind == "batch" else 1):
             self._unanswered -= 1
             self._status = self._expect("written")
-        # plain tuples: pickling a NamedTuple costs five times as much
-        batch = {"other": _take(self._queue), "ema": _samples_of(_take(self._ema), EmaSample._fields),
-                 "load": _samples_of(_take(self._load), LoadSample._fields),
-                 "frames": {bus: _frames_of(_take(q)) for bus, q in self._frames.items()}}
+        with self._lock:  # every queued item with a record before ``through``, none after
+            other, ema, load = _take(self._queue), _take(self._ema), _take(self._load)
+            frames = {bus: _take(q) for bus, q in self._frames.items()}
+            through, lost = 0, None
+            if self._journal is not None:
+                through = self._journal.records
+                try:
+                    self._journal.release(self._status.get("durable", 0))
+                    self._journal.rotate()
+                except OSError as err:
+                    lost = self._journal_lost(err)
+        if lost:  # the batch still goes: the log may yet be written
+            self._fail(lost)
         with self._taken:
             self._taken.notify_all()
-        if kind != "batch" or batch["other"] or len(batch["ema"]) or len(batch["load"]) or batch["frames"]:
-            self._conn.send_bytes(pickle.dumps((kind, batch), protocol=pickle.HIGHEST_PROTOCOL))
+        taken = batch.batch(other, ema, load, frames, through)
+        if kind != "batch" or other or ema or load or any(frames.values()):
+            self._conn.send_bytes(pickle.dumps((kind, taken), protocol=pickle.HIGHEST_PROTOCOL))
             self._unanswered += kind == "batch"
-        ema = batch["ema"]
+        ema = taken["ema"]
         if len(ema) < 2:
             return 0.0
         return float(ema["t_s"][-1] - ema["t_s"][0]) if type(ema) is not list else ema[-1][T_S] - ema[0][T_S]
@@ -290,7 +337,7 @@ class Recorder(Listener):
         self._wake.set()
         self._thread.join()
         try:
-            if self.error is None:
+            if self.error is None or self.journal_error is not None:  # a writer still well is told to finish
                 with self._send_lock:
                     self._send("close")
                     self._status = self._expect("closed")
@@ -300,11 +347,20 @@ class Recorder(Listener):
         finally:
             self._process.join(timeout=SYNC_TIMEOUT_S)
             self._conn.close()
+            with self._lock:
+                if self._journal is not None:
+                    if self.error is None:  # the log is complete: the journal repeats it
+                        self._journal.remove()
+                    else:  # what the log lacks may be there: bench recover reads it
+                        self._journal.close()
 
 
     def discard(self) -> None:
         """Remove the log of a run refused because it could not be written (nothing moved): a file is
         whole or absent. Only then: a log that was written, even cut short, is kept."""
+        if getattr(self, "_journal", None) is not None:
+            self._journal.close()
+        journal.remove_beside(self.path)
         try:
             self.path.unlink()
         except FileNotFoundError:
@@ -316,50 +372,6 @@ class Recorder(Listener):
 def _samples(queue: collections.deque) -> int:
     """Samples queued: a block counts its samples (a copy of the deque, made at once, as the sender takes from it)."""
     return sum(len(item["t_s"]) if type(item) is dict else 1 for item in list(queue))
-
-
-def _samples_of(items: list, fields: tuple):
-    """Samples as rows (plain tuples: pickling a NamedTuple costs five times as much), or, once a block of
-    columns is among them, as one structured array in arrival order (mcapwriter.sample_dtype): one buffer
-    to pickle, where a dict of columns costs eight times as much."""
-    if not any(type(item) is dict for item in items):
-        return [tuple(s) for s in items]
-    out = np.empty(sum(len(item["t_s"]) if type(item) is dict else 1 for item in items), mcapwriter.sample_dtype(fields))
-    at, rows = 0, []
-    for item in items + [None]:
-        if type(item) is dict or item is None:
-            if rows:  # rows between blocks, in their place
-                out[at:at + len(rows)] = np.array(rows, dtype=out.dtype)
-                at, rows = at + len(rows), []
-            if item is not None:
-                k = len(item["t_s"])
-                for f in fields:
-                    out[f][at:at + k] = item[f]
-                at += k
-        else:
-            rows.append(tuple(item))
-    return out
-
-
-def _frames_of(items: list) -> list:
-    """Frames as plain tuples; reads' blocks of them, one after another, as one ("block", ids, data, lengths,
-    host ns a frame): a few arrays to pickle a batch, however many reads it holds."""
-    out, blocks = [], []
-    for item in items + [None]:
-        if isinstance(item, FrameBlock):
-            blocks.append(item)
-            continue
-        if len(blocks) == 1:
-            (b,) = blocks
-            out.append(("block", b.ids, b.data, b.lens, b.host_time_ns))
-        elif blocks:
-            out.append(("block", np.concatenate([b.ids for b in blocks]), np.concatenate([b.data for b in blocks]),
-                        np.concatenate([b.lens for b in blocks]),
-                        np.repeat(np.array([b.host_time_ns for b in blocks], np.int64), [len(b.ids) for b in blocks])))
-        blocks = []
-        if item is not None:
-            out.append(tuple(item))
-    return out
 
 
 def _take(queue: collections.deque) -> list:

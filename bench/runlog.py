@@ -31,6 +31,7 @@ class RunLog:
     error: str = ""  # why reading stopped early
     corruption: list[str] = field(default_factory=list)  # damaged records, each with its byte offset
     columns: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # topic -> arrays, read as columns
+    journal_records: int = 0  # bench recover: records of the run's journal written after the log's own
 
     @property
     def counts(self) -> Counter:

@@ -36,7 +36,11 @@ def test_a_full_disk_aborts_the_run_at_once(tmp_path):
     # what reached the disk is read up to the cut, and recovered
     assert not log.complete and log.counts["/ema/telemetry"] > 0
     assert os.path.getsize(tmp_path / "run.mcap") <= QUOTA
-    assert mcaprecover.recover(tmp_path / "run.mcap", tmp_path / "fixed.mcap").counts == log.counts
+    # the journal beside it (on another disk than the full one here) holds what the log could not take
+    assert mcaprecover.recover(tmp_path / "run.mcap", tmp_path / "fixed.mcap").journal_records > 0
+    fixed = mcaplog.read(tmp_path / "fixed.mcap", topics={"/ema/telemetry"})
+    counters = [m.sample_counter for _, m in fixed.messages["/ema/telemetry"]]
+    assert fixed.complete and counters == list(range(len(counters))) and len(counters) > log.counts["/ema/telemetry"]
 
 
 def test_a_dead_writer_aborts_the_run(tmp_path):

@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
+from bench import batch as batch_mod
 from bench import mcaplog, mcapwriter
-from bench import recorder as recorder_mod
 from bench.recorder import BACKLOG_SAMPLES, Recorder
 from drivers.telemetry import EmaSample
 from drivers.transport import Frame, FrameBlock
@@ -91,11 +91,11 @@ def test_a_batch_of_blocks_and_rows_is_one_array_in_arrival_order_every_value_ex
     """A read's block of columns, rows assembled frame by frame between them: one structured array a batch,
     each field at its own type (host ns past a float's 2**53 exact)."""
     items = [_columns(0, 7), _sample(7), _sample(8), _columns(9, 5), _sample(14)]
-    batch = recorder_mod._samples_of(items, EmaSample._fields)
+    batch = batch_mod.samples_of(items, EmaSample._fields)
     assert batch.dtype == mcapwriter.sample_dtype(EmaSample._fields) and len(batch) == 15
     expected = [_sample(k) for k in range(15)]
     assert [tuple(row) for row in batch.tolist()] == [tuple(s) for s in expected]
-    assert recorder_mod._samples_of([_sample(0), _sample(1)], EmaSample._fields) == [tuple(_sample(0)), tuple(_sample(1))]
+    assert batch_mod.samples_of([_sample(0), _sample(1)], EmaSample._fields) == [tuple(_sample(0)), tuple(_sample(1))]
     # and through the writer, into the log
     recorder = Recorder(tmp_path / "run.mcap")
     try:
@@ -116,7 +116,7 @@ def test_reads_blocks_are_merged_and_each_frame_keeps_its_reads_time():
         return FrameBlock(ids, data, np.full(len(ids), 1, np.int64), t_ns)
 
     sent = Frame(0x10, b"\x01", 50, False)
-    out = recorder_mod._frames_of([block([1, 2], 100), block([3], 200), sent, block([4, 5, 6], 300)])
+    out = batch_mod.frames_of([block([1, 2], 100), block([3], 200), sent, block([4, 5, 6], 300)])
     assert len(out) == 3 and out[1] == tuple(sent)
     kind, ids, data, lens, times = out[0]
     assert kind == "block" and ids.tolist() == [1, 2, 3] and data[:, 0].tolist() == [1, 2, 3]

@@ -140,7 +140,9 @@ def test_a_killed_bench_and_writer_lose_at_most_a_second(tmp_path):
     res = bench("recover", str(path), "-o", str(tmp_path / "fixed.mcap"))
     assert res.exit_code == 0, res.output
     fixed = mcaplog.read(tmp_path / "fixed.mcap")
-    assert fixed.complete and fixed.counts["/ema/telemetry"] == samples
+    # the log's samples, then those its journal holds beyond them (bench/journal.py): each once, in order
+    counters = [m.sample_counter for _, m in fixed.messages["/ema/telemetry"]]
+    assert fixed.complete and counters == list(range(len(counters))) and len(counters) >= samples
     # the standard reader (summary and index) reads the recovered file
     from mcap.reader import make_reader
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from .. import mcaplog, mcaprecover
+from .. import journal, mcaplog, mcaprecover
 from ..errors import BenchError
 
 
@@ -51,6 +51,7 @@ def read_summary(path: str) -> dict:
         "dropped_samples": int(result["dropped_samples"]) if "dropped_samples" in result else counters.gaps,
         "telemetry_samples": counters.samples,
         "ema_telemetry": _telemetry_type(log),
+        "journal": str(journal.beside(log.path)) if journal.beside(log.path).is_dir() else None,
     }
 
 
@@ -80,6 +81,9 @@ def inspect(path: str, as_json: bool) -> None:
         click.echo(json.dumps(summary))
         return
     state = "complete" if summary["complete"] else "INCOMPLETE (writer did not finish; bench recover repairs it)"
+    if summary["journal"]:  # the run's journal outlived it: what the log lacks is there (bench/journal.py)
+        state = (f"{'complete' if summary['complete'] else 'INCOMPLETE'} (its journal {summary['journal']} may hold "
+                 f"more: bench recover writes both into a complete copy)")
     if summary["corruption"]:
         state = f"CORRUPT ({len(summary['corruption'])} damaged record(s) skipped; bench recover copies the rest)"
     click.echo(f"{summary['file']}: {state}")
@@ -120,4 +124,6 @@ def recover(path: str, output: str | None) -> None:
     how = "it was complete" if log.complete else "cut at: " + (log.error or "end of file")
     if log.corruption:
         how += f"; {len(log.corruption)} damaged record(s) skipped: " + "; ".join(log.corruption)
+    if log.journal_records:
+        how += f"; then {log.journal_records} items from its journal {journal.beside(src)}, which can now be deleted"
     click.echo(f"{dst}: {total} messages recovered from {src} ({how})")
