@@ -130,7 +130,7 @@ def encode(key, item) -> bytes:
         dtype = sample_dtype(_COLUMNS[kind][1])
         n = len(item["t_s"])
         payload = struct.pack("<I", n) + b"".join(
-            np.ascontiguousarray(np.broadcast_to(item[f], (n,)), dtype.fields[f][0]).tobytes() for f in dtype.names)
+            np.ascontiguousarray(item[f], dtype.fields[f][0]).tobytes() for f in dtype.names)  # each an array of n
     elif isinstance(item, FrameBlock):
         kind, bus = _BLOCK, key[1].encode()
         payload = b"".join((_BLOCK_HEAD.pack(len(item.ids), int(item.host_time_ns), len(bus)), bus,
