@@ -11,7 +11,8 @@ bytes (``PIPE_BYTES``), ``F`` the writer's chunk span (``FLUSH_DEVICE_S``). Vari
 ``--repeat`` times, with ``--burners`` busy processes beside; printed per variant: the marginal speed (10 s
 over the difference of the two runs' walls), median and each, and the CPU per simulated second of the
 host (this process), the devices' process and the log writer. Example: ``C100=C:100 big=C:400,B:400,F:0.4``.
-The sizes trade against what a kill -9 loses: ``benchmarks/kill9.py`` measures that, on the committed values.
+The writer's sizes (B, D, F) no longer trade against what a kill -9 loses once ``bench recover`` has read the run's
+journal (bench/journal.py); the log as the kill left it does lose more: ``benchmarks/kill9.py`` measures both.
 """
 
 from __future__ import annotations

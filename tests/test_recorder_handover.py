@@ -2,8 +2,9 @@
 what a batch is made of.
 
 The writer answers each batch once it is written, and the recorder hands over the next only then, so
-that a kill of the bench and its writer together loses at most the queues' bound, one batch and the
-open chunk (docs/RELIABILITY.md, "One batch outstanding"), whatever the machine's load.
+that a kill of the bench and its writer together leaves out of the log at most the queues' bound, one
+batch and the open chunk (docs/RELIABILITY.md, "One batch outstanding"), whatever the machine's load;
+the run's journal holds those (tests/test_journal.py).
 """
 
 import os
