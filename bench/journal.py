@@ -17,7 +17,10 @@ the page cache, which a killed process cannot take back.
 - A closed, complete log: the bench deletes the journal.
 
 Records: ``<u32 length><u32 crc32><u8 kind>`` and the payload: telemetry columns and frame blocks as raw
-arrays (a read's few microseconds), anything else pickled. A record cut short by a kill ends the journal.
+arrays (a read's few microseconds), single samples and frames packed by ``struct`` (a medium that reads a
+frame at a time: python-can's), anything else pickled. Small records are gathered up to ``BUFFER_BYTES``
+and written together, and at least at every batch (the sender's cycle, 20 ms of wall time at most): a kill
+loses those few kilobytes at most. A record cut short by a kill ends the journal.
 """
 
 from __future__ import annotations
@@ -32,19 +35,27 @@ from pathlib import Path
 import numpy as np
 
 from drivers.telemetry import EmaSample, LoadSample
-from drivers.transport import FrameBlock
+from drivers.transport import Frame, FrameBlock
 
 from .batch import sample_dtype
 
 SEGMENT_BYTES = 4 * 2**20  # a segment is closed at a batch past this; the log's are deleted
+BUFFER_BYTES = 4096  # small records gathered up to this before their write (a frame each: 73 bytes, 1.1 us a write)
 SUFFIX = ".journal"
 _SEGMENT_MAGIC = b"EMAJRN1\n"
 _PROGRESS_MAGIC = b"EMAPRG1\n"
 _RECORD = struct.Struct("<IIB")
 _PROGRESS = struct.Struct("<8sQQ40s")  # magic, records the log holds, the log's bytes then, the controller
 _COLUMNS = {1: ("ema", EmaSample._fields), 2: ("load", LoadSample._fields)}
-_PICKLED, _BLOCK = 0, 3
+_PICKLED, _BLOCK, _FRAME = 0, 3, 6
 _BLOCK_HEAD = struct.Struct("<IqH")  # frames, host ns, the bus name's bytes
+_FRAME_HEAD = struct.Struct("<qqqBBH")  # id, host ns, interface ns, is_rx, data bytes, the bus name's bytes
+_ROWS = {4: ("ema", EmaSample), 5: ("load", LoadSample)}  # a sample alone, each field at its type (batch.INT_FIELDS)
+_ROW = {kind: struct.Struct("<" + "".join("q" if sample_dtype(cls._fields)[f].kind == "i" else "d" for f in cls._fields))
+        for kind, (_, cls) in _ROWS.items()}
+_ROW_KIND = {cls: kind for kind, (_, cls) in _ROWS.items()}
+_GATHERED = {*_ROWS, _FRAME}  # the small records, written a few kilobytes at a time
+_KIND_AT = 8  # the kind's byte in a record
 
 
 def beside(log_path: str | Path) -> Path:
@@ -72,6 +83,8 @@ class Journal:
             shutil.rmtree(directory)
         directory.mkdir()
         self.records = 0  # appended so far: the next one's number
+        self._pending: list[bytes] = []  # small records not yet written (see flush)
+        self._pending_bytes = 0
         self._segments: list[tuple[int, Path]] = []  # (first record, path), oldest first
         self._fd = -1
         self._bytes = 0
@@ -97,13 +110,26 @@ class Journal:
         self._bytes += n
 
     def append(self, record: bytes) -> None:
-        """One record (``encode``'s), on disk (the page cache) when this returns."""
-        self._write(record)
+        """One record (``encode``'s): on disk (the page cache) when this returns; a sample or a frame alone
+        with the next few kilobytes' (``BUFFER_BYTES``), or at the next ``flush``."""
+        self._pending.append(record)
+        self._pending_bytes += len(record)
         self.records += 1
+        if self._pending_bytes >= BUFFER_BYTES or record[_KIND_AT] not in _GATHERED:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the records gathered so far (the sender calls it at every batch)."""
+        if self._pending:
+            data = b"".join(self._pending) if len(self._pending) > 1 else self._pending[0]
+            self._pending.clear()
+            self._pending_bytes = 0
+            self._write(data)
 
     def rotate(self) -> None:
         """Start a new segment if this one is past its size (at a batch's boundary: the caller's)."""
-        if self._bytes >= self.segment_bytes:
+        if self._bytes + self._pending_bytes >= self.segment_bytes:
+            self.flush()
             os.close(self._fd)
             self._open()
 
@@ -114,17 +140,35 @@ class Journal:
             path.unlink(missing_ok=True)
 
     def close(self) -> None:
+        """Write what is gathered, and close; a write that fails leaves the journal as it is."""
         if self._fd >= 0:
-            os.close(self._fd)
-            self._fd = -1
+            try:
+                self.flush()
+            finally:
+                os.close(self._fd)
+                self._fd = -1
 
     def remove(self) -> None:
+        self._pending.clear()
+        self._pending_bytes = 0
         self.close()
         shutil.rmtree(self.directory, ignore_errors=True)
 
 
 def encode(key, item) -> bytes:
     """A record of one queued item: ``key`` "ema", "load", "other" or ("frames", bus)."""
+    kind = _ROW_KIND.get(type(item))
+    if kind is not None:  # a sample alone (a medium read a frame at a time, or real time)
+        try:
+            payload = _ROW[kind].pack(*item)
+        except struct.error:  # a field not of its type (a test's sample): pickled as it is
+            kind, payload = _PICKLED, pickle.dumps((key, tuple(item)), protocol=pickle.HIGHEST_PROTOCOL)
+        return _RECORD.pack(len(payload), zlib.crc32(payload), kind) + payload
+    if type(item) is Frame:
+        bus = key[1].encode()
+        payload = _FRAME_HEAD.pack(item.arbitration_id, item.host_time_ns, item.interface_time_ns, item.is_rx,
+                                   len(item.data), len(bus)) + bus + item.data
+        return _RECORD.pack(len(payload), zlib.crc32(payload), _FRAME) + payload
     if type(item) is dict and key in ("ema", "load"):  # a read's samples as columns: raw arrays
         kind = 1 if key == "ema" else 2
         dtype = sample_dtype(_COLUMNS[kind][1])
@@ -144,6 +188,13 @@ def encode(key, item) -> bytes:
 
 
 def _decode(kind: int, payload: bytes):
+    if kind in _ROWS:
+        return _ROWS[kind][0], _ROW[kind].unpack(payload)
+    if kind == _FRAME:
+        arbitration_id, t_ns, interface_ns, is_rx, n, k = _FRAME_HEAD.unpack_from(payload)
+        at = _FRAME_HEAD.size
+        bus = payload[at:at + k].decode()
+        return ("frames", bus), Frame(arbitration_id, bytes(payload[at + k:at + k + n]), t_ns, bool(is_rx), interface_ns)
     if kind in _COLUMNS:
         key, fields = _COLUMNS[kind]
         (n,) = struct.unpack_from("<I", payload)

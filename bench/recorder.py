@@ -305,6 +305,7 @@ class Recorder(Listener):
             if self._journal is not None:
                 through = self._journal.records
                 try:
+                    self._journal.flush()  # the few small records gathered since the last write
                     self._journal.release(self._status.get("durable", 0))
                     self._journal.rotate()
                 except OSError as err:

@@ -84,10 +84,27 @@ def test_a_record_cut_short_or_damaged_ends_the_journal_there(tmp_path):
     assert len(list(journal.records(tmp_path / "j"))) < 4
 
 
+def test_small_records_are_written_together_within_a_few_kilobytes_or_at_the_next_flush(tmp_path):
+    j = journal.Journal(tmp_path / "j")
+    frame = Frame(0x181, bytes(range(8)), T0_NS, True, 5)
+    j.append(journal.encode(("frames", "can0"), frame))
+    assert list(journal.records(tmp_path / "j")) == []  # gathered, not yet written
+    j.flush()
+    assert list(journal.records(tmp_path / "j")) == [(("frames", "can0"), frame)]
+    size = len(journal.encode(("frames", "can0"), frame))
+    for _ in range(journal.BUFFER_BYTES // size + 1):  # past the buffer: written without a flush
+        j.append(journal.encode(("frames", "can0"), frame))
+    assert len(list(journal.records(tmp_path / "j"))) == journal.BUFFER_BYTES // size + 2
+    row = journal.encode("ema", _sample(3))
+    assert len(row) < 160, "a sample alone is packed, not pickled"
+    j.remove()
+
+
 def test_segments_the_log_holds_are_deleted_and_the_rest_read_across_segments(tmp_path):
     j = journal.Journal(tmp_path / "j", segment_bytes=1000)
     for k in range(40):
         j.append(journal.encode("ema", _sample(k)))
+        j.flush()
         j.rotate()  # at every "batch"
     segments = sorted((tmp_path / "j").glob("*.seg"))
     assert len(segments) > 3
