@@ -2,7 +2,8 @@
 
 :class:`McapSink` does the writing; :func:`serve` runs it in the recorder's child process, fed
 batches of items over a pipe. A chunk is closed and flushed to the file once it spans
-``FLUSH_DEVICE_S`` of device time, and at least every ``FLUSH_S`` of wall time; after each flush the
+``FLUSH_DEVICE_S`` of device time or ``FLUSH_WALL_S`` of wall time (whichever comes first: the one as fast
+as possible, the other in real time), and at least every ``FLUSH_S``; after each flush the
 journal's progress notes how many of the recorder's items the file now holds (bench/journal.py), so
 that what a kill of everything finds in the open chunk is recovered from the journal. Each batch is
 answered ("written") once it is in the file or in that open chunk: the recorder sends the next one
@@ -37,6 +38,8 @@ from .signals import STOP_SIGNALS
 
 FLUSH_S = 0.5  # wall time: events and frames reach the disk this often when no telemetry flows
 FLUSH_DEVICE_S = 0.4  # device time spanned by one chunk of telemetry at most (a kill's loss is the journal's to bound)
+FLUSH_WALL_S = 0.05  # and wall time since the last flush, looked at as each batch comes: in real time, chunks of
+# 0.05 s, as before the journal (a log killed with its writer, not yet recovered, then lacks about that much)
 TOPICS = {"/frames": "RawFrames", "/load_sim/telemetry": "LoadTelemetry", "/commands": "Command", "/events": "Event",
           "/metrics": "Metrics"}
 # the EMA's topics: their message type names the controller's terms (bench/schemas.py), so they are registered
@@ -397,8 +400,9 @@ def _loop(sink: McapSink, conn, status: dict, start_cpu: float, marks: _Marks | 
             kind, payload = message
             sink.write_batch(payload)
             marks.through = payload.get("through", marks.through)
-        if (message is not None and message[0] in ("sync", "close")) or sink.chunk_span_s >= FLUSH_DEVICE_S \
-                or time.monotonic() - last_flush >= FLUSH_S:
+        since_s = time.monotonic() - last_flush
+        if (message is not None and (message[0] in ("sync", "close") or since_s >= FLUSH_WALL_S)) \
+                or sink.chunk_span_s >= FLUSH_DEVICE_S or since_s >= FLUSH_S:
             sink.flush()
             marks.flushed()
             last_flush = time.monotonic()
