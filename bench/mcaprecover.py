@@ -37,6 +37,8 @@ def recover(src: str | Path, dst: str | Path) -> mcaplog.RunLog:
             sink.write_batch(batch.batch([("controller", controller)], [], [], {}))
         copier = _Copier(writer, sink)
         log = mcaplog.read(src, topics=set(), on_raw=copier.message, limit=limit)
+        if limit is not None and not log.error and not log.complete:
+            log.error = f"byte {limit}, where its writer last noted a flush (the journal has what follows)"
         for name, data in log.metadata.items():
             writer.add_metadata(name, data)
         for a in log.attachments.values():
