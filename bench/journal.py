@@ -148,10 +148,14 @@ class Journal:
                 os.close(self._fd)
                 self._fd = -1
 
-    def remove(self) -> None:
+    def abandon(self) -> None:
+        """Close without writing what is gathered (after a failed write: the disk takes no more)."""
         self._pending.clear()
         self._pending_bytes = 0
         self.close()
+
+    def remove(self) -> None:
+        self.abandon()
         shutil.rmtree(self.directory, ignore_errors=True)
 
 

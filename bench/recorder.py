@@ -173,7 +173,7 @@ class Recorder(Listener):
         cannot be recorded must not move."""
         self.sync()
 
-    # --- producers: any thread, never blocking
+    # --- producers: any thread; an item costs its journal record's write (a read's, or a few kilobytes') and an append
     def attach(self, link: Link, bus: str) -> None:
         """Record every frame that crosses ``link``, both directions."""
         put = self._journaled(("frames", bus), self._frames.setdefault(bus, collections.deque()))
@@ -203,7 +203,7 @@ class Recorder(Listener):
     def _journal_lost(self, err: OSError) -> str:
         """Under ``_lock``: no more journal (what it holds stays); the reason, for ``_fail`` once unlocked."""
         self.journal_error = mcapwriter.write_error(err)
-        self._journal.close()
+        self._journal.abandon()
         self._journal = None
         return f"its journal '{journal.beside(self.path)}' could not be written: {self.journal_error}"
 
@@ -353,14 +353,18 @@ class Recorder(Listener):
                     if self.error is None:  # the log is complete: the journal repeats it
                         self._journal.remove()
                     else:  # what the log lacks may be there: bench recover reads it
-                        self._journal.close()
+                        try:
+                            self._journal.close()
+                        except OSError:  # its last few records could not be written: the rest stays
+                            self._journal.abandon()
+                    self._journal = None  # an item after the close (a late frame) is not journaled
 
 
     def discard(self) -> None:
         """Remove the log of a run refused because it could not be written (nothing moved): a file is
         whole or absent. Only then: a log that was written, even cut short, is kept."""
         if getattr(self, "_journal", None) is not None:
-            self._journal.close()
+            self._journal.abandon()
         journal.remove_beside(self.path)
         try:
             self.path.unlink()
