@@ -54,7 +54,8 @@ def recover(src: str | Path, dst: str | Path) -> mcaplog.RunLog:
             "source": str(src), "source_complete": str(log.complete), "source_truncated": str(log.truncated),
             "stopped_at": log.error or "end of file", "messages": str(copier.copied),
             "corruption": "; ".join(log.corruption) or "none",
-            "journal": f"{folder}: {added} records after the log's {through}" if progress is not None else "none",
+            "journal": (f"{folder}: {added} records after the log's {through}" if progress is not None else
+                        f"{folder}: its progress file is unreadable, not used" if folder.is_dir() else "none"),
         })
         sink.finish()
     return log
@@ -88,7 +89,6 @@ class _Copier:
         elif channel is None:  # its channel record was lost with a damaged chunk: keep the bytes all the same
             out = self.writer.register_channel(f"/unknown/channel_{channel_id}", "", 0)
         else:
-            schema = log.schemas.get(channel.schema_id)
             if schema is not None and channel.schema_id not in self.schema_ids:
                 self.schema_ids[channel.schema_id] = self.writer.register_schema(schema.name, schema.encoding, schema.data)
             out = self.writer.register_channel(channel.topic, channel.message_encoding,

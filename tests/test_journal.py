@@ -221,3 +221,13 @@ def test_the_batch_of_journal_records_is_the_senders_batch(tmp_path):
     got = batch.of_records(items)
     assert got["ema"]["sample_counter"].tolist() == [0, 1, 2, 3] and got["other"] == [("metadata", "x", {})]
     assert got["frames"]["can0"][0][0] == "block" and got["frames"]["can0"][1] == (2, b"\x00", 6, False, 0)
+
+
+def test_a_journal_whose_progress_is_unreadable_is_not_used_and_the_copy_says_so(tmp_path):
+    path = _killed_child(tmp_path, group=True)
+    (journal.beside(path) / "progress").write_bytes(b"garbage")
+    kept = _counters(path)
+    recovered = mcaprecover.recover(path, tmp_path / "fixed.mcap")
+    assert recovered.journal_records == 0 and _counters(tmp_path / "fixed.mcap") == kept  # no sample twice
+    meta = mcaplog.read(tmp_path / "fixed.mcap").metadata["recovery"]
+    assert meta["journal"].endswith("its progress file is unreadable, not used")

@@ -124,6 +124,8 @@ def recover(path: str, output: str | None) -> None:
     how = "it was complete" if log.complete else "cut at: " + (log.error or "end of file")
     if log.corruption:
         how += f"; {len(log.corruption)} damaged record(s) skipped: " + "; ".join(log.corruption)
+    if journal.beside(src).is_dir() and journal.progress(journal.beside(src)) is None:
+        how += f"; its journal {journal.beside(src)} was not used: its progress file is unreadable"
     if log.journal_records:
         how += f"; then {log.journal_records} items from its journal {journal.beside(src)}, which can now be deleted"
     click.echo(f"{dst}: {total} messages recovered from {src} ({how})")
