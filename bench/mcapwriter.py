@@ -38,8 +38,8 @@ from .signals import STOP_SIGNALS
 
 FLUSH_S = 0.5  # wall time: events and frames reach the disk this often when no telemetry flows
 FLUSH_DEVICE_S = 0.4  # device time spanned by one chunk of telemetry at most (a kill's loss is the journal's to bound)
-FLUSH_WALL_S = 0.05  # and wall time since the last flush, looked at as each batch comes: in real time, chunks of
-# 0.05 s, as before the journal (a log killed with its writer, not yet recovered, then lacks about that much)
+FLUSH_WALL_S = 0.05  # and wall time since the last flush, looked at as each batch comes, once the chunk holds telemetry:
+# in real time, chunks of 0.05 s, as before the journal (a log killed with its writer, not recovered, lacks that much)
 TOPICS = {"/frames": "RawFrames", "/load_sim/telemetry": "LoadTelemetry", "/commands": "Command", "/events": "Event",
           "/metrics": "Metrics"}
 # the EMA's topics: their message type names the controller's terms (bench/schemas.py), so they are registered
@@ -132,6 +132,13 @@ class McapSink:
         channel = self._channels.get(topic)
         cls = self._types[topic][0] if topic in self._types else self._classes.get(TOPICS.get(topic, ""))
         return channel if channel is not None and cls is not None and cls.DESCRIPTOR.full_name == schema_name else None
+
+    @property
+    def holds_telemetry(self) -> bool:
+        """The open chunk holds telemetry (before the run's first sample, chunks of frames and events close
+        only at a sync or ``FLUSH_S``: what the recorder writes before the run stays ahead of the first
+        chunk, where ``bench replay`` reads the run's description: bench/replay.py's ``head``)."""
+        return self._chunk_t0_s is not None
 
     @property
     def chunk_span_s(self) -> float:
@@ -401,7 +408,7 @@ def _loop(sink: McapSink, conn, status: dict, start_cpu: float, marks: _Marks | 
             sink.write_batch(payload)
             marks.through = payload.get("through", marks.through)
         since_s = time.monotonic() - last_flush
-        if (message is not None and (message[0] in ("sync", "close") or since_s >= FLUSH_WALL_S)) \
+        if (message is not None and (message[0] in ("sync", "close") or (since_s >= FLUSH_WALL_S and sink.holds_telemetry))) \
                 or sink.chunk_span_s >= FLUSH_DEVICE_S or since_s >= FLUSH_S:
             sink.flush()
             marks.flushed()

@@ -167,3 +167,38 @@ def test_a_writer_that_dies_while_nothing_is_queued_is_noticed_within_a_cycle(tm
         assert told and "could not be written" in told[0]
     finally:
         recorder.close()
+
+
+class _SlowBench:
+    """The bench's end of the pipe during a run's set-up: batches some time apart, each answered."""
+
+    def __init__(self, batches, gap_s: float):
+        self._messages = [pickle.dumps(m) for m in batches]
+        self._gap_s = gap_s
+
+    def poll(self, timeout=None):
+        return True
+
+    def recv_bytes(self):
+        if not self._messages:
+            raise EOFError
+        time.sleep(self._gap_s)
+        return self._messages.pop(0)
+
+    def send(self, message):
+        pass
+
+
+def test_what_the_recorder_writes_before_the_run_stays_ahead_of_the_first_chunk(tmp_path):
+    """Before the first sample, chunks of frames do not close by wall time (FLUSH_WALL_S is for telemetry): the
+    set-up's metadata (the devices' identities) stays where bench replay's head reads it."""
+    frames = {"serial": [(0x10, b"\x01", 1_700_000_000_000_000_000, False, 0)]}
+    empty = {"other": [], "ema": [], "load": [], "frames": {}}
+    batches = [("batch", {**empty, "frames": frames}),
+               ("batch", {**empty, "other": [("metadata", "ema_identity", {"serial_number": "42"})]}),
+               ("close", {**empty, "ema": [tuple(_sample(k)) for k in range(10)]})]
+    sink = mcapwriter.McapSink(tmp_path / "run.mcap", "ema-bench")
+    assert mcapwriter._loop(sink, _SlowBench(batches, gap_s=2 * mcapwriter.FLUSH_WALL_S), {}, 0.0)
+    sink.finish()
+    head = mcaplog.read(tmp_path / "run.mcap", topics=set(), until_data=True)
+    assert head.metadata.get("ema_identity") == {"serial_number": "42"}
