@@ -21,7 +21,7 @@ def sample_dtype(fields: tuple) -> np.dtype:
 
 def samples_of(items: list, fields: tuple):
     """Samples as rows (plain tuples: pickling a NamedTuple costs five times as much), or, once a block of
-    columns is among them, as one structured array in arrival order (mcapwriter.sample_dtype): one buffer
+    columns is among them, as one structured array in arrival order (``sample_dtype``): one buffer
     to pickle, where a dict of columns costs eight times as much."""
     if not any(type(item) is dict for item in items):
         return [tuple(s) for s in items]

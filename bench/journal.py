@@ -64,9 +64,14 @@ def beside(log_path: str | Path) -> Path:
     return log_path.with_name(log_path.name + SUFFIX)
 
 
+def delete(directory: Path) -> None:
+    """Delete a journal folder and all it holds (the log holds it all, or the run was refused)."""
+    shutil.rmtree(directory, ignore_errors=True)
+
+
 def remove_beside(log_path: str | Path) -> None:
     """Delete the journal of the run log at ``log_path``, if there is one."""
-    shutil.rmtree(beside(log_path), ignore_errors=True)
+    delete(beside(log_path))
 
 
 def _segment_name(first: int) -> str:
@@ -156,7 +161,7 @@ class Journal:
 
     def remove(self) -> None:
         self.abandon()
-        shutil.rmtree(self.directory, ignore_errors=True)
+        delete(self.directory)
 
 
 def encode(key, item) -> bytes:

@@ -18,7 +18,6 @@ import errno
 import io
 import os
 import pickle
-import shutil
 import signal
 import time
 from pathlib import Path
@@ -388,7 +387,7 @@ class _Marks:
     def remove(self) -> None:
         if self._progress is not None:
             self._progress.close()
-            shutil.rmtree(self.directory, ignore_errors=True)
+            journal.delete(self.directory)
 
 
 def _loop(sink: McapSink, conn, status: dict, start_cpu: float, marks: _Marks | None = None) -> bool:

@@ -214,11 +214,10 @@ class Recorder(Listener):
         on the link's reader, so that a device running as fast as possible runs no further ahead of the
         log than that (memory; the journal keeps what a kill would find here). In real time the writer
         keeps up and it never waits."""
-        append = put
 
         def add(sample) -> None:
             """A sample, or a block of them (columns: bench/listener.py's on_ema_columns)."""
-            append(sample)
+            put(sample)
             if len(queue) > BACKLOG_SAMPLES or (type(sample) is dict and _samples(queue) > BACKLOG_SAMPLES):
                 self._wake.set()  # the sender takes them now, not at its next cycle
                 deadline = time.monotonic() + BACKLOG_WAIT_S
